@@ -1,0 +1,514 @@
+"""asyncio façade over zenoh-python (the only module that imports zenoh).
+
+zenoh-python 1.x has no asyncio API: its callbacks run on zenoh threads, must not block and must
+not call zenoh. Here they only hand bytes to the event loop: subscriptions append to a deque and
+wake the loop once per batch (NOTES: one hand-off per message caps at ~22k msg/s, batching
+reached ~205k msg/s); queries are handed over one by one and answered from the loop.
+
+- `Bus.publish` puts a message with congestion control BLOCK (nothing lost under load).
+- `Bus.subscribe` returns an async iterator of ``(key, message)``; undecodable payloads are
+  logged with the key and the reason and skipped.
+- `Bus.serve` declares a queryable whose async handler returns a reply message. A payload that
+  fails to decode, or a handler raising `ValueError`, gets an error reply (`ErrorReply`) naming
+  the reason; any other exception is logged with its traceback and answered as "internal". The
+  service never dies of a bad request and its state is whatever the handler left (handlers
+  validate before they mutate).
+- `Bus.request` sends a query and returns the decoded reply or raises `RequestTimeout`,
+  `NoResponder` or `RemoteError` (with the remote code and reason).
+
+Sessions are always closed (`async with Bus(...)`), since an open session's threads keep the
+interpreter from exiting.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import json
+import logging
+import threading
+import time
+from collections.abc import AsyncIterator, Awaitable, Callable
+from typing import Any, Literal, TypeVar
+
+import zenoh
+from pydantic import BaseModel, Field
+
+from common.codec import DecodeError
+from common.messages import ErrorReply, Message, decode, encode
+
+log = logging.getLogger("bus")
+
+M = TypeVar("M", bound=Message)
+R = TypeVar("R", bound=Message)
+
+_zenoh_log_initialised = False
+
+
+def _init_zenoh_log() -> None:
+    global _zenoh_log_initialised
+    if not _zenoh_log_initialised:
+        zenoh.init_log_from_env_or("error")
+        _zenoh_log_initialised = True
+
+
+class BusConfig(BaseModel):
+    """How a process joins the Zenoh network."""
+
+    mode: Literal["client", "peer"] = Field("client", description="zenoh session mode")
+    connect: list[str] = Field(
+        default_factory=lambda: ["tcp/127.0.0.1:7447"],
+        description="router endpoints; several for redundancy or multi-host setups",
+    )
+    listen: list[str] = Field(
+        default_factory=list, description="endpoints to listen on (peer mode only)"
+    )
+    lease_ms: int = Field(
+        3000, gt=0, description="transport lease [ms]: how fast a frozen peer is dropped"
+    )
+    connect_timeout_ms: int = Field(
+        -1, description="how long to wait for a router at start [ms]; -1 waits forever"
+    )
+
+    def zenoh_config(self) -> zenoh.Config:
+        conf: dict[str, Any] = {
+            "mode": self.mode,
+            "connect": {"endpoints": self.connect, "timeout_ms": self.connect_timeout_ms},
+            "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+            "transport": {"link": {"tx": {"lease": self.lease_ms}}},
+        }
+        if self.mode == "peer":
+            conf["listen"] = {"endpoints": self.listen or ["tcp/127.0.0.1:0"]}
+        return zenoh.Config.from_json5(json.dumps(conf))
+
+
+class BusError(Exception):
+    """Base of the bus's typed errors."""
+
+
+class RequestTimeout(BusError):
+    pass
+
+
+class NoResponder(BusError):
+    pass
+
+
+class RemoteError(BusError):
+    def __init__(self, key: str, code: str, reason: str) -> None:
+        super().__init__(f"{key}: {code}: {reason}")
+        self.key, self.code, self.reason = key, code, reason
+
+
+class _Inbox:
+    """Thread -> loop hand-off: zenoh threads append, the loop drains in batches."""
+
+    def __init__(self, loop: asyncio.AbstractEventLoop) -> None:
+        self._loop = loop
+        self._items: collections.deque[Any] = collections.deque()
+        self._event = asyncio.Event()
+        self._armed = False
+        self.closed = False
+
+    def put(self, item: Any) -> None:  # zenoh thread
+        self._items.append(item)
+        if not self._armed:
+            self._armed = True
+            try:
+                self._loop.call_soon_threadsafe(self._event.set)
+            except RuntimeError:  # loop already closed during shutdown
+                pass
+
+    def close(self) -> None:
+        self.closed = True
+        self._event.set()
+
+    async def batches(self) -> AsyncIterator[collections.deque[Any]]:
+        while not self.closed:
+            if self._items:
+                yield self._items
+                continue
+            self._armed = False
+            if self._items:
+                continue
+            await self._event.wait()
+            self._event.clear()
+
+
+class Subscription(AsyncIterator[tuple[str, M]]):
+    """Async iterator over ``(key, message)``; close it (or the bus) to end the iteration."""
+
+    def __init__(self, bus: Bus, key: str, msg_type: type[M] | None) -> None:
+        self.key = key
+        self._type = msg_type
+        self._inbox = _Inbox(bus.loop)
+        self._sub = bus.session.declare_subscriber(
+            key, lambda s: self._inbox.put((str(s.key_expr), s.payload.to_bytes()))
+        )
+        self._gen = self._iterate()
+        bus._closables.append(self)
+
+    async def _iterate(self) -> AsyncIterator[tuple[str, M]]:
+        async for batch in self._inbox.batches():
+            while batch:
+                key, payload = batch.popleft()
+                try:
+                    msg = decode(payload, self._type)
+                except DecodeError as exc:
+                    log.error("dropped message on %s: %s", key, exc)
+                    continue
+                yield key, msg  # type: ignore[misc]
+
+    def __aiter__(self) -> Subscription[M]:
+        return self
+
+    async def __anext__(self) -> tuple[str, M]:
+        return await self._gen.__anext__()
+
+    def close(self) -> None:
+        if not self._inbox.closed:
+            self._inbox.close()
+            try:
+                self._sub.undeclare()
+            except Exception:  # session already closed
+                pass
+
+
+Handler = Callable[[Any], Awaitable[Message]]
+
+
+class Bus:
+    """One zenoh session per process, driven from one asyncio loop."""
+
+    def __init__(self, config: BusConfig | None = None) -> None:
+        self.config = config or BusConfig()
+        self.session: zenoh.Session | None = None
+        self.loop: asyncio.AbstractEventLoop | None = None
+        self._publishers: dict[str, Any] = {}
+        self._closables: list[Any] = []
+        self._tokens: list[Any] = []
+        self._tasks: set[asyncio.Task[Any]] = set()
+
+    # lifecycle -------------------------------------------------------------------------
+    async def open(self) -> Bus:
+        _init_zenoh_log()
+        self.loop = asyncio.get_running_loop()
+        conf = self.config.zenoh_config()
+        self.session = await asyncio.to_thread(zenoh.open, conf)
+        return self
+
+    async def close(self) -> None:
+        for task in list(self._tasks):
+            task.cancel()
+        for c in self._closables:
+            c.close()
+        for tok in self._tokens:
+            try:
+                tok.undeclare()
+            except Exception:
+                pass
+        self._tokens.clear()
+        self._closables.clear()
+        if self.session is not None and not self.session.is_closed():
+            self.session.close()
+        self.session = None
+
+    async def __aenter__(self) -> Bus:
+        return await self.open()
+
+    async def __aexit__(self, *exc: Any) -> None:
+        await self.close()
+
+    # pub/sub ---------------------------------------------------------------------------
+    def publish(self, key: str, msg: Message) -> None:
+        """Publish reliably (congestion control BLOCK)."""
+        self.publish_raw(key, encode(msg))
+
+    def publish_raw(self, key: str, payload: bytes) -> None:
+        pub = self._publishers.get(key)
+        if pub is None:
+            pub = self.session.declare_publisher(
+                key, congestion_control=zenoh.CongestionControl.BLOCK
+            )
+            self._publishers[key] = pub
+        pub.put(payload)
+
+    def subscribe(self, key: str, msg_type: type[M] | None = None) -> Subscription[M]:
+        return Subscription(self, key, msg_type)
+
+    # queries ---------------------------------------------------------------------------
+    def serve(
+        self,
+        key: str,
+        handler: Callable[[M], Awaitable[Message]],
+        request_type: type[M] | tuple[type[Message], ...],
+    ) -> None:
+        """Declare a queryable; queries on it are handled one at a time, in arrival order."""
+        inbox = _Inbox(self.loop)
+        queryable = self.session.declare_queryable(key, inbox.put)
+
+        class _Closer:
+            def close(self_inner) -> None:
+                inbox.close()
+                try:
+                    queryable.undeclare()
+                except Exception:
+                    pass
+
+        self._closables.append(_Closer())
+        types = request_type if isinstance(request_type, tuple) else (request_type,)
+        self._spawn(self._serve_loop(key, inbox, handler, types))
+
+    async def _serve_loop(
+        self,
+        key: str,
+        inbox: _Inbox,
+        handler: Callable[[Any], Awaitable[Message]],
+        types: tuple[type[Message], ...],
+    ) -> None:
+        async for batch in inbox.batches():
+            while batch:
+                query = batch.popleft()
+                await self._answer(key, query, handler, types)
+
+    async def _answer(
+        self,
+        key: str,
+        query: Any,
+        handler: Callable[[Any], Awaitable[Message]],
+        types: tuple[type[Message], ...],
+    ) -> None:
+        qkey = str(query.key_expr)
+        try:
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            try:
+                request = decode(payload)
+                if not isinstance(request, types):
+                    names = ", ".join(t.SCHEMA for t in types)
+                    raise DecodeError(f"expected schema {names}, got {request.SCHEMA!r}")
+            except DecodeError as exc:
+                log.error("rejected request on %s: %s", qkey, exc)
+                query.reply_err(encode(ErrorReply(code="decode", reason=str(exc))))
+                return
+            try:
+                reply = await handler(request)
+            except ValueError as exc:
+                log.warning("invalid request on %s: %s", qkey, exc)
+                query.reply_err(encode(ErrorReply(code="invalid", reason=str(exc))))
+                return
+            except asyncio.CancelledError:
+                query.reply_err(encode(ErrorReply(code="unavailable", reason="shutting down")))
+                raise
+            except Exception as exc:
+                log.exception("handler for %s failed", qkey)
+                query.reply_err(
+                    encode(ErrorReply(code="internal", reason=f"{type(exc).__name__}: {exc}"))
+                )
+                return
+            query.reply(qkey, encode(reply))
+        except asyncio.CancelledError:
+            raise
+        except Exception:
+            log.exception("could not answer query on %s", qkey)
+        finally:
+            query.drop()
+
+    async def request(
+        self,
+        key: str,
+        msg: Message,
+        reply_type: type[R],
+        timeout: float = 10.0,
+    ) -> R:
+        """Query ``key`` and return the first reply, decoded as ``reply_type``."""
+        loop = asyncio.get_running_loop()
+        fut: asyncio.Future[list[Any]] = loop.create_future()
+        replies: list[Any] = []
+
+        def on_reply(reply: Any) -> None:  # zenoh thread
+            if reply.ok is not None:
+                replies.append(("ok", reply.ok.payload.to_bytes()))
+            else:
+                replies.append(("err", reply.err.payload.to_bytes()))
+
+        def on_drop() -> None:  # zenoh thread
+            def resolve() -> None:
+                if not fut.done():
+                    fut.set_result(list(replies))
+
+            try:
+                loop.call_soon_threadsafe(resolve)
+            except RuntimeError:
+                pass
+
+        self.session.get(
+            key,
+            zenoh.handlers.Callback(on_reply, on_drop),
+            payload=encode(msg),
+            timeout=timeout,
+            target=zenoh.QueryTarget.BEST_MATCHING,
+        )
+        try:
+            results = await asyncio.wait_for(fut, timeout + 2.0)
+        except TimeoutError as exc:
+            raise RequestTimeout(f"{key}: no answer within {timeout:.1f} s") from exc
+        if not results:
+            raise NoResponder(f"{key}: no service answers this key")
+        kind, payload = results[0]
+        if kind == "err":
+            try:
+                err = decode(payload, ErrorReply)
+            except DecodeError:
+                text = payload.decode(errors="replace")
+                if "timeout" in text.lower():
+                    raise RequestTimeout(f"{key}: no answer within {timeout:.1f} s") from None
+                raise RemoteError(key, "unknown", text) from None
+            if err.code == "timeout":
+                raise RequestTimeout(f"{key}: {err.reason}")
+            raise RemoteError(key, err.code, err.reason)
+        try:
+            return decode(payload, reply_type)  # type: ignore[return-value]
+        except DecodeError as exc:
+            raise RemoteError(key, "decode", f"bad reply: {exc}") from exc
+
+    # liveliness ------------------------------------------------------------------------
+    def declare_token(self, key: str) -> None:
+        self._tokens.append(self.session.liveliness().declare_token(key))
+
+    async def alive(self, pattern: str, timeout: float = 2.0) -> list[str]:
+        """Keys of the liveliness tokens currently matching ``pattern``."""
+        loop = asyncio.get_running_loop()
+        fut: asyncio.Future[None] = loop.create_future()
+        keys: list[str] = []
+
+        def on_reply(reply: Any) -> None:
+            if reply.ok is not None:
+                keys.append(str(reply.ok.key_expr))
+
+        def on_drop() -> None:
+            loop.call_soon_threadsafe(lambda: fut.done() or fut.set_result(None))
+
+        self.session.liveliness().get(
+            pattern, zenoh.handlers.Callback(on_reply, on_drop), timeout=timeout
+        )
+        await asyncio.wait_for(fut, timeout + 2.0)
+        return sorted(keys)
+
+    def watch_alive(self, pattern: str) -> LivelinessWatch:
+        """Async iterator of ``(key, alive)`` for tokens matching ``pattern`` (with history)."""
+        return LivelinessWatch(self, pattern)
+
+    async def wait_alive(self, keys: list[str], timeout: float) -> list[str]:
+        """Wait until every key has a liveliness token; returns those still missing."""
+        missing = set(keys)
+        deadline = time.monotonic() + timeout
+        watch = self.watch_alive(_common_pattern(keys))
+        try:
+            while missing:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    break
+                try:
+                    key, up = await asyncio.wait_for(watch.__anext__(), left)
+                except TimeoutError:
+                    break
+                if up:
+                    missing.discard(key)
+        finally:
+            watch.close()
+        return sorted(missing)
+
+    # helpers ---------------------------------------------------------------------------
+    def _spawn(self, coro: Awaitable[Any]) -> asyncio.Task[Any]:
+        task = asyncio.ensure_future(coro)
+        self._tasks.add(task)
+        task.add_done_callback(self._task_done)
+        return task
+
+    def _task_done(self, task: asyncio.Task[Any]) -> None:
+        self._tasks.discard(task)
+        if not task.cancelled() and task.exception() is not None:
+            log.error("bus task failed", exc_info=task.exception())
+
+    def admin_get(self, selector: str, timeout: float = 2.0) -> list[tuple[str, Any]]:
+        """Blocking read of the zenoh admin space (``@/...``), JSON-decoded."""
+        out = []
+        for reply in self.session.get(selector, timeout=timeout):
+            if reply.ok is not None:
+                out.append((str(reply.ok.key_expr), json.loads(reply.ok.payload.to_bytes())))
+        return out
+
+
+def _common_pattern(keys: list[str]) -> str:
+    parts = [k.split("/") for k in keys]
+    prefix = []
+    for chunks in zip(*parts, strict=False):
+        if len(set(chunks)) != 1:
+            break
+        prefix.append(chunks[0])
+    return "/".join([*prefix, "**"]) if prefix else "**"
+
+
+class LivelinessWatch(AsyncIterator[tuple[str, bool]]):
+    def __init__(self, bus: Bus, pattern: str) -> None:
+        self._inbox = _Inbox(bus.loop)
+        self._sub = bus.session.liveliness().declare_subscriber(
+            pattern,
+            lambda s: self._inbox.put((str(s.key_expr), s.kind == zenoh.SampleKind.PUT)),
+            history=True,
+        )
+        self._gen = self._iterate()
+        bus._closables.append(self)
+
+    async def _iterate(self) -> AsyncIterator[tuple[str, bool]]:
+        async for batch in self._inbox.batches():
+            while batch:
+                yield batch.popleft()
+
+    def __aiter__(self) -> LivelinessWatch:
+        return self
+
+    async def __anext__(self) -> tuple[str, bool]:
+        return await self._gen.__anext__()
+
+    def close(self) -> None:
+        if not self._inbox.closed:
+            self._inbox.close()
+            try:
+                self._sub.undeclare()
+            except Exception:
+                pass
+
+
+class Router:
+    """An in-process Zenoh router (zenohd is not on PyPI; NOTES)."""
+
+    def __init__(self, listen: list[str], admin: bool = True) -> None:
+        _init_zenoh_log()
+        conf = {
+            "mode": "router",
+            "listen": {"endpoints": listen},
+            "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+            "adminspace": {"enabled": admin},
+        }
+        self.session = zenoh.open(zenoh.Config.from_json5(json.dumps(conf)))
+        self._lock = threading.Lock()
+
+    @property
+    def locators(self) -> list[str]:
+        """Endpoints the router really listens on (port 0 resolved), from the admin space."""
+        zid = str(self.session.zid())
+        for reply in self.session.get(f"@/{zid}/router", timeout=2.0):
+            if reply.ok is not None:
+                return list(json.loads(reply.ok.payload.to_bytes()).get("locators", []))
+        return []
+
+    def close(self) -> None:
+        if not self.session.is_closed():
+            self.session.close()
+
+    def __enter__(self) -> Router:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()

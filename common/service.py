@@ -1,0 +1,323 @@
+"""Service base: config, bus session, liveliness, logging and a clean lifecycle.
+
+Each service is a thin async shell around pure logic (ROS 2 node style): it declares its
+`Port`s (what it publishes, subscribes to, serves and calls, with message types), builds its
+handlers in `start`, and does its work in `run` (by default: serve until stopped). The lifecycle
+is logged (``configured -> active -> stopping -> stopped``) so tests and operators can follow it.
+A liveliness token ``rover/<id>/alive/<service>`` exists while the service is active.
+
+`run_service` is the whole `__main__`: it parses ``--config FILE`` (TOML: a ``[common]`` table
+shared by every service plus one table per service), ``--set key=value`` overrides (dotted keys,
+values parsed as TOML literals) and a few shortcuts, then runs until SIGINT/SIGTERM or until
+`run` returns. Nothing below `__main__` reads argv or the environment.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import logging
+import os
+import signal
+import sys
+import time
+import tomllib
+from collections.abc import Awaitable, Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, ClassVar, Literal, TypeVar
+
+from pydantic import BaseModel, Field
+
+from common.bus import Bus, BusConfig, Subscription
+from common.clock import MissionClock
+from common.keys import RoverKeys
+from common.messages import Message
+
+log = logging.getLogger("service")
+
+C = TypeVar("C", bound="ServiceConfig")
+M = TypeVar("M", bound=Message)
+R = TypeVar("R", bound=Message)
+
+DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "deploy" / "mission.toml"
+
+
+class ServiceConfig(BaseModel):
+    """Fields every service has; services subclass it with their own parameters."""
+
+    rover_id: str = Field("r1", description="rover namespace: keys live under rover/<id>/")
+    bus: BusConfig = Field(default_factory=BusConfig)
+    log_level: str = Field("INFO", description="DEBUG, INFO, WARNING or ERROR")
+    state_dir: str = Field(
+        "runs/state", description="directory for durable state (journals), relative to cwd"
+    )
+
+
+@dataclass(frozen=True)
+class Port:
+    """One declared connection of a service: ``key`` names a `RoverKeys` attribute."""
+
+    kind: Literal["pub", "sub", "serve", "call"]
+    key: str
+    msg: type[Message] | tuple[type[Message], ...]
+    reply: type[Message] | None = None
+
+
+class Service:
+    """Base class; subclasses set ``name``, ``config_type`` and ``ports``."""
+
+    name: ClassVar[str] = "service"
+    config_type: ClassVar[type[ServiceConfig]] = ServiceConfig
+    ports: ClassVar[tuple[Port, ...]] = ()
+    follows_clock: ClassVar[bool] = True
+
+    def __init__(self, config: ServiceConfig, bus: Bus) -> None:
+        self.config = config
+        self.bus = bus
+        self.keys = RoverKeys(config.rover_id)
+        self.clock = MissionClock()
+        self.log = logging.getLogger(self.name)
+        self.stopping = asyncio.Event()
+
+    # hooks -----------------------------------------------------------------------------
+    async def start(self) -> None:
+        """Declare subscriptions and queryables; load state."""
+
+    async def run(self) -> None:
+        """The service's work; returning ends the process. Default: serve until stopped."""
+        await self.stopping.wait()
+
+    async def shutdown(self) -> None:
+        """Release resources (called once, after `run` ends or a signal arrives)."""
+
+    # declared connections ----------------------------------------------------------------
+    def _port(self, kind: str, key_attr: str) -> tuple[Port, str]:
+        for port in self.ports:
+            if port.kind == kind and port.key == key_attr:
+                return port, getattr(self.keys, key_attr)
+        raise LookupError(f"{self.name}: {kind} on {key_attr!r} is not declared in ports")
+
+    def serve(self, key_attr: str, handler: Callable[[Any], Awaitable[Message]]) -> None:
+        port, key = self._port("serve", key_attr)
+        self.bus.serve(key, handler, port.msg)
+
+    def publish(self, key_attr: str, msg: Message) -> None:
+        port, key = self._port("pub", key_attr)
+        allowed = port.msg if isinstance(port.msg, tuple) else (port.msg,)
+        if not isinstance(msg, allowed):
+            raise TypeError(f"{self.name}: {type(msg).__name__} is not declared for {key_attr}")
+        self.bus.publish(key, msg)
+
+    def subscribe(self, key_attr: str) -> Subscription[Any]:
+        port, key = self._port("sub", key_attr)
+        msg = port.msg if not isinstance(port.msg, tuple) else None
+        return self.bus.subscribe(key, msg)
+
+    async def call(self, key_attr: str, msg: Message, timeout: float = 10.0) -> Any:
+        port, key = self._port("call", key_attr)
+        assert port.reply is not None
+        return await self.bus.request(key, msg, port.reply, timeout=timeout)
+
+    def spawn(self, coro: Awaitable[Any], what: str) -> asyncio.Task[Any]:
+        """Run a background task whose failure is logged, never silent."""
+
+        async def guarded() -> None:
+            try:
+                await coro
+            except asyncio.CancelledError:
+                raise
+            except Exception:
+                self.log.exception("%s failed", what)
+
+        task = asyncio.ensure_future(guarded())
+        self._bg.add(task)
+        task.add_done_callback(self._bg.discard)
+        return task
+
+    @property
+    def _bg(self) -> set[asyncio.Task[Any]]:
+        if not hasattr(self, "_bg_tasks"):
+            self._bg_tasks: set[asyncio.Task[Any]] = set()
+        return self._bg_tasks
+
+    def state_path(self, *parts: str) -> Path:
+        path = Path(self.config.state_dir, self.config.rover_id, self.name, *parts)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        return path
+
+    # lifecycle -------------------------------------------------------------------------
+    async def serve_forever(self) -> int:
+        """configure -> active -> stopping -> stopped. Returns the process exit code."""
+        code = 0
+        try:
+            if self.follows_clock:
+                self.clock.follow(self.bus, self.keys)
+            await self.start()
+            self.bus.declare_token(self.keys.alive(self.name))
+            self.log.info("active")
+            run = asyncio.ensure_future(self.run())
+            stop = asyncio.ensure_future(self.stopping.wait())
+            done, _ = await asyncio.wait({run, stop}, return_when=asyncio.FIRST_COMPLETED)
+            if run in done:
+                exc = run.exception()
+                if exc is not None:
+                    self.log.error("run failed: %s", exc, exc_info=exc)
+                    code = 1
+            else:
+                run.cancel()
+                with contextlib.suppress(asyncio.CancelledError, Exception):
+                    await run
+            stop.cancel()
+        finally:
+            self.log.info("stopping")
+            for task in list(self._bg):
+                task.cancel()
+            with contextlib.suppress(Exception):
+                await self.shutdown()
+            await self.clock.aclose()
+        return code
+
+
+# -------------------------------------------------------------------------------------------
+# configuration
+
+
+def _set_dotted(data: dict[str, Any], dotted: str, value: Any) -> None:
+    parts = dotted.split(".")
+    for part in parts[:-1]:
+        data = data.setdefault(part, {})
+        if not isinstance(data, dict):
+            raise ValueError(f"--set {dotted}: {part} is not a table")
+    data[parts[-1]] = value
+
+
+def _parse_value(text: str) -> Any:
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text  # a bare string
+
+
+def _deep_merge(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in extra.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _deep_merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def load_config(
+    config_type: type[C],
+    section: str,
+    path: str | Path | None = None,
+    overrides: list[str] | None = None,
+) -> C:
+    """``[common]`` + ``[<section>]`` of a TOML file, then ``key=value`` overrides."""
+    data: dict[str, Any] = {}
+    if path is not None:
+        with open(path, "rb") as fh:
+            doc = tomllib.load(fh)
+        data = _deep_merge(doc.get("common", {}), doc.get(section, {}))
+    for item in overrides or []:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise ValueError(f"override {item!r} is not key=value")
+        _set_dotted(data, key.strip(), _parse_value(value.strip()))
+    return config_type.model_validate(data)
+
+
+class _Formatter(logging.Formatter):
+    """``<mission-free wall time> LEVEL service/logger: message`` — one line per event."""
+
+    def __init__(self, service: str) -> None:
+        super().__init__()
+        self.service = service
+
+    def format(self, record: logging.LogRecord) -> str:
+        stamp = time.strftime("%H:%M:%S", time.localtime(record.created))
+        msg = record.getMessage()
+        if record.exc_info:
+            msg += "\n" + self.formatException(record.exc_info)
+        return f"{stamp}.{int(record.msecs):03d} {record.levelname:<7} {record.name}: {msg}"
+
+
+def setup_logging(service: str, level: str) -> None:
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(_Formatter(service))
+    root = logging.getLogger()
+    root.handlers[:] = [handler]
+    root.setLevel(level.upper())
+
+
+def build_arg_parser(name: str, description: str) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog=f"python -m {name}",
+        description=description,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument(
+        "--config",
+        default=str(DEFAULT_CONFIG),
+        help="TOML config: [common] plus one table per service (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a config value, e.g. --set bus.connect='[\"tcp/10.0.0.2:7447\"]'",
+    )
+    parser.add_argument("--rover-id", help="shortcut for --set rover_id=ID")
+    parser.add_argument(
+        "--connect", action="append", metavar="ENDPOINT", help="router endpoint (repeatable)"
+    )
+    parser.add_argument("--log-level", help="DEBUG, INFO, WARNING, ERROR")
+    return parser
+
+
+def config_from_args(cls: type[Service], args: argparse.Namespace) -> ServiceConfig:
+    overrides = list(args.overrides)
+    if args.rover_id:
+        overrides.append(f"rover_id={args.rover_id!r}".replace("'", '"'))
+    if args.connect:
+        overrides.append("bus.connect=[" + ", ".join(f'"{e}"' for e in args.connect) + "]")
+    if args.log_level:
+        overrides.append(f'log_level="{args.log_level}"')
+    path = args.config if args.config and os.path.exists(args.config) else None
+    if args.config and path is None and args.config != str(DEFAULT_CONFIG):
+        raise SystemExit(f"config file not found: {args.config}")
+    return load_config(cls.config_type, cls.name, path, overrides)
+
+
+async def _amain(cls: type[Service], config: ServiceConfig) -> int:
+    loop = asyncio.get_running_loop()
+    async with Bus(config.bus) as bus:
+        service = cls(config, bus)
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, service.stopping.set)
+        service.log.info("configured (rover %s, router %s)", config.rover_id, config.bus.connect)
+        code = await service.serve_forever()
+    logging.getLogger(cls.name).info("stopped")
+    return code
+
+
+def run_service(cls: type[Service], argv: list[str] | None = None) -> int:
+    """Parse the command line, run the service, return the exit code."""
+    doc = (sys.modules[cls.__module__].__doc__ or cls.__doc__ or "").strip()
+    parser = build_arg_parser(cls.__module__.rsplit(".", 1)[0], doc)
+    args = parser.parse_args(argv)
+    try:
+        config = config_from_args(cls, args)
+    except (ValueError, OSError, tomllib.TOMLDecodeError) as exc:
+        print(f"{cls.name}: bad configuration: {exc}", file=sys.stderr)
+        return 2
+    setup_logging(cls.name, config.log_level)
+    try:
+        return asyncio.run(_amain(cls, config))
+    except KeyboardInterrupt:
+        return 130

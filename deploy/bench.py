@@ -1,0 +1,43 @@
+"""Benchmarks: ``python -m deploy.bench {bus,sim,planners,perception,mission}``.
+
+Each prints ONE JSON object on stdout (progress goes to stderr). Targets are stated in the
+output next to the figures; the benchmarks measure, they do not assert.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import sys
+import time
+
+BENCHES = {
+    "bus": "deploy.benchmarks.bus",
+    "sim": "deploy.benchmarks.sim",
+    "planners": "deploy.benchmarks.planners",
+    "perception": "deploy.benchmarks.perception",
+    "mission": "deploy.benchmarks.mission",
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m deploy.bench", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("name", choices=sorted(BENCHES), help="which benchmark to run")
+    args = parser.parse_args(argv)
+    try:
+        module = importlib.import_module(BENCHES[args.name])
+    except ModuleNotFoundError as exc:
+        print(f"bench {args.name}: not available ({exc})", file=sys.stderr)
+        return 2
+    t0 = time.perf_counter()
+    result = module.run()
+    result["bench"] = args.name
+    result["bench_wall_s"] = round(time.perf_counter() - t0, 2)
+    print(json.dumps(result, default=float))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,178 @@
+"""Bring up the rover stack and run a mission: ``python deploy/up.py``.
+
+Starts the Zenoh router and every service of the deployment file as its own OS process, waits
+until each has raised its liveliness token (naming any that did not, with its last log lines),
+streams their logs with a name prefix, shows mission progress, and stops everything cleanly on
+Ctrl-C or when the mission ends. A service that dies is restarted according to its restart
+policy; the exit code is non-zero if one failed for good. Outputs go to ``runs/<timestamp>/``
+(or ``--out``): ``logs/``, and from the evaluator ``report.json`` and figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import logging
+import signal
+import sys
+import time
+from pathlib import Path
+
+from common.bus import Bus, BusConfig
+from common.keys import RoverKeys
+from deploy.launcher import REPO, Deployment, ServiceSpec, Supervisor, python_argv
+
+log = logging.getLogger("up")
+
+DEFAULT_DEPLOYMENT = REPO / "deploy" / "deployment.toml"
+DEFAULT_CONFIG = REPO / "deploy" / "mission.toml"
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(
+        prog="python deploy/up.py", description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--method", choices=["bl-eto", "fixed", "random"], default="bl-eto",
+                        help="exploration method (default: %(default)s)")
+    parser.add_argument("--seed", type=int, default=0, help="world seed (default: %(default)s)")
+    parser.add_argument("--minutes", type=float, default=90.0,
+                        help="mission length in mission minutes (default: %(default)s)")
+    parser.add_argument("--out", type=Path, help="output directory (default: runs/<timestamp>)")
+    parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG,
+                        help="service configuration, TOML (default: deploy/mission.toml)")
+    parser.add_argument("--deployment", type=Path, default=DEFAULT_DEPLOYMENT,
+                        help="processes to run, TOML (default: deploy/deployment.toml)")
+    parser.add_argument("--rover-id", default="r1", help="rover namespace (default: r1)")
+    parser.add_argument("--port", type=int, default=7447,
+                        help="router port on 127.0.0.1 (default: 7447)")
+    parser.add_argument("--only", nargs="+", metavar="SERVICE",
+                        help="start only these services (plus the router)")
+    parser.add_argument("--quiet", action="store_true", help="do not stream service logs")
+    return parser.parse_args(argv)
+
+
+def substitutions(args: argparse.Namespace, out: Path, endpoint: str) -> dict[str, str]:
+    return {
+        "config": str(args.config.resolve()),
+        "connect": endpoint,
+        "rover_id": args.rover_id,
+        "out": str(out.resolve()),
+        "seed": str(args.seed),
+        "method": args.method,
+        "minutes": str(args.minutes),
+    }
+
+
+def expand(spec: ServiceSpec, subs: dict[str, str]) -> list[str]:
+    try:
+        return [a.format(**subs) for a in spec.args]
+    except KeyError as exc:
+        raise SystemExit(f"deployment: {spec.name}: unknown substitution {exc}") from exc
+
+
+async def follow_progress(bus: Bus, keys: RoverKeys, minutes: float) -> None:
+    """Print mission progress (mission minutes) from the executive's status messages."""
+    try:
+        from common.messages import MissionStatus  # the executive's contract
+    except ImportError:
+        return
+    last_minute = -1
+    async for _key, status in bus.subscribe(keys.mission_status, MissionStatus):
+        minute = int(status.time_s // 60)
+        if minute != last_minute:
+            last_minute = minute
+            print(f"[mission] {status.time_s / 60:5.1f}/{minutes:.0f} min  "
+                  f"{status.summary()}", flush=True)
+
+
+async def run(args: argparse.Namespace) -> int:
+    deployment = Deployment.load(args.deployment)
+    out = args.out or REPO / "runs" / time.strftime("%Y%m%d-%H%M%S")
+    out.mkdir(parents=True, exist_ok=True)
+    endpoint = f"tcp/127.0.0.1:{args.port}"
+    keys = RoverKeys(args.rover_id)
+    subs = substitutions(args, out, endpoint)
+    specs = [s for s in deployment.services if not args.only or s.name in args.only]
+    unknown = set(args.only or []) - {s.name for s in deployment.services}
+    if unknown:
+        log.error("unknown service(s) in --only: %s", ", ".join(sorted(unknown)))
+        return 2
+
+    sup = Supervisor(out, echo=not args.quiet)
+    if deployment.router.start:
+        router = ServiceSpec(name="router", module="deploy.router", liveliness=False,
+                             args=["--listen", endpoint], restart="on-failure", max_restarts=2)
+        sup.add(router, python_argv(router.module, router.args))
+    for spec in specs:
+        sup.add(spec, python_argv(spec.module, expand(spec, subs)))
+
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+
+    t0 = time.monotonic()
+    code = 0
+    await sup.start_all()
+    try:
+        bus_config = BusConfig(connect=[endpoint], connect_timeout_ms=20_000)
+        async with Bus(bus_config) as bus:
+            wanted = [keys.alive(s.name) for s in specs if s.liveliness]
+            timeout = max([s.ready_timeout_s for s in specs] or [1.0])
+            waiting = asyncio.ensure_future(bus.wait_alive(wanted, timeout))
+            await asyncio.wait({waiting, asyncio.ensure_future(stop.wait()),
+                                asyncio.ensure_future(sup.failure.wait())},
+                               return_when=asyncio.FIRST_COMPLETED)
+            if not waiting.done():
+                waiting.cancel()
+                log.error("stopped before every service was up")
+                return 1 if sup.failure.is_set() else 130
+            missing = waiting.result()
+            if missing:
+                names = [k.rsplit("/", 1)[-1] for k in missing]
+                log.error("not up after %.0f s: %s", timeout, ", ".join(names))
+                sup.report_missing(names)
+                return 1
+            log.info("all %d services up in %.1f s", len(wanted), time.monotonic() - t0)
+            if not any(s.mission_end for s in specs):
+                log.info("this deployment has no mission process: everything is up, stopping")
+                return 0
+            progress = asyncio.ensure_future(follow_progress(bus, keys, args.minutes))
+            waits = {asyncio.ensure_future(e.wait()) for e in (stop, sup.mission_over,
+                                                                sup.failure)}
+            await asyncio.wait(waits, return_when=asyncio.FIRST_COMPLETED)
+            progress.cancel()
+            if sup.failure.is_set():
+                code = 1
+            elif stop.is_set():
+                log.warning("interrupted: stopping every service")
+                code = 130
+    finally:
+        await sup.stop_all()
+        failed = [c.spec.name for c in sup.children.values() if c.failed]
+        if failed:
+            log.error("failed for good: %s", ", ".join(failed))
+            code = code or 1
+    report = out / "report.json"
+    if code == 0 and report.exists():
+        summary = json.loads(report.read_text())
+        print(json.dumps(summary, indent=1))
+    log.info("outputs in %s (%.1f s wall)", out, time.monotonic() - t0)
+    return code
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    logging.basicConfig(level=logging.INFO, stream=sys.stderr,
+                        format="%(asctime)s %(levelname)-7s %(name)s: %(message)s",
+                        datefmt="%H:%M:%S")
+    with contextlib.suppress(KeyboardInterrupt):
+        return asyncio.run(run(args))
+    return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,93 @@
+"""Shared fixtures: an in-process Zenoh router on a free port, bus sessions, service processes."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import AsyncIterator, Iterator
+from pathlib import Path
+
+import pytest
+
+from common.bus import Bus, BusConfig, Router
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="session")
+def router() -> Iterator[Router]:
+    with Router(["tcp/127.0.0.1:0"]) as r:
+        yield r
+
+
+@pytest.fixture(scope="session")
+def endpoint(router: Router) -> str:
+    locators = [loc for loc in router.locators if loc.startswith("tcp/127.0.0.1:")]
+    assert locators, f"router has no loopback locator: {router.locators}"
+    return locators[0]
+
+
+@pytest.fixture
+def bus_config(endpoint: str) -> BusConfig:
+    return BusConfig(connect=[endpoint], connect_timeout_ms=5000, lease_ms=1000)
+
+
+@pytest.fixture
+async def bus(bus_config: BusConfig) -> AsyncIterator[Bus]:
+    async with Bus(bus_config) as b:
+        yield b
+
+
+class ServiceProcess:
+    """A service started as its own OS process (subprocess, never fork)."""
+
+    def __init__(self, module: str, args: list[str], log_path: Path) -> None:
+        self.log_path = log_path
+        self._fh = open(log_path, "wb")
+        self.proc = subprocess.Popen(
+            [sys.executable, "-u", "-m", module, *args],
+            cwd=REPO, stdout=self._fh, stderr=subprocess.STDOUT, start_new_session=True,
+        )
+
+    def signal(self, sig: int) -> None:
+        os.killpg(self.proc.pid, sig)
+
+    def wait(self, timeout: float) -> int:
+        return self.proc.wait(timeout=timeout)
+
+    def log(self) -> str:
+        self._fh.flush()
+        return self.log_path.read_text(errors="replace")
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                self.signal(signal.SIGKILL)
+                self.proc.wait(timeout=5)
+        self._fh.close()
+
+
+@pytest.fixture
+def start_service(endpoint: str, tmp_path: Path) -> Iterator:
+    started: list[ServiceProcess] = []
+
+    def _start(module: str, *args: str, rover_id: str = "t1") -> ServiceProcess:
+        name = module.replace(".", "_")
+        proc = ServiceProcess(
+            module,
+            ["--connect", endpoint, "--rover-id", rover_id,
+             "--set", f'state_dir="{tmp_path / "state"}"', *args],
+            tmp_path / f"{name}-{len(started)}-{time.monotonic_ns()}.log",
+        )
+        started.append(proc)
+        return proc
+
+    yield _start
+    for proc in started:
+        proc.stop()

@@ -1,0 +1,119 @@
+"""The asyncio bus façade over a real in-process Zenoh router."""
+
+from __future__ import annotations
+
+import asyncio
+
+import pytest
+
+from common.bus import Bus, NoResponder, RemoteError, RequestTimeout
+from common.clock import ClockSource, MissionClock
+from common.codec import pack
+from common.keys import RoverKeys
+from common.messages import Ack, ClockTick, DriveRequest, Empty, ErrorReply, decode
+
+
+async def _ready(bus: Bus, key: str) -> None:
+    """Wait until a remote declaration is visible (a token, never a sleep)."""
+    missing = await bus.wait_alive([key], timeout=10)
+    assert not missing
+
+
+async def test_request_reply(bus: Bus, bus_config) -> None:
+    async with Bus(bus_config) as server:
+        async def handler(req: DriveRequest) -> Ack:
+            return Ack(detail=f"{req.x}+{req.y}")
+
+        server.serve("test/rr/add", handler, DriveRequest)
+        server.declare_token("test/rr/alive")
+        await _ready(bus, "test/rr/alive")
+        reply = await bus.request("test/rr/add", DriveRequest(x=1.5, y=2.0), Ack, timeout=5)
+        assert reply.detail == "1.5+2.0"
+
+
+async def test_pubsub_order_and_no_loss_under_block(bus: Bus, bus_config) -> None:
+    n = 20_000
+    async with Bus(bus_config) as pub:
+        sub = bus.subscribe("test/flood", ClockTick)
+        ready = pub.subscribe("test/flood", ClockTick)  # local echo proves the route exists
+        bus.declare_token("test/flood/alive")
+        await _ready(pub, "test/flood/alive")
+        await asyncio.sleep(0.2)  # subscriber declaration reaches the router before the flood
+        for i in range(n):
+            pub.publish("test/flood", ClockTick(mission_time_s=float(i)))
+        got = []
+        async for _key, msg in sub:
+            got.append(msg.mission_time_s)
+            if len(got) == n:
+                break
+        ready.close()
+        assert got == [float(i) for i in range(n)]
+
+
+async def test_malformed_requests_get_error_replies(bus: Bus, bus_config) -> None:
+    calls = []
+    async with Bus(bus_config) as server:
+        async def handler(req: DriveRequest) -> Ack:
+            calls.append(req)
+            if req.x < 0:
+                raise ValueError("x must be >= 0")
+            return Ack()
+
+        server.serve("test/bad", handler, DriveRequest)
+        server.declare_token("test/bad/alive")
+        await _ready(bus, "test/bad/alive")
+
+        async def raw_request(payload: bytes) -> ErrorReply:
+            replies = []
+            for reply in bus.session.get("test/bad", payload=payload, timeout=5):
+                replies.append(reply)
+            assert len(replies) == 1 and replies[0].err is not None
+            return decode(replies[0].err.payload.to_bytes(), ErrorReply)
+
+        err = await asyncio.to_thread(lambda: asyncio.run(raw_request(b"\x00\xffrandom")))
+        assert err.code == "decode" and "msgpack" in err.reason
+        err = await asyncio.to_thread(
+            lambda: asyncio.run(raw_request(pack({"schema": "ClockTick", "v": 1,
+                                                  "body": {"mission_time_s": 1.0}}))))
+        assert err.code == "decode" and "DriveRequest" in err.reason
+        err = await asyncio.to_thread(
+            lambda: asyncio.run(raw_request(pack({"schema": "DriveRequest", "v": 7,
+                                                  "body": {"x": 1.0, "y": 1.0}}))))
+        assert "wrong version" in err.reason
+        with pytest.raises(RemoteError, match="x must be >= 0") as info:
+            await bus.request("test/bad", DriveRequest(x=-1, y=0), Ack)
+        assert info.value.code == "invalid"
+        # the service is still there and unharmed
+        assert isinstance(await bus.request("test/bad", DriveRequest(x=1, y=0), Ack), Ack)
+        assert len(calls) == 2
+
+
+async def test_timeout_and_no_responder(bus: Bus, bus_config) -> None:
+    with pytest.raises(NoResponder):
+        await bus.request("test/nobody/home", Empty(), Ack, timeout=1.0)
+    async with Bus(bus_config) as server:
+        async def slow(_: Empty) -> Ack:
+            await asyncio.sleep(3.0)
+            return Ack()
+
+        server.serve("test/slow", slow, Empty)
+        server.declare_token("test/slow/alive")
+        await _ready(bus, "test/slow/alive")
+        with pytest.raises(RequestTimeout):
+            await bus.request("test/slow", Empty(), Ack, timeout=0.5)
+
+
+async def test_mission_clock_follows_source(bus: Bus, bus_config) -> None:
+    keys = RoverKeys("clk")
+    clock = MissionClock()
+    clock.follow(bus, keys)
+    async with Bus(bus_config) as sim:
+        source = ClockSource(sim, keys)
+        bus.declare_token("test/clk/alive")
+        await _ready(sim, "test/clk/alive")
+        await asyncio.sleep(0.2)
+        for t in (1.0, 5.0, 3.0, 42.0):  # time never goes back
+            source.set(t)
+        assert await asyncio.wait_for(clock.wait_until(42.0), 5) == 42.0
+        assert clock.now == 42.0
+    await clock.aclose()
