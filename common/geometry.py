@@ -277,7 +277,7 @@ class DEM:
         dirs: ArrayLike,
         max_range: float,
         step: float | None = None,
-        n_refine: int = 4,
+        n_refine: int = 8,
     ) -> tuple[FloatArray, NDArray[np.bool_]]:
         """First intersection of rays with the terrain surface.
 
@@ -334,11 +334,14 @@ class DEM:
         # (slab test in x and y), inside the height band [h_min, h_max], within max_range.
         t0 = np.zeros(N)
         t1 = np.full(N, float(max_range))
+        eps = 1e-9 * max(1.0, abs(self.h_min), abs(self.h_max), S)
         with np.errstate(divide="ignore", invalid="ignore"):
             for da, oa, lo, hi in (
                 (dx, ox, 0.0, S),
                 (dy, oy, 0.0, S),
-                (dz, oz, self.h_min, self.h_max),
+                # Widened by eps so the last sample of a ray leaving the band downwards is
+                # strictly below ground despite rounding (a flat DEM has h_min == h_max).
+                (dz, oz, self.h_min - eps, self.h_max + eps),
             ):
                 inv = 1.0 / da
                 ta = (lo - oa) * inv
@@ -369,12 +372,14 @@ class DEM:
         with np.errstate(divide="ignore"):
             inv_rate = 1.0 / rate  # inf where rate == 0: nothing can be crossed, jump to t1
         lid = idx
-        br_id, br_a, br_b = [], [], []
+        br_id, br_a, br_b, br_fa, br_fb = [], [], [], [], []
         # A ray whose first sample is already on the ground touched at its entry point.
         first = lf <= 0.0
         br_id.append(lid[first])
         br_a.append(lt[first])
         br_b.append(lt[first])
+        br_fa.append(lf[first])
+        br_fb.append(lf[first])
         keep = ~first
         while True:
             if not keep.all():
@@ -388,14 +393,16 @@ class DEM:
             br_id.append(lid[below])
             br_a.append(lt[below])
             br_b.append(t_next[below])
+            br_fa.append(lf[below])
+            br_fb.append(f_next[below])
             keep = ~(below | (t_next >= lt1))
             lt, lf = t_next, f_next
 
         rows = np.concatenate(br_id)
         if rows.size:
             a, b = np.concatenate(br_a), np.concatenate(br_b)
+            fa, fb = np.concatenate(br_fa), np.concatenate(br_fb)
             ray = tuple(c[rows] for c in (ox, oy, oz, dx, dy, dz))
-            fa, fb = f(ray, a), f(ray, b)
             side = np.zeros(rows.size, dtype=np.int8)  # end replaced last: +1 a, -1 b, 0 none
             for _ in range(n_refine):  # Illinois false position; invariant f(a) > 0 >= f(b)
                 with np.errstate(divide="ignore", invalid="ignore"):

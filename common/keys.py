@@ -127,6 +127,10 @@ class RoverKeys:
     def mission_done(self) -> str:  # pub MissionDone
         return f"{self.root}/executive/done"
 
+    @property
+    def plan_events(self) -> str:  # pub PlanEvent
+        return f"{self.root}/executive/plans"
+
     # Earth-Mars link: what arrives on board from the ground, and what goes down -----------
     def uplinked(self, topic: str) -> str:
         return f"{self.root}/uplink/{topic}"
@@ -137,6 +141,18 @@ class RoverKeys:
     @property
     def downlink_all(self) -> str:
         return f"{self.root}/downlink/**"
+
+    @property
+    def uplink_prior(self) -> str:  # sub PriorUpdate (arrives from the ground after light time)
+        return self.uplinked("prior")
+
+    @property
+    def downlink_status(self) -> str:  # pub MissionStatus (to the ground)
+        return self.downlink("status")
+
+    @property
+    def downlink_detections(self) -> str:  # pub Detection (to the ground)
+        return self.downlink("detections")
 
     # ground station side -----------------------------------------------------------------
     @property
@@ -152,6 +168,14 @@ class RoverKeys:
 
     def ground_received(self, topic: str) -> str:
         return f"{self.ground_root}/received/{topic}"
+
+    @property
+    def ground_received_all(self) -> str:
+        return f"{self.ground_root}/received/**"
+
+    @property
+    def ground_prior(self) -> str:  # pub PriorUpdate (ground side, before the link)
+        return self.ground_uplink("prior")
 
 
 def service_from_alive_key(key: str) -> str:

@@ -374,3 +374,50 @@ class FinePlanReply(Message):
     ergodic_metric: Finite
     status: str
     solve_ms: Finite
+
+
+# ---------------------------------------------------------------------------------------------
+# Executive and mission
+
+
+class MissionStatus(Message):
+    """Published by the executive after every coarse step (and downlinked to the ground)."""
+
+    time_s: Finite = Field(description="mission time [s]")
+    method: Literal["bl-eto", "fixed", "random"]
+    phase: str = Field(description="e.g. planning, sweeping, driving, done")
+    coarse_step: int = 0
+    images: int = 0
+    detections: int = 0
+    coarse_replans: int = 0
+    fine_replans: int = 0
+    odometer_m: Finite = 0.0
+    x: Finite = 0.0
+    y: Finite = 0.0
+
+    def summary(self) -> str:
+        return (f"{self.phase:<9} step {self.coarse_step:4d}  images {self.images:4d}  "
+                f"detections {self.detections:3d}  driven {self.odometer_m:7.1f} m  "
+                f"replans {self.coarse_replans}/{self.fine_replans}")
+
+
+class MissionDone(Message):
+    """The executive's last word: the mission clock reached the end (or it gave up)."""
+
+    time_s: Finite
+    method: Literal["bl-eto", "fixed", "random"]
+    reason: str
+    images: int
+    detections: int
+    coarse_replans: int
+    fine_replans: int
+    coarse_steps: int
+
+
+class PlanEvent(Message):
+    """A coarse plan the executive adopted (for figures and operators)."""
+
+    time_s: Finite
+    states: NDArray = Field(description="(T+1, 3) x, y, heading")
+    ergodic_metric: Finite
+    reason: str = Field(description="initial, detection, exhausted, failed-fallback")

@@ -34,6 +34,7 @@ from common.bus import Bus, BusConfig, Subscription
 from common.clock import MissionClock
 from common.keys import RoverKeys
 from common.messages import Message
+from common.time_model import TimeModel
 
 log = logging.getLogger("service")
 
@@ -52,6 +53,9 @@ class ServiceConfig(BaseModel):
     log_level: str = Field("INFO", description="DEBUG, INFO, WARNING or ERROR")
     state_dir: str = Field(
         "runs/state", description="directory for durable state (journals), relative to cwd"
+    )
+    time_model: TimeModel = Field(
+        default_factory=TimeModel, description="mission time model, shared ([common])"
     )
 
 

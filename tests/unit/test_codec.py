@@ -23,8 +23,9 @@ from common.messages import (
 def test_array_travels_as_extension_not_list() -> None:
     phi = np.random.default_rng(0).random((100, 100))
     payload = encode(PhiCReply(version=3, phi=phi))
-    raw = msgpack.unpackb(payload, raw=False, strict_map_key=False,
-                          ext_hook=lambda c, d: ("ext", c, len(d)))
+    raw = msgpack.unpackb(
+        payload, raw=False, strict_map_key=False, ext_hook=lambda c, d: ("ext", c, len(d))
+    )
     assert raw["body"]["phi"][0:2] == ("ext", NDARRAY_EXT)
     assert len(payload) < phi.nbytes + 200  # no per-float overhead
     back = decode(payload, PhiCReply)
@@ -72,8 +73,13 @@ def test_expected_schema_is_enforced() -> None:
 
 def test_wrong_array_byte_count_is_rejected() -> None:
     header = msgpack.packb(["<f8", [10]])
-    bad = pack({"schema": "CoarsePlanRequest", "v": 1,
-                "body": {"phi": msgpack.ExtType(NDARRAY_EXT, header + b"\0" * 8), "start": [1, 1, 0]}})
+    bad = pack(
+        {
+            "schema": "CoarsePlanRequest",
+            "v": 1,
+            "body": {"phi": msgpack.ExtType(NDARRAY_EXT, header + b"\0" * 8), "start": [1, 1, 0]},
+        }
+    )
     with pytest.raises(DecodeError, match="wrong byte count"):
         decode(bad, CoarsePlanRequest)
 

@@ -25,8 +25,9 @@ def test_rover_id_must_be_one_chunk(bad: str) -> None:
 
 def test_config_file_common_section_and_overrides(tmp_path: Path) -> None:
     path = tmp_path / "c.toml"
-    path.write_text('[common]\nrover_id = "r7"\n[common.bus]\nlease_ms = 500\n'
-                    '[svc]\nlog_level = "DEBUG"\n')
+    path.write_text(
+        '[common]\nrover_id = "r7"\n[common.bus]\nlease_ms = 500\n[svc]\nlog_level = "DEBUG"\n'
+    )
     cfg = load_config(ServiceConfig, "svc", path, ['bus.connect=["tcp/10.1.1.1:7447"]'])
     assert cfg.rover_id == "r7" and cfg.log_level == "DEBUG"
     assert cfg.bus.lease_ms == 500 and cfg.bus.connect == ["tcp/10.1.1.1:7447"]
