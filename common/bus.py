@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import asyncio
 import collections
+import contextlib
 import json
 import logging
 import threading
@@ -203,10 +204,8 @@ class Bus:
         for c in self._closables:
             c.close()
         for tok in self._tokens:
-            try:
+            with contextlib.suppress(Exception):
                 tok.undeclare()
-            except Exception:
-                pass
         self._tokens.clear()
         self._closables.clear()
         if self.session is not None and not self.session.is_closed():
@@ -250,10 +249,8 @@ class Bus:
         class _Closer:
             def close(self_inner) -> None:
                 inbox.close()
-                try:
+                with contextlib.suppress(Exception):
                     queryable.undeclare()
-                except Exception:
-                    pass
 
         self._closables.append(_Closer())
         types = request_type if isinstance(request_type, tuple) else (request_type,)
@@ -336,10 +333,8 @@ class Bus:
                 if not fut.done():
                     fut.set_result(list(replies))
 
-            try:
+            with contextlib.suppress(RuntimeError):
                 loop.call_soon_threadsafe(resolve)
-            except RuntimeError:
-                pass
 
         self.session.get(
             key,
@@ -474,10 +469,8 @@ class LivelinessWatch(AsyncIterator[tuple[str, bool]]):
     def close(self) -> None:
         if not self._inbox.closed:
             self._inbox.close()
-            try:
+            with contextlib.suppress(Exception):
                 self._sub.undeclare()
-            except Exception:
-                pass
 
 
 class Router:

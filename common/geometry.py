@@ -252,8 +252,16 @@ class DEM:
         return cls(np.asarray(d["heights"], dtype=float), float(d["size_m"]))
 
     def height_at(self, x: ArrayLike, y: ArrayLike) -> FloatArray:
-        """Bilinear terrain elevation [m] at (x, y) [m]; vectorised, clamped at the edges."""
-        return self._bilinear(np.asarray(x, dtype=float), np.asarray(y, dtype=float))
+        """Bilinear terrain elevation [m] at (x, y) [m]; vectorised, clamped at the edges.
+
+        NaN coordinates give NaN.
+        """
+        x, y = np.broadcast_arrays(np.asarray(x, dtype=float), np.asarray(y, dtype=float))
+        bad = np.isnan(x) | np.isnan(y)
+        if not bad.any():
+            return self._bilinear(x, y)
+        h = self._bilinear(np.where(bad, 0.0, x), np.where(bad, 0.0, y))
+        return np.where(bad, np.nan, h)
 
     def _bilinear(self, x: FloatArray, y: FloatArray) -> FloatArray:
         n1 = self.n - 1

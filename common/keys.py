@@ -177,6 +177,15 @@ class RoverKeys:
     def ground_prior(self) -> str:  # pub PriorUpdate (ground side, before the link)
         return self.ground_uplink("prior")
 
+    # evaluation and link (appended by the evaluator/ground agent) -------------------------
+    @property
+    def image_labels(self) -> str:  # pub ImageLabel (perception, one per classified image)
+        return f"{self.root}/perception/labels"
+
+    @property
+    def uplink_all(self) -> str:  # pub <any> (the link's rover-side output)
+        return f"{self.root}/uplink/**"
+
 
 def service_from_alive_key(key: str) -> str:
     """``rover/r1/alive/map_server`` -> ``map_server``."""

@@ -396,9 +396,11 @@ class MissionStatus(Message):
     y: Finite = 0.0
 
     def summary(self) -> str:
-        return (f"{self.phase:<9} step {self.coarse_step:4d}  images {self.images:4d}  "
-                f"detections {self.detections:3d}  driven {self.odometer_m:7.1f} m  "
-                f"replans {self.coarse_replans}/{self.fine_replans}")
+        return (
+            f"{self.phase:<9} step {self.coarse_step:4d}  images {self.images:4d}  "
+            f"detections {self.detections:3d}  driven {self.odometer_m:7.1f} m  "
+            f"replans {self.coarse_replans}/{self.fine_replans}"
+        )
 
 
 class MissionDone(Message):
@@ -421,3 +423,30 @@ class PlanEvent(Message):
     states: NDArray = Field(description="(T+1, 3) x, y, heading")
     ergodic_metric: Finite
     reason: str = Field(description="initial, detection, exhausted, failed-fallback")
+
+
+# ---------------------------------------------------------------------------------------------
+# Evaluation and the Earth-Mars link (appended by the evaluator/ground agent)
+
+
+class ImageLabel(Message):
+    """Perception's label for one classified image, published for EVERY image (the evaluator
+    scores image-label accuracy against `ImageTruth`; `Classification` is only a reply)."""
+
+    image_id: str
+    label: Label
+    confidence: Finite = Field(ge=0.0, le=1.0)
+    time_s: Finite = Field(description="mission time of the capture [s]")
+
+
+class LinkFrame(Message):
+    """A message handed to the Earth-Mars link together with its send time.
+
+    The link delivers the inner message (``payload``, an encoded message) one light time after
+    ``sent_s``; a plain message on a link key counts as sent when the link receives it. A send
+    time before the mission start (negative) models e.g. the science prior uplinked one light
+    time before the mission; a send time in the future is clamped to the link's present.
+    """
+
+    sent_s: Finite = Field(description="mission time the ground/rover sent it [s]; may be < 0")
+    payload: bytes = Field(description="encode(<message>)")

@@ -93,8 +93,12 @@ class Supervisor:
         (out / "logs").mkdir(parents=True, exist_ok=True)
 
     def add(self, spec: ServiceSpec, argv: list[str], env: dict[str, str] | None = None) -> Child:
-        child = Child(spec, argv, {**os.environ, **(env or {}), **spec.env},
-                      self.out / "logs" / f"{spec.name}.log")
+        child = Child(
+            spec,
+            argv,
+            {**os.environ, **(env or {}), **spec.env},
+            self.out / "logs" / f"{spec.name}.log",
+        )
         self.children[spec.name] = child
         return child
 
@@ -147,24 +151,35 @@ class Supervisor:
             if not wants:
                 child.finished = True
                 if code != 0:
-                    log.error("%s exited with code %d (restart policy: never)",
-                              child.spec.name, code)
+                    log.error(
+                        "%s exited with code %d (restart policy: never)", child.spec.name, code
+                    )
                     child.failed = True
                     self.failure.set()
                 else:
                     log.info("%s exited cleanly", child.spec.name)
                 return
             if child.restarts >= child.spec.max_restarts:
-                log.error("%s exited with code %d after %d restarts: giving up",
-                          child.spec.name, code, child.restarts)
+                log.error(
+                    "%s exited with code %d after %d restarts: giving up",
+                    child.spec.name,
+                    code,
+                    child.restarts,
+                )
                 self._print_tail(child)
                 child.failed = True
                 child.finished = True
                 self.failure.set()
                 return
             child.restarts += 1
-            log.warning("%s exited with code %d: restart %d/%d in %.1f s", child.spec.name,
-                        code, child.restarts, child.spec.max_restarts, child.spec.restart_delay_s)
+            log.warning(
+                "%s exited with code %d: restart %d/%d in %.1f s",
+                child.spec.name,
+                code,
+                child.restarts,
+                child.spec.max_restarts,
+                child.spec.restart_delay_s,
+            )
             await asyncio.sleep(child.spec.restart_delay_s)
             if self.stopping:
                 return
@@ -187,8 +202,11 @@ class Supervisor:
     async def stop_all(self, grace_s: float = 5.0) -> None:
         """SIGTERM every process group (reverse start order), SIGKILL what is left."""
         self.stopping = True
-        children = [c for c in reversed(list(self.children.values()))
-                    if c.proc is not None and c.proc.returncode is None]
+        children = [
+            c
+            for c in reversed(list(self.children.values()))
+            if c.proc is not None and c.proc.returncode is None
+        ]
         for child in children:
             with contextlib.suppress(ProcessLookupError):
                 os.killpg(child.proc.pid, signal.SIGTERM)

@@ -16,10 +16,17 @@ from common.bus import Router
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m deploy.router", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--listen", action="append", metavar="ENDPOINT",
-                        help="endpoint to listen on (repeatable; default tcp/127.0.0.1:7447)")
+    parser = argparse.ArgumentParser(
+        prog="python -m deploy.router",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument(
+        "--listen",
+        action="append",
+        metavar="ENDPOINT",
+        help="endpoint to listen on (repeatable; default tcp/127.0.0.1:7447)",
+    )
     parser.add_argument("--no-admin", action="store_true", help="disable the admin space")
     args = parser.parse_args(argv)
     stop = threading.Event()

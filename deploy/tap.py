@@ -23,8 +23,10 @@ async def tap(config: BusConfig, key: str, count: int | None) -> None:
         inbox: asyncio.Queue[tuple[str, bytes]] = asyncio.Queue()
         # raw subscription: the tap shows undecodable payloads too
         sub = bus.session.declare_subscriber(
-            key, lambda s: bus.loop.call_soon_threadsafe(
-                inbox.put_nowait, (str(s.key_expr), s.payload.to_bytes()))
+            key,
+            lambda s: bus.loop.call_soon_threadsafe(
+                inbox.put_nowait, (str(s.key_expr), s.payload.to_bytes())
+            ),
         )
         seen = 0
         try:
@@ -47,11 +49,18 @@ async def list_alive(config: BusConfig, rover_id: str) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m deploy.tap", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog="python -m deploy.tap",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     parser.add_argument("key", nargs="?", default="rover/**", help="key expression to tap")
-    parser.add_argument("--connect", action="append", metavar="ENDPOINT",
-                        help="router endpoint (default tcp/127.0.0.1:7447)")
+    parser.add_argument(
+        "--connect",
+        action="append",
+        metavar="ENDPOINT",
+        help="router endpoint (default tcp/127.0.0.1:7447)",
+    )
     parser.add_argument("--alive", action="store_true", help="list live services and exit")
     parser.add_argument("--rover-id", default="r1", help="rover namespace for --alive")
     parser.add_argument("--count", type=int, help="stop after this many messages")

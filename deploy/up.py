@@ -32,24 +32,43 @@ DEFAULT_CONFIG = REPO / "deploy" / "mission.toml"
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
-        prog="python deploy/up.py", description=__doc__,
+        prog="python deploy/up.py",
+        description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.add_argument("--method", choices=["bl-eto", "fixed", "random"], default="bl-eto",
-                        help="exploration method (default: %(default)s)")
+    parser.add_argument(
+        "--method",
+        choices=["bl-eto", "fixed", "random"],
+        default="bl-eto",
+        help="exploration method (default: %(default)s)",
+    )
     parser.add_argument("--seed", type=int, default=0, help="world seed (default: %(default)s)")
-    parser.add_argument("--minutes", type=float, default=90.0,
-                        help="mission length in mission minutes (default: %(default)s)")
+    parser.add_argument(
+        "--minutes",
+        type=float,
+        default=90.0,
+        help="mission length in mission minutes (default: %(default)s)",
+    )
     parser.add_argument("--out", type=Path, help="output directory (default: runs/<timestamp>)")
-    parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG,
-                        help="service configuration, TOML (default: deploy/mission.toml)")
-    parser.add_argument("--deployment", type=Path, default=DEFAULT_DEPLOYMENT,
-                        help="processes to run, TOML (default: deploy/deployment.toml)")
+    parser.add_argument(
+        "--config",
+        type=Path,
+        default=DEFAULT_CONFIG,
+        help="service configuration, TOML (default: deploy/mission.toml)",
+    )
+    parser.add_argument(
+        "--deployment",
+        type=Path,
+        default=DEFAULT_DEPLOYMENT,
+        help="processes to run, TOML (default: deploy/deployment.toml)",
+    )
     parser.add_argument("--rover-id", default="r1", help="rover namespace (default: r1)")
-    parser.add_argument("--port", type=int, default=7447,
-                        help="router port on 127.0.0.1 (default: 7447)")
-    parser.add_argument("--only", nargs="+", metavar="SERVICE",
-                        help="start only these services (plus the router)")
+    parser.add_argument(
+        "--port", type=int, default=7447, help="router port on 127.0.0.1 (default: 7447)"
+    )
+    parser.add_argument(
+        "--only", nargs="+", metavar="SERVICE", help="start only these services (plus the router)"
+    )
     parser.add_argument("--quiet", action="store_true", help="do not stream service logs")
     return parser.parse_args(argv)
 
@@ -84,8 +103,10 @@ async def follow_progress(bus: Bus, keys: RoverKeys, minutes: float) -> None:
         minute = int(status.time_s // 60)
         if minute != last_minute:
             last_minute = minute
-            print(f"[mission] {status.time_s / 60:5.1f}/{minutes:.0f} min  "
-                  f"{status.summary()}", flush=True)
+            print(
+                f"[mission] {status.time_s / 60:5.1f}/{minutes:.0f} min  {status.summary()}",
+                flush=True,
+            )
 
 
 async def run(args: argparse.Namespace) -> int:
@@ -103,8 +124,14 @@ async def run(args: argparse.Namespace) -> int:
 
     sup = Supervisor(out, echo=not args.quiet)
     if deployment.router.start:
-        router = ServiceSpec(name="router", module="deploy.router", liveliness=False,
-                             args=["--listen", endpoint], restart="on-failure", max_restarts=2)
+        router = ServiceSpec(
+            name="router",
+            module="deploy.router",
+            liveliness=False,
+            args=["--listen", endpoint],
+            restart="on-failure",
+            max_restarts=2,
+        )
         sup.add(router, python_argv(router.module, router.args))
     for spec in specs:
         sup.add(spec, python_argv(spec.module, expand(spec, subs)))
@@ -123,9 +150,14 @@ async def run(args: argparse.Namespace) -> int:
             wanted = [keys.alive(s.name) for s in specs if s.liveliness]
             timeout = max([s.ready_timeout_s for s in specs] or [1.0])
             waiting = asyncio.ensure_future(bus.wait_alive(wanted, timeout))
-            await asyncio.wait({waiting, asyncio.ensure_future(stop.wait()),
-                                asyncio.ensure_future(sup.failure.wait())},
-                               return_when=asyncio.FIRST_COMPLETED)
+            await asyncio.wait(
+                {
+                    waiting,
+                    asyncio.ensure_future(stop.wait()),
+                    asyncio.ensure_future(sup.failure.wait()),
+                },
+                return_when=asyncio.FIRST_COMPLETED,
+            )
             if not waiting.done():
                 waiting.cancel()
                 log.error("stopped before every service was up")
@@ -141,8 +173,7 @@ async def run(args: argparse.Namespace) -> int:
                 log.info("this deployment has no mission process: everything is up, stopping")
                 return 0
             progress = asyncio.ensure_future(follow_progress(bus, keys, args.minutes))
-            waits = {asyncio.ensure_future(e.wait()) for e in (stop, sup.mission_over,
-                                                                sup.failure)}
+            waits = {asyncio.ensure_future(e.wait()) for e in (stop, sup.mission_over, sup.failure)}
             await asyncio.wait(waits, return_when=asyncio.FIRST_COMPLETED)
             progress.cancel()
             if sup.failure.is_set():
@@ -166,9 +197,12 @@ async def run(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    logging.basicConfig(level=logging.INFO, stream=sys.stderr,
-                        format="%(asctime)s %(levelname)-7s %(name)s: %(message)s",
-                        datefmt="%H:%M:%S")
+    logging.basicConfig(
+        level=logging.INFO,
+        stream=sys.stderr,
+        format="%(asctime)s %(levelname)-7s %(name)s: %(message)s",
+        datefmt="%H:%M:%S",
+    )
     with contextlib.suppress(KeyboardInterrupt):
         return asyncio.run(run(args))
     return 130

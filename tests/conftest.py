@@ -49,7 +49,10 @@ class ServiceProcess:
         self._fh = open(log_path, "wb")
         self.proc = subprocess.Popen(
             [sys.executable, "-u", "-m", module, *args],
-            cwd=REPO, stdout=self._fh, stderr=subprocess.STDOUT, start_new_session=True,
+            cwd=REPO,
+            stdout=self._fh,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
         )
 
     def signal(self, sig: int) -> None:
@@ -81,8 +84,15 @@ def start_service(endpoint: str, tmp_path: Path) -> Iterator:
         name = module.replace(".", "_")
         proc = ServiceProcess(
             module,
-            ["--connect", endpoint, "--rover-id", rover_id,
-             "--set", f'state_dir="{tmp_path / "state"}"', *args],
+            [
+                "--connect",
+                endpoint,
+                "--rover-id",
+                rover_id,
+                "--set",
+                f'state_dir="{tmp_path / "state"}"',
+                *args,
+            ],
             tmp_path / f"{name}-{len(started)}-{time.monotonic_ns()}.log",
         )
         started.append(proc)

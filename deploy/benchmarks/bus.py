@@ -58,7 +58,7 @@ async def _peer(endpoint: str) -> None:
 
 def _percentile(values: list[float], q: float) -> float:
     values = sorted(values)
-    return values[min(len(values) - 1, int(round(q * (len(values) - 1))))]
+    return values[min(len(values) - 1, round(q * (len(values) - 1)))]
 
 
 async def _measure(endpoint: str) -> dict[str, float]:
@@ -84,8 +84,9 @@ async def _measure(endpoint: str) -> dict[str, float]:
             received = 0
             first = last = 0.0
             flood = asyncio.ensure_future(
-                bus.request("bench/flood_start", FloodRequest(count=count, size=size), Ack,
-                            timeout=120)
+                bus.request(
+                    "bench/flood_start", FloodRequest(count=count, size=size), Ack, timeout=120
+                )
             )
             # a stall (lost messages) ends the count instead of hanging the benchmark
             watchdog = asyncio.get_running_loop().call_later(60.0, sub.close)
@@ -110,8 +111,7 @@ async def _measure(endpoint: str) -> dict[str, float]:
 def run() -> dict[str, float]:
     with Router(["tcp/127.0.0.1:0"]) as router:
         endpoint = router.locators[0]
-        peer = subprocess.Popen([sys.executable, "-m", "deploy.benchmarks.bus", "--peer",
-                                 endpoint])
+        peer = subprocess.Popen([sys.executable, "-m", "deploy.benchmarks.bus", "--peer", endpoint])
         try:
             result = asyncio.run(_measure(endpoint))
         finally:

@@ -21,6 +21,7 @@ async def _ready(bus: Bus, key: str) -> None:
 
 async def test_request_reply(bus: Bus, bus_config) -> None:
     async with Bus(bus_config) as server:
+
         async def handler(req: DriveRequest) -> Ack:
             return Ack(detail=f"{req.x}+{req.y}")
 
@@ -53,6 +54,7 @@ async def test_pubsub_order_and_no_loss_under_block(bus: Bus, bus_config) -> Non
 async def test_malformed_requests_get_error_replies(bus: Bus, bus_config) -> None:
     calls = []
     async with Bus(bus_config) as server:
+
         async def handler(req: DriveRequest) -> Ack:
             calls.append(req)
             if req.x < 0:
@@ -73,12 +75,16 @@ async def test_malformed_requests_get_error_replies(bus: Bus, bus_config) -> Non
         err = await asyncio.to_thread(lambda: asyncio.run(raw_request(b"\x00\xffrandom")))
         assert err.code == "decode" and "msgpack" in err.reason
         err = await asyncio.to_thread(
-            lambda: asyncio.run(raw_request(pack({"schema": "ClockTick", "v": 1,
-                                                  "body": {"mission_time_s": 1.0}}))))
+            lambda: asyncio.run(
+                raw_request(pack({"schema": "ClockTick", "v": 1, "body": {"mission_time_s": 1.0}}))
+            )
+        )
         assert err.code == "decode" and "DriveRequest" in err.reason
         err = await asyncio.to_thread(
-            lambda: asyncio.run(raw_request(pack({"schema": "DriveRequest", "v": 7,
-                                                  "body": {"x": 1.0, "y": 1.0}}))))
+            lambda: asyncio.run(
+                raw_request(pack({"schema": "DriveRequest", "v": 7, "body": {"x": 1.0, "y": 1.0}}))
+            )
+        )
         assert "wrong version" in err.reason
         with pytest.raises(RemoteError, match="x must be >= 0") as info:
             await bus.request("test/bad", DriveRequest(x=-1, y=0), Ack)
@@ -92,6 +98,7 @@ async def test_timeout_and_no_responder(bus: Bus, bus_config) -> None:
     with pytest.raises(NoResponder):
         await bus.request("test/nobody/home", Empty(), Ack, timeout=1.0)
     async with Bus(bus_config) as server:
+
         async def slow(_: Empty) -> Ack:
             await asyncio.sleep(3.0)
             return Ack()

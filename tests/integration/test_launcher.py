@@ -20,9 +20,23 @@ def _up(tmp_path: Path, deployment: str, *extra: str) -> subprocess.CompletedPro
     dep = tmp_path / "deployment.toml"
     dep.write_text(deployment)
     return subprocess.run(
-        [sys.executable, "deploy/up.py", "--deployment", str(dep), "--out", str(tmp_path / "out"),
-         "--port", str(_free_port()), "--rover-id", "up1", *extra],
-        cwd=REPO, capture_output=True, text=True, timeout=90,
+        [
+            sys.executable,
+            "deploy/up.py",
+            "--deployment",
+            str(dep),
+            "--out",
+            str(tmp_path / "out"),
+            "--port",
+            str(_free_port()),
+            "--rover-id",
+            "up1",
+            *extra,
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=90,
     )
 
 
@@ -44,7 +58,9 @@ def test_up_brings_services_up_and_exits_cleanly(tmp_path: Path) -> None:
 
 
 def test_up_bounds_restarts_and_fails(tmp_path: Path) -> None:
-    result = _up(tmp_path, """
+    result = _up(
+        tmp_path,
+        """
 [[service]]
 name = "crasher"
 module = "tests.support.crasher"
@@ -52,19 +68,24 @@ restart = "on-failure"
 max_restarts = 2
 restart_delay_s = 0.1
 ready_timeout_s = 20
-""")
+""",
+    )
     assert result.returncode != 0
     assert "restart 2/2" in result.stderr and "giving up" in result.stderr
     assert "failing on purpose" in result.stderr  # its last log lines are shown
 
 
 def test_up_names_a_service_that_does_not_come_up(tmp_path: Path) -> None:
-    result = _up(tmp_path, ECHO.replace("ready_timeout_s = 30", "ready_timeout_s = 8") + """
+    result = _up(
+        tmp_path,
+        ECHO.replace("ready_timeout_s = 30", "ready_timeout_s = 8")
+        + """
 [[service]]
 name = "silent"
 module = "tests.support.echo_service"
 args = ["--connect", "{connect}", "--rover-id", "other"]
 ready_timeout_s = 3
-""")
+""",
+    )
     assert result.returncode == 1
     assert "not up after" in result.stderr and "silent" in result.stderr

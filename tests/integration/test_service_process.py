@@ -41,7 +41,7 @@ async def test_liveliness_delete_on_kill9(bus: Bus, start_service) -> None:
     watch = bus.watch_alive(keys.alive("echo"))
     proc.signal(signal.SIGKILL)
     t0 = time.monotonic()
-    async for key, up in watch:
+    async for _key, up in watch:
         if not up:
             break
     assert time.monotonic() - t0 < 5.0

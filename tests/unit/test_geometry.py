@@ -105,6 +105,7 @@ def test_dem_indexing_and_bilinear():
     assert dem.height_at(-5.0, 50.0) == pytest.approx(dem.height_at(0.0, 50.0))
     assert dem.height_at(150.0, 150.0) == pytest.approx(0.1 * 100 + 0.02 * 100 + 3)
     assert dem.height_at(np.zeros((2, 3)), np.zeros((2, 3))).shape == (2, 3)
+    np.testing.assert_array_equal(np.isnan(dem.height_at([np.nan, 1.0], 5.0)), [True, False])
     d = dem.as_arrays()
     assert DEM.from_arrays(d).height_at(12.3, 45.6) == pytest.approx(dem.height_at(12.3, 45.6))
 
@@ -125,6 +126,25 @@ def test_ray_intersect_flat_terrain_is_exact():
     exact = origin + t[:, None] * dirs
     np.testing.assert_allclose(pts[hit], exact[hit], atol=1e-9)
     assert np.all(np.isnan(pts[~hit]))
+
+
+@pytest.mark.parametrize("z0", [0.0, 2.0, -3.7])
+def test_ray_intersect_flat_terrain_grid_of_angles_never_drops_a_hit(z0):
+    # Regression: on a flat DEM the height band is a single value, so rounding at the band
+    # exit must not turn hits into misses.
+    dem = DEM.flat(100.0, 256, z0)
+    yaw = np.radians(np.arange(-135, 135) + 0.5)
+    pitch = np.radians(np.arange(-90, 0) + 0.5)
+    Y, P = np.meshgrid(yaw, pitch, indexing="ij")
+    dirs = camera_direction(0.3, Y, P).reshape(-1, 3)
+    origin = np.array([[50.0, 50.0, z0 + 1.5]])
+    pts, hit = dem.ray_intersect(origin, dirs, max_range=1000.0)
+    t = 1.5 / -dirs[:, 2]
+    inside = np.all((origin[:, :2] + t[:, None] * dirs[:, :2] >= 0), axis=1) & np.all(
+        (origin[:, :2] + t[:, None] * dirs[:, :2] <= 100.0), axis=1
+    )
+    np.testing.assert_array_equal(hit, inside)
+    np.testing.assert_allclose(pts[hit, 2], z0, atol=1e-9)
 
 
 def test_ray_intersect_sloped_plane():

@@ -1,0 +1,191 @@
+"""Durable append-only journal of map updates (write-ahead log).
+
+Each record is framed as
+
+    magic b"BLJ1" | u32 length | u32 crc32(payload) | u32 crc32(first 12 bytes) | payload
+
+(little-endian), payload = msgpack of a dict. :meth:`Journal.append` writes the whole frame
+with one ``write`` and ``fsync``s before returning, so an update may be acknowledged once
+``append`` returns.
+
+Reading (:meth:`Journal.replay`) tolerates the two ways a log goes bad:
+- a torn tail (crash mid-write): an incomplete last frame is ignored, and truncated away the
+  first time the journal is opened for writing;
+- corruption: a frame whose payload CRC fails is skipped with a warning; a frame whose header
+  CRC fails is skipped by scanning forward for the next valid header, with a warning.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import struct
+import zlib
+from collections.abc import Iterator
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import msgpack
+
+log = logging.getLogger(__name__)
+
+MAGIC = b"BLJ1"
+_HEAD = struct.Struct("<4sIII")
+HEADER_SIZE = _HEAD.size  # 16 bytes
+MAX_RECORD_BYTES = 16 * 1024 * 1024
+
+
+class JournalError(Exception):
+    """A record cannot be journalled (not a dict, not serialisable, too large)."""
+
+
+def encode_record(record: dict[str, Any]) -> bytes:
+    """One framed record."""
+    if not isinstance(record, dict):
+        raise JournalError(f"a journal record must be a dict, got {type(record).__name__}")
+    try:
+        payload = msgpack.packb(record, use_bin_type=True)
+    except (TypeError, ValueError, OverflowError) as e:
+        raise JournalError(f"record is not msgpack-serialisable: {e}") from e
+    if len(payload) > MAX_RECORD_BYTES:
+        raise JournalError(f"record of {len(payload)} bytes exceeds {MAX_RECORD_BYTES}")
+    head = struct.pack("<4sII", MAGIC, len(payload), zlib.crc32(payload))
+    return head + struct.pack("<I", zlib.crc32(head)) + payload
+
+
+def _valid_header(buf: bytes | memoryview, pos: int) -> tuple[int, int] | None:
+    """(length, payload crc) of a valid header at pos, else None."""
+    magic, length, crc, hcrc = _HEAD.unpack_from(buf, pos)
+    if magic != MAGIC or zlib.crc32(buf[pos : pos + 12]) != hcrc or length > MAX_RECORD_BYTES:
+        return None
+    return length, crc
+
+
+def scan(data: bytes) -> tuple[list[dict[str, Any]], int]:
+    """Decode every readable record of a journal image.
+
+    Returns:
+        (records, end): the good records in order, and the offset just past the last complete
+        frame (everything after it is a torn tail or unreadable garbage).
+    """
+    records: list[dict[str, Any]] = []
+    buf = memoryview(data)
+    pos, end, size = 0, 0, len(data)
+    while size - pos >= HEADER_SIZE:
+        head = _valid_header(buf, pos)
+        if head is None:
+            nxt = data.find(MAGIC, pos + 1)
+            while nxt != -1 and (size - nxt < HEADER_SIZE or _valid_header(buf, nxt) is None):
+                nxt = data.find(MAGIC, nxt + 1)
+            if nxt == -1:
+                log.warning(
+                    "journal: unreadable bytes at offset %d to end (%d bytes)", pos, size - pos
+                )
+                break
+            log.warning("journal: corrupt header at offset %d, resynchronised at %d", pos, nxt)
+            pos = nxt
+            continue
+        length, crc = head
+        start = pos + HEADER_SIZE
+        if start + length > size:
+            break  # torn tail: header written, payload incomplete
+        payload = bytes(buf[start : start + length])
+        pos = end = start + length
+        if zlib.crc32(payload) != crc:
+            log.warning(
+                "journal: CRC mismatch in record at offset %d, skipped", start - HEADER_SIZE
+            )
+            continue
+        try:
+            rec = msgpack.unpackb(payload, raw=False)
+        except (ValueError, msgpack.UnpackException) as e:
+            log.warning("journal: undecodable record at offset %d: %s", start - HEADER_SIZE, e)
+            continue
+        if not isinstance(rec, dict):
+            log.warning("journal: record at offset %d is not a dict, skipped", start - HEADER_SIZE)
+            continue
+        records.append(rec)
+    return records, end
+
+
+class Journal:
+    """Append-only, fsync'd, CRC-checked log of dict records at ``path``.
+
+    The file is opened for writing on the first :meth:`append` (creating it and its directory
+    if needed); at that point an incomplete tail left by a crash is truncated. One writer per
+    file; :meth:`replay` may be called at any time.
+    """
+
+    def __init__(self, path: str | os.PathLike[str]) -> None:
+        self.path = Path(path)
+        self._fd: int | None = None
+
+    def _open_for_append(self) -> int:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        created = not self.path.exists()
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            size = os.fstat(fd).st_size
+            if size:
+                with open(self.path, "rb") as f:
+                    data = f.read()
+                _, end = scan(data)
+                if end < size:
+                    log.warning(
+                        "journal %s: truncating %d bytes of torn tail", self.path, size - end
+                    )
+                    os.ftruncate(fd, end)
+                    os.fsync(fd)
+            os.lseek(fd, 0, os.SEEK_END)
+        except BaseException:
+            os.close(fd)
+            raise
+        if created:  # make the new directory entry durable too
+            dfd = os.open(self.path.parent, os.O_RDONLY)
+            try:
+                os.fsync(dfd)
+            finally:
+                os.close(dfd)
+        return fd
+
+    def append(self, record: dict[str, Any]) -> None:
+        """Write one record and fsync it; durable when this returns.
+
+        Raises:
+            JournalError: record not a dict, not msgpack-serialisable or too large.
+            OSError: the write or fsync failed (the record may or may not be on disk).
+        """
+        frame = encode_record(record)
+        if self._fd is None:
+            self._fd = self._open_for_append()
+        view = memoryview(frame)
+        while view:
+            n = os.write(self._fd, view)
+            view = view[n:]
+        os.fsync(self._fd)
+
+    def replay(self) -> Iterator[dict[str, Any]]:
+        """The good records in append order (torn tail ignored, corrupt records skipped)."""
+        try:
+            data = self.path.read_bytes()
+        except FileNotFoundError:
+            return iter(())
+        records, _ = scan(data)
+        return iter(records)
+
+    def close(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+    def __enter__(self) -> Journal:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()

@@ -1,0 +1,607 @@
+"""Information maps of BL-ETO: coarse Phi_c over the ground, fine Phi_f over camera angles.
+
+Paper: "Bi-Level Image-Guided Ergodic Exploration with Applications to Planetary Rovers",
+Sec. III-B (Phi from detections through gamma^-1, Phi > 0, integral 1), Sec. III-C (bi-level
+split, "freeze" of the camera's map during a sweep), Sec. IV-B (Phi_c: uniform 100x100 grid,
+two prior regions x50, detections x10, clipped) and Sec. IV-C (Phi_f: 270x180 yaw-pitch grid,
+visibility prior x500 / x2000 in pitch bands, detections x500).
+
+Grids follow docs/conventions.md: ``phi_c[ix, iy]`` covers x in [ix dx, (ix+1) dx),
+y in [iy dy, (iy+1) dy); ``phi_f[i, j]`` covers yaw in [-135 + i, -134 + i) deg and pitch in
+[-90 + j, -89 + j) deg.
+
+Normalisation (chosen here, the paper only asks for integral 1):
+- ``phi_c`` is a density [1/m^2]: sum(phi_c) * dx * dy = 1.
+- ``phi_f`` is a density [1/rad^2] over (yaw, pitch): sum(phi_f) * (pi/180)^2 = 1.
+Both are strictly positive everywhere.
+
+Pure logic: no bus, no asyncio. Errors are :class:`MapUpdateError` (a ``ValueError``); an
+update that raises leaves every map unchanged.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import asdict, dataclass
+from typing import Annotated, Any, Literal
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, field_validator, model_validator
+
+from common.geometry import DEM, rotation_z
+
+log = logging.getLogger(__name__)
+
+FloatArray = NDArray[np.float64]
+
+# Fine map grid (conventions.md "Grids"): fixed by the paper's 1 deg cells (Sec. IV-C).
+YAW_MIN_DEG = -135.0
+YAW_MAX_DEG = 135.0
+PITCH_MIN_DEG = -90.0
+PITCH_MAX_DEG = 90.0
+FINE_SHAPE = (270, 180)
+FINE_CELL_AREA_RAD2 = math.radians(1.0) ** 2
+#: Cell-centre angles [rad] of Phi_f along its two axes.
+FINE_YAW = np.radians(YAW_MIN_DEG + np.arange(FINE_SHAPE[0]) + 0.5)
+FINE_PITCH = np.radians(PITCH_MIN_DEG + np.arange(FINE_SHAPE[1]) + 0.5)
+
+
+class MapUpdateError(ValueError):
+    """An update was rejected (bad value, outside the map, unknown label); nothing changed."""
+
+
+# --------------------------------------------------------------------------------------------
+# Configuration
+# --------------------------------------------------------------------------------------------
+
+
+class PitchBand(BaseModel):
+    """Visibility prior of Phi_f: cells whose centre pitch lies in (lo_deg, hi_deg) get x factor."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+    lo_deg: float = Field(description="Lower pitch bound, exclusive [deg]")
+    hi_deg: float = Field(description="Upper pitch bound, exclusive [deg]")
+    factor: float = Field(gt=0.0, description="Multiplier for cells in the band [-]")
+
+    @model_validator(mode="after")
+    def _ordered(self) -> PitchBand:
+        if not self.lo_deg < self.hi_deg:
+            raise ValueError(f"pitch band needs lo_deg < hi_deg, got {self.lo_deg}, {self.hi_deg}")
+        return self
+
+
+class MapConfig(BaseModel):
+    """Parameters of Phi_c and Phi_f (paper Sec. IV-B, IV-C)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+    size_m: float = Field(100.0, gt=0.0, description="Side of the square workspace [m]")
+    n_cells: int = Field(100, ge=2, description="Phi_c cells per side [-] (paper: 100)")
+    labels: tuple[str, ...] = Field(
+        ("igneous", "sedimentary"),
+        description="Classifier labels that count as a rock detection [-] (paper Sec. IV-A)",
+    )
+    prior_scale: float = Field(
+        50.0, ge=1.0, description="Phi_c multiplier inside a prior region [-] (paper: 50)"
+    )
+    detection_scale: float = Field(
+        10.0, ge=1.0, description="Phi_c multiplier at a detection's centre [-] (paper: 10)"
+    )
+    detection_radius_m: float = Field(
+        2.0,
+        gt=0.0,
+        description="Standard deviation of the Gaussian detection bump on Phi_c [m]",
+    )
+    clip_radius_m: float = Field(
+        3.0,
+        ge=0.0,
+        description="A detection closer than this to an applied one is not applied again [m]",
+    )
+    fine_detection_scale: float = Field(
+        500.0, ge=1.0, description="Phi_f multiplier around a fine detection [-] (paper: 500)"
+    )
+    fine_detection_radius_deg: float = Field(
+        3.0,
+        ge=0.0,
+        description="Radius of the disc of Phi_f cells scaled by a fine detection [deg]",
+    )
+    fine_clip_radius_deg: float = Field(
+        5.0,
+        ge=0.0,
+        description="A fine detection this close to one applied in the sweep is skipped [deg]",
+    )
+    pitch_bands: tuple[PitchBand, ...] = Field(
+        (
+            PitchBand(lo_deg=-30.0, hi_deg=0.0, factor=500.0),
+            PitchBand(lo_deg=-50.0, hi_deg=-30.0, factor=2000.0),
+        ),
+        description="Visibility prior of Phi_f by pitch band [deg, deg, -] (paper Sec. IV-C)",
+    )
+    fine_max_range_m: float = Field(
+        30.0, gt=0.0, description="Range beyond which a Phi_f ray counts as a miss [m]"
+    )
+    fine_floor_ratio: float = Field(
+        0.1,
+        gt=0.0,
+        le=1.0,
+        description="Phi_f value of a ray that misses the terrain, as a fraction of min(Phi_c) [-]",
+    )
+
+    @field_validator("labels")
+    @classmethod
+    def _labels_nonempty(cls, v: tuple[str, ...]) -> tuple[str, ...]:
+        if not v or any(not s for s in v):
+            raise ValueError("labels must be non-empty strings")
+        return v
+
+    @property
+    def cell_m(self) -> float:
+        """Phi_c cell side [m]."""
+        return self.size_m / self.n_cells
+
+
+# --------------------------------------------------------------------------------------------
+# Typed updates (what the service receives and journals)
+# --------------------------------------------------------------------------------------------
+
+Region = tuple[float, float, float, float]
+
+
+class PriorUpdate(BaseModel):
+    """Scale Phi_c inside rectangles (x_min, x_max, y_min, y_max) [m] (paper Sec. IV-B)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+    kind: Literal["prior"] = "prior"
+    regions: tuple[Region, ...] = Field(min_length=1, description="Rectangles [m]")
+    scale: float | None = Field(None, ge=1.0, description="Multiplier [-]; None: config")
+
+    @field_validator("regions")
+    @classmethod
+    def _ordered(cls, v: tuple[Region, ...]) -> tuple[Region, ...]:
+        for x0, x1, y0, y1 in v:
+            if not (x0 < x1 and y0 < y1):
+                raise ValueError(f"region needs x_min < x_max and y_min < y_max, got {v}")
+        return v
+
+
+class DetectionUpdate(BaseModel):
+    """A rock classified at world point (x, y) [m] (through gamma^-1, paper Sec. III-B)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+    kind: Literal["detection"] = "detection"
+    x: float = Field(description="World x of the detection [m]")
+    y: float = Field(description="World y of the detection [m]")
+    label: str = Field(description="Classifier label")
+    stamp_s: float = Field(0.0, description="Time of the image [s]; carried, not used")
+
+
+MapUpdate = Annotated[PriorUpdate | DetectionUpdate, Field(discriminator="kind")]
+_UPDATE_ADAPTER: TypeAdapter[PriorUpdate | DetectionUpdate] = TypeAdapter(MapUpdate)
+
+
+def parse_update(
+    record: PriorUpdate | DetectionUpdate | dict[str, Any],
+) -> PriorUpdate | DetectionUpdate:
+    """Typed update from a model or a plain dict (e.g. a journal record); MapUpdateError if bad."""
+    if isinstance(record, PriorUpdate | DetectionUpdate):
+        return record
+    try:
+        return _UPDATE_ADAPTER.validate_python(record)
+    except ValueError as e:  # pydantic.ValidationError is a ValueError
+        raise MapUpdateError(f"invalid map update: {e}") from e
+
+
+@dataclass(frozen=True)
+class Detection:
+    """A recorded sighting on Phi_c; ``applied`` False when clipped (paper Sec. IV-C)."""
+
+    x: float
+    y: float
+    label: str
+    applied: bool
+    stamp_s: float = 0.0
+
+
+# --------------------------------------------------------------------------------------------
+# Coarse map Phi_c
+# --------------------------------------------------------------------------------------------
+
+
+class CoarseMap:
+    """Phi_c: occupancy-style information density over the workspace (paper Sec. IV-B).
+
+    Uniform at start; :meth:`apply_prior` multiplies the prior regions by ``prior_scale`` and
+    :meth:`apply_detection` multiplies a Gaussian neighbourhood of a detection by up to
+    ``detection_scale``. Renormalised after every update so sum(phi_c) * dx * dy = 1 [1/m^2].
+    """
+
+    def __init__(self, config: MapConfig | None = None) -> None:
+        self.config = config or MapConfig()
+        n = self.config.n_cells
+        self.cell_area = self.config.cell_m**2
+        self.phi_c: FloatArray = np.full((n, n), 1.0 / (n * n * self.cell_area))
+        self.detections: list[Detection] = []
+        c = (np.arange(n) + 0.5) * self.config.cell_m
+        self._xc = c[:, None]  # cell-centre coordinates [m], broadcast as (n, 1) and (1, n)
+        self._yc = c[None, :]
+
+    def _normalise(self, phi: FloatArray) -> FloatArray:
+        return phi / (phi.sum() * self.cell_area)
+
+    def _check_point(self, x: float, y: float) -> tuple[float, float]:
+        S = self.config.size_m
+        x, y = float(x), float(y)
+        if not (math.isfinite(x) and math.isfinite(y)):
+            raise MapUpdateError(f"detection must be finite, got ({x}, {y})")
+        if not (0.0 <= x <= S and 0.0 <= y <= S):
+            raise MapUpdateError(f"detection ({x:.3f}, {y:.3f}) m is outside [0, {S}]^2")
+        return x, y
+
+    def apply_prior(self, regions: Sequence[Region], scale: float | None = None) -> None:
+        """Multiply Phi_c by ``scale`` (default ``prior_scale``) in each region [m].
+
+        A cell belongs to a region when its centre lies in [x_min, x_max) x [y_min, y_max);
+        overlapping regions multiply. Not idempotent: the service applies the prior once.
+        """
+        scale = self.config.prior_scale if scale is None else float(scale)
+        if not (math.isfinite(scale) and scale >= 1.0):
+            raise MapUpdateError(f"prior scale must be finite and >= 1, got {scale}")
+        S = self.config.size_m
+        factor = np.ones_like(self.phi_c)
+        for region in regions:
+            if len(region) != 4:
+                raise MapUpdateError(f"region must be (x_min, x_max, y_min, y_max), got {region}")
+            x0, x1, y0, y1 = (float(v) for v in region)
+            if not all(math.isfinite(v) for v in (x0, x1, y0, y1)):
+                raise MapUpdateError(f"region must be finite, got {region}")
+            if not (0.0 <= x0 < x1 <= S and 0.0 <= y0 < y1 <= S):
+                raise MapUpdateError(f"region {region} is empty or outside [0, {S}]^2")
+            inside = (self._xc >= x0) & (self._xc < x1) & (self._yc >= y0) & (self._yc < y1)
+            if not inside.any():
+                raise MapUpdateError(f"region {region} contains no cell centre")
+            factor[inside] *= scale
+        self.phi_c = self._normalise(self.phi_c * factor)
+
+    def is_clipped(self, x: float, y: float) -> bool:
+        """True if an applied detection lies within ``clip_radius_m`` of (x, y) [m]."""
+        r2 = self.config.clip_radius_m**2
+        return any((d.x - x) ** 2 + (d.y - y) ** 2 < r2 for d in self.detections if d.applied)
+
+    def apply_detection(self, x: float, y: float, label: str, stamp_s: float = 0.0) -> bool:
+        """Record a detection at (x, y) [m] and raise Phi_c around it unless clipped.
+
+        Phi_c <- Phi_c * (1 + (s - 1) exp(-|c - p|^2 / (2 sigma^2))) with s = detection_scale,
+        sigma = detection_radius_m, c the cell centres; then renormalised. The paper scales
+        the detection's cell by 10 (Sec. IV-C); the Gaussian keeps that factor at the centre and
+        spreads it over the position uncertainty of gamma^-1 (a smooth map also suits the
+        ergodic Fourier coefficients).
+
+        Clip (paper Sec. IV-C, "to prevent repeated spiking"): if an *applied* detection of any
+        label lies within clip_radius_m, the sighting is recorded with applied=False and Phi_c
+        is unchanged. Only applied detections clip, so a chain of sightings cannot creep the
+        clip zone across the map and hide a second rock a few metres on.
+
+        Returns:
+            True if Phi_c changed.
+
+        Raises:
+            MapUpdateError: non-finite or outside the square, or a label not in config.labels.
+        """
+        x, y = self._check_point(x, y)
+        if label not in self.config.labels:
+            raise MapUpdateError(f"unknown label {label!r}; known: {self.config.labels}")
+        if not math.isfinite(stamp_s):
+            raise MapUpdateError(f"stamp_s must be finite, got {stamp_s}")
+        if self.is_clipped(x, y):
+            self.detections.append(Detection(x, y, label, False, float(stamp_s)))
+            return False
+        s, sigma = self.config.detection_scale, self.config.detection_radius_m
+        r2 = (self._xc - x) ** 2 + (self._yc - y) ** 2
+        self.phi_c = self._normalise(self.phi_c * (1.0 + (s - 1.0) * np.exp(-r2 / (2 * sigma**2))))
+        self.detections.append(Detection(x, y, label, True, float(stamp_s)))
+        return True
+
+    def value_at(self, x: ArrayLike, y: ArrayLike) -> FloatArray:
+        """Phi_c [1/m^2] of the cells containing (x, y) [m]; vectorised, clamped to the grid."""
+        return sample_grid(self.phi_c, self.config.size_m, x, y)
+
+
+def sample_grid(phi_c: FloatArray, size_m: float, x: ArrayLike, y: ArrayLike) -> FloatArray:
+    """Value of the Phi_c cell containing (x, y) [m] (cells clamped at the border)."""
+    n = phi_c.shape[0]
+    ix = np.clip((np.asarray(x, dtype=float) * (n / size_m)).astype(np.intp), 0, n - 1)
+    iy = np.clip((np.asarray(y, dtype=float) * (n / size_m)).astype(np.intp), 0, n - 1)
+    return phi_c[ix, iy]
+
+
+# --------------------------------------------------------------------------------------------
+# Fine map Phi_f
+# --------------------------------------------------------------------------------------------
+
+# Body-frame unit directions of every Phi_f cell centre, (270, 180, 3): mast pan then tilt,
+# d = (cos p cos y, cos p sin y, sin p) (same as common.geometry.camera_direction, h = 0).
+_Y, _P = np.meshgrid(FINE_YAW, FINE_PITCH, indexing="ij")
+_FINE_DIRS_BODY = np.stack([np.cos(_P) * np.cos(_Y), np.cos(_P) * np.sin(_Y), np.sin(_P)], -1)
+del _Y, _P
+
+
+def pitch_weights(config: MapConfig) -> FloatArray:
+    """Visibility prior per pitch column (180,) [-]: product of the factors of matching bands."""
+    centre_deg = np.degrees(FINE_PITCH)
+    w = np.ones(FINE_SHAPE[1])
+    for band in config.pitch_bands:
+        w[(centre_deg > band.lo_deg) & (centre_deg < band.hi_deg)] *= band.factor
+    return w
+
+
+def _normalise_fine(phi: FloatArray) -> FloatArray:
+    return phi / (phi.sum() * FINE_CELL_AREA_RAD2)
+
+
+def build_fine_map(
+    phi_c: ArrayLike,
+    dem: DEM,
+    cam_pos: ArrayLike,
+    body: float | ArrayLike,
+    config: MapConfig | None = None,
+) -> FloatArray:
+    """Phi_f for the current sweep, frozen until the next one (paper Sec. III-C, IV-C).
+
+    Each (yaw, pitch) cell-centre ray from the camera is cast onto the terrain (gamma^-1);
+    the cell takes Phi_c at the hit, times the pitch visibility prior (x500 for -30 < pitch < 0,
+    x2000 for -50 < pitch < -30 by default). A ray with no hit within ``fine_max_range_m``
+    (sky, beyond range, off the map) gets the floor fine_floor_ratio * min(Phi_c), without the
+    pitch prior. The paper starts Phi_f uniform and applies the pitch prior only; projecting
+    Phi_c through the terrain is its Sec. IV-C "project the information map from the field of
+    view onto the global position on the surface".
+
+    Args:
+        phi_c: (n, n) coarse density [1/m^2].
+        dem: terrain.
+        cam_pos: (3,) camera (mast pivot) position in the world [m].
+        body: rover heading [rad] (level body) or R_world_body (3, 3).
+        config: map parameters.
+
+    Returns:
+        phi_f: (270, 180) density over (yaw, pitch) [1/rad^2], strictly positive, integral 1.
+    """
+    config = config or MapConfig()
+    phi_c = np.asarray(phi_c, dtype=float)
+    n = config.n_cells
+    if phi_c.shape != (n, n) or not np.all(np.isfinite(phi_c)) or not np.all(phi_c > 0.0):
+        raise MapUpdateError(f"phi_c must be a positive finite ({n}, {n}) array")
+    cam_pos = np.asarray(cam_pos, dtype=float).reshape(-1)
+    if cam_pos.shape != (3,) or not np.all(np.isfinite(cam_pos)):
+        raise MapUpdateError(f"cam_pos must be a finite (3,) vector, got {cam_pos}")
+    R = np.asarray(body, dtype=float)
+    if R.ndim == 0:
+        R = rotation_z(float(R))
+    if R.shape != (3, 3) or not np.all(np.isfinite(R)):
+        raise MapUpdateError("body must be a heading [rad] or a finite (3, 3) rotation")
+
+    dirs = _FINE_DIRS_BODY.reshape(-1, 3) @ R.T  # world directions, R_world_body d_body
+    # Phi_c cells are 1 m: 3 false-position steps put hits within a few cm (p99 < 1 mm).
+    pts, hit = dem.ray_intersect(cam_pos[None, :], dirs, config.fine_max_range_m, n_refine=3)
+    floor = config.fine_floor_ratio * float(phi_c.min())
+    phi_f = np.full(hit.shape, floor)
+    phi_f[hit] = sample_grid(phi_c, config.size_m, pts[hit, 0], pts[hit, 1])
+    phi_f = phi_f.reshape(FINE_SHAPE)
+    hit = hit.reshape(FINE_SHAPE)
+    phi_f = np.where(hit, phi_f * pitch_weights(config)[None, :], phi_f)
+    return _normalise_fine(phi_f)
+
+
+def _check_angles(yaw: float, pitch: float) -> tuple[float, float]:
+    yaw, pitch = float(yaw), float(pitch)
+    if not (math.isfinite(yaw) and math.isfinite(pitch)):
+        raise MapUpdateError(f"yaw/pitch must be finite, got ({yaw}, {pitch})")
+    yd, pd = math.degrees(yaw), math.degrees(pitch)
+    if not (YAW_MIN_DEG <= yd <= YAW_MAX_DEG and PITCH_MIN_DEG <= pd <= PITCH_MAX_DEG):
+        raise MapUpdateError(f"(yaw, pitch) = ({yd:.2f}, {pd:.2f}) deg is outside the Phi_f grid")
+    return yaw, pitch
+
+
+def apply_fine_detection(
+    phi_f: ArrayLike,
+    yaw: float,
+    pitch: float,
+    scale: float = 500.0,
+    radius_deg: float = 3.0,
+    applied_at: Iterable[tuple[float, float]] = (),
+    clip_radius_deg: float = 5.0,
+) -> tuple[FloatArray, bool]:
+    """Scale Phi_f around a detection at camera angles (yaw, pitch) [rad] (paper Sec. IV-C).
+
+    The cells whose centres lie within ``radius_deg`` of (yaw, pitch), measured in the
+    (yaw, pitch) plane, plus the cell containing it, are multiplied by ``scale`` (paper: the
+    cell alone, x500); then Phi_f is renormalised. Clip: if a detection in ``applied_at``
+    (angles [rad] applied earlier in this sweep) lies within ``clip_radius_deg``, nothing
+    changes.
+
+    Returns:
+        (phi_f', applied): a new array (the input is not modified) and whether it changed.
+    """
+    phi_f = np.asarray(phi_f, dtype=float)
+    if phi_f.shape != FINE_SHAPE:
+        raise MapUpdateError(f"phi_f must have shape {FINE_SHAPE}, got {phi_f.shape}")
+    yaw, pitch = _check_angles(yaw, pitch)
+    if not (math.isfinite(scale) and scale >= 1.0 and math.isfinite(radius_deg)):
+        raise MapUpdateError(f"scale must be >= 1 and radius finite, got {scale}, {radius_deg}")
+    yd, pd = math.degrees(yaw), math.degrees(pitch)
+    for ya, pa in applied_at:
+        if math.hypot(math.degrees(ya) - yd, math.degrees(pa) - pd) < clip_radius_deg:
+            return phi_f.copy(), False
+    dy = np.degrees(FINE_YAW)[:, None] - yd
+    dp = np.degrees(FINE_PITCH)[None, :] - pd
+    disc = dy**2 + dp**2 <= radius_deg**2
+    i = min(int(yd - YAW_MIN_DEG), FINE_SHAPE[0] - 1)
+    j = min(int(pd - PITCH_MIN_DEG), FINE_SHAPE[1] - 1)
+    disc[i, j] = True
+    return _normalise_fine(np.where(disc, phi_f * scale, phi_f)), True
+
+
+class FineSweep:
+    """Phi_f of one camera sweep: frozen except for detection updates (paper Sec. III-C)."""
+
+    def __init__(self, phi_f: ArrayLike, config: MapConfig | None = None) -> None:
+        self.config = config or MapConfig()
+        phi_f = np.array(phi_f, dtype=float)
+        if phi_f.shape != FINE_SHAPE or not np.all(phi_f > 0.0) or not np.all(np.isfinite(phi_f)):
+            raise MapUpdateError(f"phi_f must be a positive finite {FINE_SHAPE} array")
+        self.phi_f: FloatArray = _normalise_fine(phi_f)
+        self.applied_at: list[tuple[float, float]] = []
+        self.sightings: list[tuple[float, float, bool]] = []
+
+    @classmethod
+    def build(
+        cls,
+        phi_c: ArrayLike,
+        dem: DEM,
+        cam_pos: ArrayLike,
+        body: float | ArrayLike,
+        config: MapConfig | None = None,
+    ) -> FineSweep:
+        config = config or MapConfig()
+        return cls(build_fine_map(phi_c, dem, cam_pos, body, config), config)
+
+    def apply_detection(self, yaw: float, pitch: float) -> bool:
+        """Raise Phi_f around (yaw, pitch) [rad] unless clipped; True if Phi_f changed."""
+        c = self.config
+        self.phi_f, applied = apply_fine_detection(
+            self.phi_f,
+            yaw,
+            pitch,
+            scale=c.fine_detection_scale,
+            radius_deg=c.fine_detection_radius_deg,
+            applied_at=self.applied_at,
+            clip_radius_deg=c.fine_clip_radius_deg,
+        )
+        self.sightings.append((float(yaw), float(pitch), applied))
+        if applied:
+            self.applied_at.append((float(yaw), float(pitch)))
+        return applied
+
+
+# --------------------------------------------------------------------------------------------
+# Map state: Phi_c + detections + version, driven by typed updates
+# --------------------------------------------------------------------------------------------
+
+
+class MapState:
+    """What the map server owns: Phi_c, its detections and a version number.
+
+    ``version`` counts the updates that changed Phi_c (a clipped detection is recorded but
+    does not bump it). Updates are deterministic, so replaying the same accepted updates into
+    a fresh state gives a bit-identical Phi_c, the same detections and the same version.
+    """
+
+    def __init__(self, config: MapConfig | None = None) -> None:
+        self.config = config or MapConfig()
+        self.coarse = CoarseMap(self.config)
+        self.version = 0
+
+    @property
+    def phi_c(self) -> FloatArray:
+        return self.coarse.phi_c
+
+    @property
+    def detections(self) -> list[Detection]:
+        return self.coarse.detections
+
+    def validate(
+        self, update: PriorUpdate | DetectionUpdate | dict[str, Any]
+    ) -> PriorUpdate | DetectionUpdate:
+        """Parse and check an update against this map without applying it (for write-ahead).
+
+        Raises:
+            MapUpdateError: as :meth:`apply` would.
+        """
+        u = parse_update(update)
+        probe = CoarseMap(self.config)  # cheap: checks need geometry only, not the values
+        if isinstance(u, PriorUpdate):
+            probe.apply_prior(u.regions, u.scale)
+        else:
+            probe.apply_detection(u.x, u.y, u.label, u.stamp_s)
+        return u
+
+    def apply(self, update: PriorUpdate | DetectionUpdate | dict[str, Any]) -> bool:
+        """Apply a typed update; True if Phi_c changed (and the version was bumped).
+
+        Raises:
+            MapUpdateError: invalid update; the state is unchanged.
+        """
+        u = parse_update(update)
+        if isinstance(u, PriorUpdate):
+            self.coarse.apply_prior(u.regions, u.scale)
+            applied = True
+        else:
+            applied = self.coarse.apply_detection(u.x, u.y, u.label, u.stamp_s)
+        if applied:
+            self.version += 1
+        return applied
+
+    def replay(self, records: Iterable[dict[str, Any]]) -> int:
+        """Apply journal records in order; invalid ones are skipped with a warning.
+
+        Returns:
+            Number of records accepted (applied or recorded as clipped).
+        """
+        n = 0
+        for k, rec in enumerate(records):
+            try:
+                self.apply(rec)
+            except MapUpdateError as e:
+                log.warning("skipping journal record %d: %s", k, e)
+                continue
+            n += 1
+        return n
+
+    @classmethod
+    def from_records(
+        cls, records: Iterable[dict[str, Any]], config: MapConfig | None = None
+    ) -> MapState:
+        """Recovery: a fresh state with ``records`` replayed into it."""
+        state = cls(config)
+        state.replay(records)
+        return state
+
+    def snapshot(self) -> dict[str, Any]:
+        """Plain, msgpack-serialisable copy of the state (phi_c as little-endian float64 bytes)."""
+        phi = np.ascontiguousarray(self.phi_c, dtype="<f8")
+        return {
+            "version": self.version,
+            "config": self.config.model_dump(mode="json"),
+            "shape": list(phi.shape),
+            "phi_c": phi.tobytes(),
+            "detections": [asdict(d) for d in self.detections],
+        }
+
+    @classmethod
+    def restore(cls, snap: dict[str, Any]) -> MapState:
+        """Inverse of :meth:`snapshot`.
+
+        Raises:
+            MapUpdateError: malformed snapshot.
+        """
+        try:
+            config = MapConfig.model_validate(snap["config"])
+            shape = tuple(int(s) for s in snap["shape"])
+            phi = np.frombuffer(snap["phi_c"], dtype="<f8").astype(float).reshape(shape)
+            detections = [Detection(**d) for d in snap["detections"]]
+            version = int(snap["version"])
+        except (KeyError, TypeError, ValueError) as e:
+            raise MapUpdateError(f"malformed map snapshot: {e}") from e
+        n = config.n_cells
+        if shape != (n, n) or not np.all(np.isfinite(phi)) or not np.all(phi > 0.0):
+            raise MapUpdateError("snapshot phi_c must be a positive finite (n, n) array")
+        state = cls(config)
+        state.coarse.phi_c = phi
+        state.coarse.detections = detections
+        state.version = version
+        return state

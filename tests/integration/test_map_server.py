@@ -1,0 +1,130 @@
+"""The map server as its own process over a real router: updates, Phi_f, recovery after kill -9."""
+
+from __future__ import annotations
+
+import asyncio
+import signal
+
+import numpy as np
+import pytest
+
+from common.bus import Bus, RemoteError
+from common.codec import pack
+from common.keys import RoverKeys
+from common.messages import (
+    CameraPose,
+    DemReply,
+    Detection,
+    DetectionUpdate,
+    Empty,
+    ErrorReply,
+    MapUpdateReply,
+    PhiCReply,
+    PhiCRequest,
+    PhiFReply,
+    PriorUpdate,
+    Region,
+    SweepRequest,
+    decode,
+)
+
+RID = "map1"
+KEYS = RoverKeys(RID)
+
+
+def _detection(x: float, y: float, image: str = "img-1") -> Detection:
+    pose = CameraPose(
+        position=np.array([50.0, 50.0, 1.5]),
+        R_world_cam=np.eye(3),
+        yaw=0.0,
+        pitch=-0.4,
+        body_heading=0.0,
+    )
+    return Detection(
+        image_id=image,
+        time_s=10.0,
+        label="igneous",
+        confidence=0.99,
+        pixel=(64.0, 80.0),
+        position=(x, y, 0.0),
+        bearing_yaw=0.1,
+        bearing_pitch=-0.5,
+        pose=pose,
+    )
+
+
+async def _start(bus: Bus, start_service):
+    proc = start_service("services.map_server", rover_id=RID)
+    assert not await bus.wait_alive([KEYS.alive("map_server")], timeout=30), proc.log()
+    return proc
+
+
+async def test_updates_recovery_and_bad_input(bus: Bus, start_service) -> None:
+    async def dem(_: Empty) -> DemReply:
+        return DemReply(heights=np.zeros((129, 129)), size_m=100.0)
+
+    bus.serve(KEYS.dem, dem, Empty)
+    proc = await _start(bus, start_service)
+
+    prior = PriorUpdate(
+        regions=[
+            Region(name="a", x_min=10, x_max=30, y_min=10, y_max=30),
+            Region(name="b", x_min=60, x_max=80, y_min=60, y_max=90),
+        ]
+    )
+    r1 = await bus.request(KEYS.map_update, prior, MapUpdateReply)
+    r2 = await bus.request(
+        KEYS.map_update, DetectionUpdate(detection=_detection(70, 40)), MapUpdateReply
+    )
+    r3 = await bus.request(
+        KEYS.map_update, DetectionUpdate(detection=_detection(71, 40.5)), MapUpdateReply
+    )
+    assert (r1.version, r2.version) == (1, 2) and r2.applied
+    assert not r3.applied and r3.version == 2  # the same rock again is clipped
+    before = await bus.request(KEYS.phi_c, PhiCRequest(), PhiCReply)
+    assert before.phi[20, 20] > before.phi[50, 50] and before.phi[70, 40] > before.phi[50, 50]
+
+    # malformed / out-of-range updates: error replies, nothing changes
+    with pytest.raises(RemoteError, match=r"x_min < x_max|region"):
+        bad = PriorUpdate(regions=[Region(name="z", x_min=30, x_max=10, y_min=0, y_max=5)])
+        await bus.request(KEYS.map_update, bad, MapUpdateReply)
+    with pytest.raises(RemoteError):
+        await bus.request(
+            KEYS.map_update, DetectionUpdate(detection=_detection(150, 40)), MapUpdateReply
+        )
+    replies = list(bus.session.get(KEYS.map_update, payload=pack({"junk": 1}), timeout=5))
+    assert decode(replies[0].err.payload.to_bytes(), ErrorReply).code == "decode"
+    same = await bus.request(KEYS.phi_c, PhiCRequest(), PhiCReply)
+    assert same.version == 2 and np.array_equal(same.phi, before.phi)
+
+    # Phi_f for a sweep: zero-free, brighter below the horizon, frozen per sweep id
+    sweep = SweepRequest(
+        sweep_id="s1", camera_position=np.array([50.0, 50.0, 1.5]), R_world_body=np.eye(3)
+    )
+    phi_f = (await bus.request(KEYS.phi_f, sweep, PhiFReply)).phi
+    assert phi_f.shape == (270, 180) and np.all(phi_f > 0)
+    assert phi_f[:, 90 - 40].mean() > phi_f[:, 90 + 20].mean()
+
+    # kill -9 and restart: same version, same detections, same map
+    proc.signal(signal.SIGKILL)
+    proc.wait(timeout=10)
+    watch_gone = await bus.wait_alive([KEYS.alive("map_server")], timeout=0.1)
+    assert watch_gone == [] or watch_gone == [KEYS.alive("map_server")]
+    await _start(bus, start_service)
+    after = await bus.request(KEYS.phi_c, PhiCRequest(), PhiCReply)
+    assert after.version == before.version
+    assert after.detections == before.detections
+    assert np.array_equal(after.phi, before.phi)
+
+
+async def test_uplinked_prior_is_applied(bus: Bus, start_service) -> None:
+    await _start(bus, start_service)
+    prior = PriorUpdate(regions=[Region(name="a", x_min=0, x_max=20, y_min=0, y_max=20)])
+    bus.publish(KEYS.uplink_prior, prior)
+    for _ in range(50):
+        reply = await bus.request(KEYS.phi_c, PhiCRequest(), PhiCReply)
+        if reply.version:
+            break
+
+        await asyncio.sleep(0.1)
+    assert reply.version == 1 and reply.phi[5, 5] > reply.phi[50, 50]

@@ -1,0 +1,301 @@
+"""Unit tests for services.map_server.maps (Phi_c, Phi_f, MapState; paper Sec. IV-B, IV-C)."""
+
+from __future__ import annotations
+
+import math
+
+import msgpack
+import numpy as np
+import pytest
+
+from common.geometry import DEM
+from services.map_server.maps import (
+    FINE_CELL_AREA_RAD2,
+    FINE_PITCH,
+    FINE_SHAPE,
+    FINE_YAW,
+    CoarseMap,
+    DetectionUpdate,
+    FineSweep,
+    MapConfig,
+    MapState,
+    MapUpdateError,
+    PriorUpdate,
+    apply_fine_detection,
+    build_fine_map,
+    pitch_weights,
+)
+
+PRIOR = [(20.0, 40.0, 60.0, 80.0), (60.0, 80.0, 20.0, 40.0)]
+
+
+def _integral(phi: np.ndarray) -> float:
+    return float(phi.sum())  # 1 m^2 cells
+
+
+def _fine_integral(phi_f: np.ndarray) -> float:
+    return float(phi_f.sum() * FINE_CELL_AREA_RAD2)
+
+
+# ---- Phi_c ----------------------------------------------------------------------------------
+
+
+def test_coarse_starts_uniform_and_normalised():
+    m = CoarseMap()
+    assert m.phi_c.shape == (100, 100)
+    assert _integral(m.phi_c) == pytest.approx(1.0)
+    assert np.ptp(m.phi_c) == 0.0
+
+
+def test_prior_scales_regions_by_50():
+    m = CoarseMap()
+    m.apply_prior(PRIOR)
+    assert _integral(m.phi_c) == pytest.approx(1.0)
+    inside, outside = m.phi_c[25, 65], m.phi_c[50, 50]
+    assert inside / outside == pytest.approx(50.0)
+    assert m.phi_c[70, 30] / outside == pytest.approx(50.0)
+    # Exactly the cells with centres in [20, 40) x [60, 80): 20 x 20 of them per region.
+    assert np.sum(np.isclose(m.phi_c, inside)) == 2 * 400
+    assert m.phi_c[19, 65] == pytest.approx(outside) and m.phi_c[40, 65] == pytest.approx(outside)
+
+
+def test_detection_bump_clip_and_normalisation():
+    m = CoarseMap()
+    before = m.phi_c.copy()
+    assert m.apply_detection(50.5, 50.5, "igneous")  # centre of cell (50, 50)
+    assert _integral(m.phi_c) == pytest.approx(1.0)
+    assert np.all(m.phi_c > 0)
+    ratio = m.phi_c / before
+    far = ratio[5, 5]
+    assert ratio[50, 50] / far == pytest.approx(10.0)  # x10 at the centre (paper Sec. IV-C)
+    assert ratio[50, 50] == ratio.max()
+    # Gaussian falloff: sigma = 2 m -> at 2 m the excess is exp(-1/2) of the peak's.
+    assert (ratio[52, 50] / far - 1) / 9 == pytest.approx(math.exp(-0.5))
+    # Same rock seen again nearby: recorded, not applied, map unchanged.
+    snap = m.phi_c.copy()
+    assert not m.apply_detection(52.0, 51.0, "sedimentary")
+    np.testing.assert_array_equal(m.phi_c, snap)
+    assert [d.applied for d in m.detections] == [True, False]
+    # A clipped sighting does not extend the clip zone: 5 m from the first is applied.
+    assert m.apply_detection(55.5, 50.5, "igneous")
+    assert len(m.detections) == 3
+
+
+def test_clip_radius_zero_disables_clip():
+    m = CoarseMap(MapConfig(clip_radius_m=0.0))
+    assert m.apply_detection(10.0, 10.0, "igneous")
+    assert m.apply_detection(10.0, 10.0, "igneous")
+
+
+def test_phi_c_stays_positive_after_many_updates():
+    rng = np.random.default_rng(1)
+    m = CoarseMap()
+    m.apply_prior(PRIOR)
+    for x, y in rng.uniform(0, 100, (300, 2)):
+        m.apply_detection(x, y, "igneous")
+    assert np.all(m.phi_c > 0) and np.all(np.isfinite(m.phi_c))
+    assert _integral(m.phi_c) == pytest.approx(1.0)
+    assert sum(d.applied for d in m.detections) < 300
+
+
+@pytest.mark.parametrize(
+    ("x", "y", "label"),
+    [
+        (math.nan, 10.0, "igneous"),
+        (10.0, math.inf, "igneous"),
+        (-0.1, 10.0, "igneous"),
+        (10.0, 100.5, "igneous"),
+        (10.0, 10.0, "background"),
+        (10.0, 10.0, "basalt"),
+    ],
+)
+def test_bad_detection_raises_and_changes_nothing(x, y, label):
+    st = MapState()
+    st.apply(PriorUpdate(regions=tuple(PRIOR)))
+    snap = st.snapshot()
+    with pytest.raises(ValueError):
+        st.apply({"kind": "detection", "x": x, "y": y, "label": label})
+    with pytest.raises(MapUpdateError):
+        st.coarse.apply_detection(x, y, label)
+    assert st.snapshot() == snap
+
+
+@pytest.mark.parametrize(
+    "regions",
+    [
+        [(20.0, 10.0, 0.0, 10.0)],  # x_min > x_max
+        [(0.0, 10.0, 0.0, math.nan)],
+        [(90.0, 110.0, 0.0, 10.0)],  # outside the square
+        [(10.2, 10.4, 10.2, 10.4)],  # no cell centre inside
+        [(0.0, 10.0, 0.0, 10.0), (0.0, 10.0)],  # malformed second region: first not applied
+    ],
+)
+def test_bad_prior_raises_and_changes_nothing(regions):
+    m = CoarseMap()
+    before = m.phi_c.copy()
+    with pytest.raises(MapUpdateError):
+        m.apply_prior(regions)
+    np.testing.assert_array_equal(m.phi_c, before)
+    st = MapState()
+    with pytest.raises(ValueError):
+        st.apply({"kind": "prior", "regions": regions})
+    assert st.version == 0
+
+
+# ---- MapState ---------------------------------------------------------------------------------
+
+
+def test_map_state_version_counts_applied_updates_and_snapshot_round_trips():
+    st = MapState()
+    assert st.apply(PriorUpdate(regions=tuple(PRIOR)))
+    assert st.apply(DetectionUpdate(x=30.0, y=70.0, label="igneous", stamp_s=1.5))
+    assert not st.apply({"kind": "detection", "x": 31.0, "y": 70.0, "label": "igneous"})
+    assert st.version == 2 and len(st.detections) == 2
+    with pytest.raises(MapUpdateError):
+        st.apply({"kind": "teleport"})
+    snap = msgpack.unpackb(msgpack.packb(st.snapshot(), use_bin_type=True), raw=False)
+    st2 = MapState.restore(snap)
+    assert st2.version == 2 and st2.detections == st.detections
+    np.testing.assert_array_equal(st2.phi_c, st.phi_c)
+    assert st2.config == st.config
+    # The restored state continues identically.
+    u = DetectionUpdate(x=80.0, y=10.0, label="sedimentary")
+    st.apply(u)
+    st2.apply(u)
+    np.testing.assert_array_equal(st2.phi_c, st.phi_c)
+    with pytest.raises(MapUpdateError):
+        MapState.restore({"version": 1})
+
+
+def test_validate_does_not_mutate():
+    st = MapState()
+    u = st.validate({"kind": "detection", "x": 1.0, "y": 2.0, "label": "igneous"})
+    assert isinstance(u, DetectionUpdate) and st.version == 0 and not st.detections
+    with pytest.raises(MapUpdateError):
+        st.validate({"kind": "detection", "x": 1.0, "y": 200.0, "label": "igneous"})
+
+
+# ---- Phi_f ------------------------------------------------------------------------------------
+
+
+def _hilly_dem(n: int = 101) -> DEM:
+    g = np.linspace(0.0, 100.0, n)
+    X, Y = np.meshgrid(g, g, indexing="ij")
+    h = 4.0 * np.exp(-((X - 70) ** 2 + (Y - 50) ** 2) / 150.0) + 0.2 * np.sin(X / 3) * np.cos(Y / 4)
+    return DEM(h, 100.0)
+
+
+def test_pitch_weights_follow_paper_bands():
+    w = pitch_weights(MapConfig())
+    deg = np.degrees(FINE_PITCH)
+    assert np.all(w[(deg > -30) & (deg < 0)] == 500.0)
+    assert np.all(w[(deg > -50) & (deg < -30)] == 2000.0)
+    assert np.all(w[(deg < -50) | (deg > 0)] == 1.0)
+
+
+def test_fine_map_flat_terrain_zero_free_and_below_horizon_brighter():
+    dem = DEM.flat(100.0, 101, 0.0)
+    st = MapState()
+    st.apply(PriorUpdate(regions=tuple(PRIOR)))
+    phi_f = build_fine_map(st.phi_c, dem, [50.0, 50.0, 1.5], 0.3)
+    assert phi_f.shape == FINE_SHAPE
+    assert np.all(phi_f > 0) and np.all(np.isfinite(phi_f))
+    assert _fine_integral(phi_f) == pytest.approx(1.0)
+    deg = np.degrees(FINE_PITCH)
+    # Ground within fine_max_range_m = 30 m of a 1.5 m camera: pitch below about -2.9 deg.
+    above, below = phi_f[:, deg > 0], phi_f[:, (deg > -50) & (deg < -3)]
+    assert above.max() < below.min()
+    assert np.all(phi_f[:, (deg > -2) & (deg < 0)] == above.max())  # beyond range: floor
+    # Ground at pitch -40 deg is seen 1.5 m / tan(40 deg) away; x2000 vs x500 at -20 deg when
+    # Phi_c is the same at both hits (uniform around the rover).
+    j40, j20 = np.searchsorted(deg, -40.0), np.searchsorted(deg, -20.0)
+    assert phi_f[135, j40] / phi_f[135, j20] == pytest.approx(4.0)
+
+
+def test_fine_map_reads_phi_c_where_the_ray_lands():
+    dem = DEM.flat(100.0, 101, 0.0)
+    st = MapState()
+    st.apply(DetectionUpdate(x=54.0, y=50.0, label="igneous"))
+    cam = np.array([50.0, 50.0, 1.5])
+    phi_f = build_fine_map(st.phi_c, dem, cam, 0.0)
+    jp = int(np.searchsorted(np.degrees(FINE_PITCH), -20.0)) - 1  # centre -20.5 deg
+    i0 = int(np.searchsorted(np.degrees(FINE_YAW), 0.0))  # centre 0.5 deg
+    i90 = int(np.searchsorted(np.degrees(FINE_YAW), 90.0))
+
+    def ground(i: int) -> tuple[float, float]:  # analytic hit of cell (i, jp) on z = 0
+        y, p = FINE_YAW[i], FINE_PITCH[jp]
+        r = 1.5 / math.tan(-p)
+        return cam[0] + r * math.cos(y), cam[1] + r * math.sin(y)
+
+    # Same pitch band, so the ratio is that of Phi_c at the two hit cells.
+    expect = st.coarse.value_at(*ground(i0)) / st.coarse.value_at(*ground(i90))
+    assert phi_f[i0, jp] / phi_f[i90, jp] == pytest.approx(expect)
+    assert phi_f[i0, jp] == phi_f[:, jp].max()
+    # Rotating the body by +90 deg moves the bright spot to yaw -90 deg (world directions are
+    # the same; the normalisation differs since the +-135 deg window sees other ground).
+    phi_f2 = build_fine_map(st.phi_c, dem, [50.0, 50.0, 1.5], math.pi / 2)
+    im90 = int(np.searchsorted(np.degrees(FINE_YAW), -90.0))
+    assert phi_f2[im90, jp] / phi_f2[i0, jp] == pytest.approx(expect)
+    # A rotation matrix for the body gives the same map as the heading.
+    c, s = math.cos(0.4), math.sin(0.4)
+    R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    np.testing.assert_allclose(
+        build_fine_map(st.phi_c, dem, [50.0, 50.0, 1.5], R),
+        build_fine_map(st.phi_c, dem, [50.0, 50.0, 1.5], 0.4),
+    )
+
+
+def test_fine_map_hilly_terrain_and_edge_of_map():
+    dem = _hilly_dem()
+    st = MapState()
+    for cam in ([50.0, 50.0], [1.0, 1.0], [70.0, 50.0]):
+        pos = [*cam, float(dem.height_at(*cam)) + 1.5]
+        phi_f = build_fine_map(st.phi_c, dem, pos, 1.0)
+        assert np.all(phi_f > 0)
+        assert _fine_integral(phi_f) == pytest.approx(1.0)
+    with pytest.raises(MapUpdateError):
+        build_fine_map(st.phi_c, dem, [np.nan, 1.0, 1.0], 0.0)
+    with pytest.raises(MapUpdateError):
+        build_fine_map(np.zeros((100, 100)), dem, [50.0, 50.0, 2.0], 0.0)
+
+
+def test_fine_detection_raises_neighbourhood_and_clips():
+    dem = DEM.flat(100.0, 101, 0.0)
+    sweep = FineSweep.build(MapState().phi_c, dem, [50.0, 50.0, 1.5], 0.0)
+    before = sweep.phi_f.copy()
+    yaw, pitch = math.radians(10.2), math.radians(-25.3)
+    assert sweep.apply_detection(yaw, pitch)
+    assert _fine_integral(sweep.phi_f) == pytest.approx(1.0)
+    ratio = sweep.phi_f / before
+    i, j = 135 + 10, 90 - 26  # cell containing (10.2, -25.3) deg
+    assert ratio[i, j] / ratio[0, 0] == pytest.approx(500.0)
+    assert ratio[i + 2, j] / ratio[0, 0] == pytest.approx(500.0)  # within 3 deg
+    assert ratio[i + 5, j] == pytest.approx(ratio[0, 0])  # outside
+    # Same place again in this sweep: clipped, Phi_f frozen.
+    snap = sweep.phi_f.copy()
+    assert not sweep.apply_detection(math.radians(12.0), math.radians(-24.0))
+    np.testing.assert_array_equal(sweep.phi_f, snap)
+    assert [s[2] for s in sweep.sightings] == [True, False]
+    # The pure function does not modify its input.
+    out, applied = apply_fine_detection(snap, -1.0, -0.2)
+    assert applied and not np.shares_memory(out, snap)
+    np.testing.assert_array_equal(sweep.phi_f, snap)
+
+
+@pytest.mark.parametrize(
+    ("yaw_deg", "pitch_deg"),
+    [(math.nan, -10.0), (136.0, -10.0), (-140.0, -10.0), (0.0, 91.0), (0.0, math.inf)],
+)
+def test_fine_detection_out_of_range_raises(yaw_deg, pitch_deg):
+    sweep = FineSweep(np.ones(FINE_SHAPE))
+    snap = sweep.phi_f.copy()
+    with pytest.raises(MapUpdateError):
+        sweep.apply_detection(math.radians(yaw_deg), math.radians(pitch_deg))
+    np.testing.assert_array_equal(sweep.phi_f, snap)
+    assert not sweep.sightings
+
+
+def test_fine_detection_at_grid_corner():
+    sweep = FineSweep(np.ones(FINE_SHAPE))
+    assert sweep.apply_detection(math.radians(135.0), math.radians(90.0))
+    assert sweep.phi_f[-1, -1] == sweep.phi_f.max()
