@@ -1,0 +1,283 @@
+"""Executive service: runs the BL-ETO mission schedule (`schedule.Mission`) over the bus.
+
+``python -m services.executive [--set method="fixed"] [--set minutes=90]``
+
+Waits (bounded) for the liveliness tokens of the services it drives, then runs the mission to
+its end time and exits 0 after publishing `MissionDone`. Every request has a wall-clock timeout
+(``timeouts``); a service that vanishes (no responder) is waited for up to ``service_wait_s``,
+then the mission stops with that reason. Mission time comes from the simulator's clock ticks
+and the time stamps of its replies, never from wall time.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from typing import Any, ClassVar
+
+import numpy as np
+from pydantic import BaseModel, Field
+
+from common.bus import NoResponder, RemoteError, RequestTimeout
+from common.keys import service_from_alive_key
+from common.messages import (
+    AdvanceReply,
+    AdvanceRequest,
+    Classification,
+    ClockTick,
+    CoarsePlanReply,
+    CoarsePlanRequest,
+    Detection,
+    DetectionUpdate,
+    DriveReply,
+    DriveRequest,
+    Empty,
+    FinePlanReply,
+    FinePlanRequest,
+    Image,
+    MapUpdateReply,
+    Message,
+    MissionDone,
+    MissionStatus,
+    PhiCReply,
+    PhiCRequest,
+    PhiFReply,
+    PlanEvent,
+    PointCameraReply,
+    PointCameraRequest,
+    RoverState,
+    SweepRequest,
+)
+from common.service import Port, Service, ServiceConfig
+from services.executive.schedule import Mission, MissionConfig, RoverError, ServiceGone
+
+
+class CallTimeouts(BaseModel):
+    """Wall-clock timeout of each request kind [s] (the key attribute names of RoverKeys)."""
+
+    pose: float = Field(5.0, gt=0.0, description="body pose from the simulator [s wall]")
+    phi_c: float = Field(10.0, gt=0.0, description="Phi_c from the map server [s wall]")
+    coarse_plan: float = Field(30.0, gt=0.0, description="coarse (body) plan [s wall]")
+    phi_f: float = Field(30.0, gt=0.0, description="build Phi_f of a sweep [s wall]")
+    fine_plan: float = Field(20.0, gt=0.0, description="fine (camera) plan [s wall]")
+    point_camera: float = Field(15.0, gt=0.0, description="mast slew [s wall]")
+    capture: float = Field(15.0, gt=0.0, description="render an image [s wall]")
+    classify: float = Field(10.0, gt=0.0, description="classify an image [s wall]")
+    map_update: float = Field(10.0, gt=0.0, description="apply a detection [s wall]")
+    drive: float = Field(120.0, gt=0.0, description="drive one body step [s wall]")
+    advance: float = Field(30.0, gt=0.0, description="charge parked time [s wall]")
+
+
+#: Which service answers each request (its liveliness token name).
+OWNER: dict[str, str] = {
+    "pose": "sim_bridge",
+    "drive": "sim_bridge",
+    "point_camera": "sim_bridge",
+    "capture": "sim_bridge",
+    "advance": "sim_bridge",
+    "classify": "perception",
+    "phi_c": "map_server",
+    "phi_f": "map_server",
+    "map_update": "map_server",
+    "coarse_plan": "coarse_planner",
+    "fine_plan": "fine_planner",
+}
+
+
+class ExecutiveConfig(ServiceConfig, MissionConfig):
+    """The schedule's parameters (`MissionConfig`) plus how to reach the other services."""
+
+    timeouts: CallTimeouts = Field(
+        default_factory=CallTimeouts, description="wall-clock timeout per request kind [s]"
+    )
+    required_services: list[str] = Field(
+        default_factory=lambda: [
+            "sim_bridge",
+            "perception",
+            "map_server",
+            "coarse_planner",
+            "fine_planner",
+        ],
+        description="liveliness tokens awaited before the mission starts",
+    )
+    startup_timeout_s: float = Field(
+        120.0, gt=0.0, description="wait for the required services at start [s wall]"
+    )
+    service_wait_s: float = Field(
+        30.0, gt=0.0, description="wait for a vanished service to come back [s wall]"
+    )
+    linger_s: float = Field(
+        0.3, ge=0.0, description="let the last messages leave before the session closes [s wall]"
+    )
+
+
+class BusRover:
+    """`schedule.Rover` over the bus: one request per operation, bus errors as RoverError."""
+
+    def __init__(self, service: ExecutiveService) -> None:
+        self.svc = service
+        self.config: ExecutiveConfig = service.config  # type: ignore[assignment]
+
+    def now(self) -> float:
+        return self.svc.clock.now
+
+    async def _call(self, key_attr: str, msg: Message) -> Any:
+        """One request; a vanished service is waited for (once) before giving up.
+
+        Raises:
+            RoverError: timeout, remote error, or no responder although the service is alive.
+            ServiceGone: no responder and no liveliness token for ``service_wait_s``.
+        """
+        timeout = getattr(self.config.timeouts, key_attr)
+        owner = OWNER[key_attr]
+        for waited in (False, True):
+            try:
+                return await self.svc.call(key_attr, msg, timeout=timeout)
+            except RequestTimeout as exc:
+                await self._wait_for(owner, key_attr, "no answer", exc)
+                raise RoverError(key_attr, str(exc)) from exc
+            except RemoteError as exc:
+                retryable = exc.code in ("internal", "unavailable", "timeout", "unknown")
+                raise RoverError(key_attr, f"{exc.code}: {exc.reason}", retryable) from exc
+            except NoResponder as exc:
+                if waited:
+                    raise RoverError(key_attr, f"no responder although {owner} is alive") from exc
+                await self._wait_for(owner, key_attr, "no responder", exc)
+        raise AssertionError("unreachable")
+
+    async def _wait_for(self, owner: str, key_attr: str, what: str, exc: Exception) -> None:
+        """Return at once if ``owner`` is alive, else wait for it; ServiceGone if it stays away."""
+        token = self.svc.keys.alive(owner)
+        if await self.svc.bus.alive(token):
+            return
+        wait = self.config.service_wait_s
+        self.svc.log.warning(
+            "%s: %s and %s is not alive; waiting up to %.0f s for it", key_attr, what, owner, wait
+        )
+        if await self.svc.bus.wait_alive([token], timeout=wait):
+            raise ServiceGone(key_attr, owner, f"not alive for {wait:.0f} s") from exc
+        self.svc.log.info("%s is back", owner)
+
+    def _stamp(self, time_s: float) -> None:
+        self.svc.clock.observe(time_s)
+
+    async def pose(self) -> RoverState:
+        state: RoverState = await self._call("pose", Empty())
+        self._stamp(state.time_s)
+        return state
+
+    async def phi_c(self) -> PhiCReply:
+        return await self._call("phi_c", PhiCRequest())
+
+    async def coarse_plan(
+        self, phi: np.ndarray, start: tuple[float, float, float], steps_executed: int
+    ) -> CoarsePlanReply:
+        req = CoarsePlanRequest(phi=phi, start=start, steps_executed=steps_executed)
+        return await self._call("coarse_plan", req)
+
+    async def phi_f(
+        self, sweep_id: str, camera_position: np.ndarray, R_world_body: np.ndarray
+    ) -> PhiFReply:
+        req = SweepRequest(
+            sweep_id=sweep_id, camera_position=camera_position, R_world_body=R_world_body
+        )
+        return await self._call("phi_f", req)
+
+    async def fine_plan(
+        self, phi: np.ndarray, start: tuple[float, float], steps: int, visited: np.ndarray | None
+    ) -> FinePlanReply:
+        req = FinePlanRequest(phi=phi, start=start, steps=steps, visited=visited)
+        return await self._call("fine_plan", req)
+
+    async def point(self, yaw: float, pitch: float) -> PointCameraReply:
+        reply: PointCameraReply = await self._call(
+            "point_camera", PointCameraRequest(yaw=yaw, pitch=pitch)
+        )
+        self._stamp(reply.time_s)
+        return reply
+
+    async def capture(self) -> Image:
+        image: Image = await self._call("capture", Empty())
+        self._stamp(image.time_s)
+        return image
+
+    async def classify(self, image: Image) -> Classification:
+        return await self._call("classify", image)
+
+    async def update(self, detection: Detection, sweep_id: str | None) -> MapUpdateReply:
+        return await self._call(
+            "map_update", DetectionUpdate(detection=detection, sweep_id=sweep_id)
+        )
+
+    async def drive(self, x: float, y: float, timeout_s: float) -> DriveReply:
+        reply: DriveReply = await self._call("drive", DriveRequest(x=x, y=y, timeout_s=timeout_s))
+        self._stamp(reply.state.time_s)
+        return reply
+
+    async def advance(self, seconds: float, reason: str) -> AdvanceReply:
+        reply: AdvanceReply = await self._call(
+            "advance", AdvanceRequest(seconds=seconds, reason=reason)
+        )
+        self._stamp(reply.time_s)
+        return reply
+
+    def plan_adopted(self, event: PlanEvent) -> None:
+        self.svc.publish("plan_events", event)
+
+    def status(self, status: MissionStatus) -> None:
+        self.svc.publish("mission_status", status)
+        self.svc.publish("downlink_status", status)
+
+
+class ExecutiveService(Service):
+    """Runs one mission, then returns (the process exits 0)."""
+
+    name = "executive"
+    config_type = ExecutiveConfig
+    ports: ClassVar = (
+        Port("sub", "clock", ClockTick),
+        Port("call", "pose", Empty, RoverState),
+        Port("call", "drive", DriveRequest, DriveReply),
+        Port("call", "point_camera", PointCameraRequest, PointCameraReply),
+        Port("call", "capture", Empty, Image),
+        Port("call", "advance", AdvanceRequest, AdvanceReply),
+        Port("call", "classify", Image, Classification),
+        Port("call", "phi_c", PhiCRequest, PhiCReply),
+        Port("call", "phi_f", SweepRequest, PhiFReply),
+        Port("call", "map_update", DetectionUpdate, MapUpdateReply),
+        Port("call", "coarse_plan", CoarsePlanRequest, CoarsePlanReply),
+        Port("call", "fine_plan", FinePlanRequest, FinePlanReply),
+        Port("pub", "mission_status", MissionStatus),
+        Port("pub", "downlink_status", MissionStatus),
+        Port("pub", "mission_done", MissionDone),
+        Port("pub", "plan_events", PlanEvent),
+    )
+
+    async def run(self) -> None:
+        config: ExecutiveConfig = self.config  # type: ignore[assignment]
+        names = config.required_services
+        self.log.info("waiting up to %.0f s for %s", config.startup_timeout_s, ", ".join(names))
+        missing = await self.bus.wait_alive(
+            [self.keys.alive(n) for n in names], timeout=config.startup_timeout_s
+        )
+        if missing:
+            reason = "services not alive at start: " + ", ".join(
+                service_from_alive_key(k) for k in missing
+            )
+            self.log.error("mission not started: %s", reason)
+            done = MissionDone(
+                time_s=self.clock.now,
+                method=config.method,
+                reason=reason,
+                images=0,
+                detections=0,
+                coarse_replans=0,
+                fine_replans=0,
+                coarse_steps=0,
+            )
+        else:
+            self.log.info(
+                "method %s, %.1f min, seed %d", config.method, config.minutes, config.seed
+            )
+            done = await Mission(BusRover(self), config, config.time_model).run()
+        self.publish("mission_done", done)
+        await asyncio.sleep(config.linger_s)

@@ -1,0 +1,464 @@
+"""The executive's schedule (Algorithm 1) against an in-memory fake rover with a fake clock."""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+
+import numpy as np
+import pytest
+
+from common.messages import (
+    AdvanceReply,
+    CameraPose,
+    Classification,
+    CoarsePlanReply,
+    Detection,
+    DriveReply,
+    FinePlanReply,
+    Image,
+    Intrinsics,
+    MapUpdateReply,
+    MissionStatus,
+    PhiCReply,
+    PhiFReply,
+    PlanEvent,
+    PointCameraReply,
+    RoverState,
+)
+from common.service import ServiceConfig, load_config
+from common.time_model import TimeModel
+from services.executive.schedule import Mission, MissionConfig, RoverError, ServiceGone
+from services.executive.service import ExecutiveConfig
+
+POINT_S, CAPTURE_S, DRIVE_S = 1.0, 1.5, 10.0
+PLAN_STEPS = 4  # body waypoints per coarse plan of the fake planner
+
+
+def camera_pose() -> CameraPose:
+    return CameraPose(
+        position=np.zeros(3), R_world_cam=np.eye(3), yaw=0.0, pitch=0.0, body_heading=0.0
+    )
+
+
+class FakeRover:
+    """A rover whose clock advances with drive, advance, point and capture.
+
+    ``rocks``: indices (0-based, over the whole mission) of the images that show a rock.
+    ``failing``: operation -> number of calls that fail before it works (-1: always fails).
+    ``steps``: after this many drives the clock jumps past any end time.
+    """
+
+    def __init__(
+        self,
+        rocks: set[int] = frozenset(),
+        failing: dict[str, int] | None = None,
+        steps: int | None = None,
+        applied: bool = True,
+    ) -> None:
+        self.t = 0.0
+        self.x, self.y, self.heading = 50.0, 50.0, 0.0
+        self.yaw, self.pitch = 0.0, 0.0
+        self.rocks = set(rocks)
+        self.failing = dict(failing or {})
+        self.steps = steps
+        self.applied = applied
+        self.calls: list[tuple] = []
+        self.call_times: list[float] = []
+        self.images = 0
+        self.drives = 0
+        self.plans: list[PlanEvent] = []
+        self.statuses: list[MissionStatus] = []
+
+    def _enter(self, op: str, *args: object) -> None:
+        self.calls.append((op, *args))
+        self.call_times.append(self.t)
+        left = self.failing.get(op, 0)
+        if left != 0:
+            self.failing[op] = left - 1 if left > 0 else -1
+            raise RoverError(op, "scripted failure")
+
+    def kinds(self) -> list[str]:
+        return [c[0] for c in self.calls]
+
+    def state(self) -> RoverState:
+        return RoverState(
+            time_s=self.t,
+            x=self.x,
+            y=self.y,
+            z=0.3,
+            heading=self.heading,
+            mast_yaw=self.yaw,
+            mast_pitch=self.pitch,
+        )
+
+    def now(self) -> float:
+        return self.t
+
+    async def pose(self) -> RoverState:
+        self._enter("pose")
+        return self.state()
+
+    async def phi_c(self) -> PhiCReply:
+        self._enter("phi_c")
+        return PhiCReply(version=0, phi=np.ones((100, 100)))
+
+    async def coarse_plan(self, phi, start, steps_executed) -> CoarsePlanReply:
+        self._enter("coarse_plan", start, steps_executed)
+        x, y, h = start
+        k = np.arange(PLAN_STEPS + 1, dtype=float)
+        states = np.stack([x + k, np.full_like(k, y), np.full_like(k, h)], axis=1)
+        return CoarsePlanReply(
+            states=states,
+            controls=np.zeros((PLAN_STEPS, 2)),
+            ergodic_metric=0.05,
+            status="Solve_Succeeded",
+            iterations=10,
+            solve_ms=40.0,
+        )
+
+    async def phi_f(self, sweep_id, camera_position, R_world_body) -> PhiFReply:
+        self._enter("phi_f", sweep_id, tuple(camera_position))
+        return PhiFReply(sweep_id=sweep_id, phi=np.ones((270, 180)), phi_c_version=0)
+
+    async def fine_plan(self, phi, start, steps, visited) -> FinePlanReply:
+        self._enter("fine_plan", steps, None if visited is None else len(visited))
+        yaw = np.linspace(-1.0, 1.0, steps)
+        return FinePlanReply(
+            states=np.stack([yaw, np.full(steps, -0.4)], axis=1),
+            ergodic_metric=0.1,
+            status="Solve_Succeeded",
+            solve_ms=20.0,
+        )
+
+    async def point(self, yaw, pitch) -> PointCameraReply:
+        self._enter("point", yaw, pitch)
+        self.t += POINT_S
+        self.yaw, self.pitch = yaw, pitch
+        return PointCameraReply(
+            yaw=yaw, pitch=pitch, error_rad=0.0, elapsed_s=POINT_S, time_s=self.t
+        )
+
+    async def capture(self) -> Image:
+        self._enter("capture")
+        self.t += CAPTURE_S
+        image = Image(
+            image_id=f"img{self.images}",
+            time_s=self.t,
+            rgb=np.zeros((2, 2, 3), np.uint8),
+            pose=camera_pose(),
+            intrinsics=Intrinsics(width=2, height=2, fx=1, fy=1, cx=1, cy=1),
+        )
+        self.images += 1
+        return image
+
+    async def classify(self, image: Image) -> Classification:
+        self._enter("classify", image.image_id)
+        if int(image.image_id[3:]) not in self.rocks:
+            return Classification(
+                image_id=image.image_id,
+                label="background",
+                confidence=0.9,
+                probabilities=[0.05, 0.05, 0.9],
+            )
+        det = Detection(
+            image_id=image.image_id,
+            time_s=self.t,
+            label="igneous",
+            confidence=0.9,
+            pixel=(1.0, 1.0),
+            position=(self.x + 3, self.y, 0.0),
+            bearing_yaw=self.yaw,
+            bearing_pitch=self.pitch,
+            pose=camera_pose(),
+        )
+        return Classification(
+            image_id=image.image_id,
+            label="igneous",
+            confidence=0.9,
+            probabilities=[0.9, 0.05, 0.05],
+            detection=det,
+        )
+
+    async def update(self, detection, sweep_id) -> MapUpdateReply:
+        self._enter("update", sweep_id)
+        return MapUpdateReply(version=1, applied=self.applied)
+
+    async def drive(self, x, y, timeout_s) -> DriveReply:
+        self._enter("drive", x, y, timeout_s)
+        self.drives += 1
+        d = math.hypot(x - self.x, y - self.y)
+        self.x, self.y = x, y
+        self.t += DRIVE_S
+        if self.steps is not None and self.drives >= self.steps:
+            self.t = 1e9
+        return DriveReply(state=self.state(), reached=True, distance_m=d, elapsed_s=DRIVE_S)
+
+    async def advance(self, seconds, reason) -> AdvanceReply:
+        self._enter("advance", seconds, reason)
+        self.t += seconds
+        return AdvanceReply(time_s=self.t)
+
+    def plan_adopted(self, event: PlanEvent) -> None:
+        self.plans.append(event)
+
+    def status(self, status: MissionStatus) -> None:
+        self.statuses.append(status)
+
+
+async def fly(rover: FakeRover, **config) -> tuple[Mission, object]:
+    mission = Mission(rover, MissionConfig(**config), TimeModel())
+    done = await mission.run()
+    return mission, done
+
+
+def images_per_step(rover: FakeRover) -> list[int]:
+    """Number of captures between consecutive drives."""
+    counts, n = [], 0
+    for kind in rover.kinds():
+        if kind == "capture":
+            n += 1
+        elif kind == "drive":
+            counts.append(n)
+            n = 0
+    return counts
+
+
+# --------------------------------------------------------------------------------------------
+# bl-eto
+
+
+async def test_sweeps_without_detections_take_five_images_and_one_fine_plan() -> None:
+    rover = FakeRover(steps=3)
+    _, done = await fly(rover)
+    assert images_per_step(rover) == [5, 5, 5]
+    assert [c[1:] for c in rover.calls if c[0] == "fine_plan"] == [(5, None)] * 3
+    assert done.fine_replans == 0 and done.coarse_replans == 0
+    assert done.images == 15 and done.coarse_steps == 3
+    # Algorithm 1 order: plan the body, then per step: Phi_f, fine plan, 5 x image, drive
+    kinds = [k for k in rover.kinds() if k != "advance"]
+    one_image = ["point", "capture", "classify"]
+    assert kinds[:3] == ["pose", "phi_c", "coarse_plan"]
+    assert kinds[3 : 3 + 18] == ["phi_f", "fine_plan", *one_image * 5, "drive"]
+    # each sweep has its own id
+    assert len({c[1] for c in rover.calls if c[0] == "phi_f"}) == 3
+
+
+async def test_detection_replans_camera_for_remaining_steps_then_body() -> None:
+    rover = FakeRover(rocks={2}, steps=2)
+    _, done = await fly(rover)
+    fine = [c[1:] for c in rover.calls if c[0] == "fine_plan"]
+    # T=5; rock at camera step s=2 -> T - s - 1 = 2 steps left, 3 poses visited so far
+    assert fine[:2] == [(5, None), (2, 3)]
+    assert images_per_step(rover) == [5, 5]
+    assert done.fine_replans == 1 and done.detections == 1
+    # Phi_f of the same sweep fetched again after the detection, then the update carried its id
+    sweeps = [c[1] for c in rover.calls if c[0] == "phi_f"]
+    assert sweeps[0] == sweeps[1] != sweeps[2]
+    assert [c[1] for c in rover.calls if c[0] == "update"] == [sweeps[0]]
+    # the body is replanned after the sweep, before the drive, from the current pose
+    kinds = rover.kinds()
+    first_drive = kinds.index("drive")
+    assert kinds[:first_drive].count("coarse_plan") == 2
+    assert kinds[first_drive - 1] == "advance"  # the replan's charge
+    assert done.coarse_replans == 1
+    assert [p.reason for p in rover.plans] == ["initial", "detection"]
+    # charges: 2 coarse plans x 6 s and 3 fine plans x 3 s (TimeModel defaults)
+    charges = Counter(c[2] for c in rover.calls if c[0] == "advance")
+    assert charges == {"coarse plan": 2, "fine plan": 3}
+
+
+async def test_detection_at_last_camera_step_replans_only_the_body() -> None:
+    rover = FakeRover(rocks={4}, steps=1)
+    _, done = await fly(rover)
+    assert done.fine_replans == 0 and done.coarse_replans == 1
+    assert images_per_step(rover) == [5]
+
+
+async def test_clipped_detection_replans_camera_but_not_body() -> None:
+    rover = FakeRover(rocks={0}, steps=1, applied=False)
+    _, done = await fly(rover)
+    assert done.fine_replans == 1 and done.coarse_replans == 0
+    assert images_per_step(rover) == [5]
+
+
+async def test_warm_start_counts_steps_of_the_previous_plan() -> None:
+    rover = FakeRover(rocks={5 * 6}, steps=8)  # rock in the 7th sweep
+    await fly(rover)
+    plans = [c for c in rover.calls if c[0] == "coarse_plan"]
+    # initial, exhausted after PLAN_STEPS steps, detection after 2 more steps
+    assert [c[2] for c in plans] == [0, PLAN_STEPS, 2]
+    assert [p.reason for p in rover.plans] == ["initial", "exhausted", "detection"]
+    assert plans[1][1][0] == pytest.approx(50.0 + PLAN_STEPS)  # replanned from the pose
+
+
+# --------------------------------------------------------------------------------------------
+# baselines
+
+
+async def test_fixed_camera_one_image_per_step_no_fine_planning() -> None:
+    rover = FakeRover(rocks={1}, steps=4)
+    _, done = await fly(rover, method="fixed", fixed_pitch_deg=-25.0)
+    assert images_per_step(rover) == [1, 1, 1, 1]
+    assert "phi_f" not in rover.kinds() and "fine_plan" not in rover.kinds()
+    points = [c[1:] for c in rover.calls if c[0] == "point"]
+    assert points == [(0.0, pytest.approx(math.radians(-25.0)))]  # pointed once, then stays
+    assert done.fine_replans == 0 and done.coarse_replans == 1  # body replan after detection
+    assert [c[1] for c in rover.calls if c[0] == "update"] == [None]
+
+
+async def test_random_camera_five_images_reproducible_within_bounds() -> None:
+    rover = FakeRover(steps=3)
+    _, done = await fly(rover, method="random", seed=7)
+    assert images_per_step(rover) == [5, 5, 5]
+    assert "phi_f" not in rover.kinds() and "fine_plan" not in rover.kinds()
+    assert done.fine_replans == 0
+    points = np.array([c[1:] for c in rover.calls if c[0] == "point"])
+    assert np.all(np.abs(points[:, 0]) < math.radians(135.0))
+    assert np.all(np.abs(points[:, 1]) <= math.radians(90.0))
+    again = FakeRover(steps=3)
+    await fly(again, method="random", seed=7)
+    assert np.array_equal(points, np.array([c[1:] for c in again.calls if c[0] == "point"]))
+    other = FakeRover(steps=3)
+    await fly(other, method="random", seed=8)
+    assert not np.allclose(points, np.array([c[1:] for c in other.calls if c[0] == "point"]))
+    # seeded by (seed, step): steps differ from each other
+    assert not np.allclose(points[:5], points[5:10])
+
+
+def test_random_targets_respect_configured_pitch_bounds() -> None:
+    config = MissionConfig(method="random", random_pitch_min_deg=-60, random_pitch_max_deg=-10)
+    mission = Mission(FakeRover(), config, TimeModel())
+    for step in range(10):
+        t = np.degrees(mission.random_targets(step))
+        assert t.shape == (5, 2)
+        assert np.all((t[:, 1] >= -60) & (t[:, 1] <= -10)) and np.all(np.abs(t[:, 0]) < 135)
+
+
+# --------------------------------------------------------------------------------------------
+# time
+
+
+async def test_stops_at_the_mission_end_time() -> None:
+    rover = FakeRover()
+    _, done = await fly(rover, minutes=2.0)
+    assert done.reason == "end of mission" and done.time_s >= 120.0
+    # no new camera step, plan or drive starts at or after the end (an image in progress ends)
+    starts = {"point", "phi_f", "fine_plan", "coarse_plan", "drive"}
+    late = [c for c, t in zip(rover.calls, rover.call_times, strict=True) if t >= 120.0]
+    assert late and not [c for c in late if c[0] in starts]
+    assert rover.statuses[-1].phase == "done"
+    assert len([s for s in rover.statuses if s.phase == "exploring"]) == done.coarse_steps
+    drives = [c for c in rover.calls if c[0] == "drive"]
+    assert all(c[3] <= 120.0 for c in drives)  # drive budget capped to the time left
+    assert rover.t < 120.0 + DRIVE_S + 6.0 + 3.0
+
+
+async def test_start_delay_advances_the_parked_rover() -> None:
+    rover = FakeRover(steps=1)
+    await fly(rover, start_delay_s=600.0)
+    assert rover.calls[0] == ("advance", 600.0, "start delay")
+
+
+async def test_stalled_clock_stops_the_mission() -> None:
+    rover = FakeRover(failing={"drive": -1, "point": -1, "advance": -1})
+    _, done = await fly(rover, max_stalled_steps=3)
+    assert "stalled" in done.reason and done.coarse_steps == 3
+
+
+# --------------------------------------------------------------------------------------------
+# failures
+
+
+async def test_coarse_planner_failure_falls_back_to_straight_step() -> None:
+    rover = FakeRover(failing={"coarse_plan": -1}, steps=2)
+    _, done = await fly(rover)
+    assert [p.reason for p in rover.plans] == ["failed-fallback"] * 2
+    assert rover.kinds().count("coarse_plan") == 4  # one retry each time
+    drives = [c for c in rover.calls if c[0] == "drive"]
+    assert drives[0][1:3] == (pytest.approx(52.0), pytest.approx(50.0))  # 2 m ahead
+    assert done.coarse_steps == 2
+
+
+async def test_coarse_replan_failure_keeps_the_rest_of_the_previous_plan() -> None:
+    rover = FakeRover(rocks={0}, steps=2)
+
+    async def planner_dies_after_first(phi, start, steps):
+        if rover.kinds().count("coarse_plan") >= 1:
+            rover.calls.append(("coarse_plan", start, steps))
+            raise RoverError("coarse_plan", "solver crashed")
+        return await FakeRover.coarse_plan(rover, phi, start, steps)
+
+    rover.coarse_plan = planner_dies_after_first  # type: ignore[method-assign]
+    _, done = await fly(rover)
+    assert [p.reason for p in rover.plans] == ["initial", "failed-fallback"]
+    assert len(rover.plans[1].states) == PLAN_STEPS + 1  # nothing driven yet
+    drives = [c[1] for c in rover.calls if c[0] == "drive"]
+    assert drives == [pytest.approx(51.0), pytest.approx(52.0)]
+    assert done.coarse_replans == 0
+
+
+async def test_capture_failure_is_retried_once_then_skipped() -> None:
+    rover = FakeRover(failing={"capture": 1}, steps=1)
+    _, done = await fly(rover)
+    assert done.images == 5 and rover.kinds().count("capture") == 6
+    rover = FakeRover(failing={"capture": -1}, steps=2)
+    mission, done = await fly(rover)
+    assert done.images == 0 and done.coarse_steps == 2
+    assert mission.count.skipped_images == 10 and rover.kinds().count("capture") == 20
+
+
+async def test_classify_failure_counts_the_image_and_moves_on() -> None:
+    rover = FakeRover(rocks={0, 1, 2, 3, 4}, failing={"classify": -1}, steps=1)
+    mission, done = await fly(rover)
+    assert done.images == 5 and done.detections == 0
+    assert mission.count.unclassified_images == 5
+
+
+async def test_fine_planner_failure_images_a_fan() -> None:
+    rover = FakeRover(failing={"fine_plan": -1}, steps=1)
+    mission, done = await fly(rover)
+    assert done.images == 5 and mission.count.fallbacks >= 1
+    yaws = [c[1] for c in rover.calls if c[0] == "point"]
+    assert yaws == pytest.approx(np.radians(np.linspace(-90, 90, 5)))
+
+
+async def test_service_gone_stops_the_mission_with_reason() -> None:
+    rover = FakeRover(steps=5)
+
+    async def gone():
+        raise ServiceGone("capture", "sim_bridge", "not alive for 30 s")
+
+    rover.capture = gone  # type: ignore[method-assign]
+    _, done = await fly(rover)
+    assert done.reason.startswith("service sim_bridge gone")
+    assert rover.statuses[-1].phase == "done"
+
+
+async def test_degraded_planner_status_still_adopts_the_plan() -> None:
+    rover = FakeRover(steps=1)
+
+    async def max_iter(phi, start, steps):
+        reply = await FakeRover.coarse_plan(rover, phi, start, steps)
+        return reply.model_copy(update={"status": "failed"})
+
+    rover.coarse_plan = max_iter  # type: ignore[method-assign]
+    mission, _ = await fly(rover)
+    assert [p.reason for p in rover.plans] == ["initial"] and mission.count.fallbacks == 0
+
+
+def test_executive_config_defaults_and_overrides() -> None:
+    config = load_config(
+        ExecutiveConfig,
+        "executive",
+        None,
+        ['method="random"', "minutes=30", "timeouts.drive=60.0", "seed=3"],
+    )
+    assert config.method == "random" and config.end_s == 1800.0 and config.seed == 3
+    assert config.timeouts.drive == 60.0 and config.images_per_sweep == 5
+    assert config.fixed_pitch_deg == -25.0 and config.time_model.coarse_plan_s == 6.0
+    own = set(ExecutiveConfig.model_fields) - set(ServiceConfig.model_fields)
+    for name in own:
+        assert ExecutiveConfig.model_fields[name].description, f"{name} has no description"
+    with pytest.raises(ValueError):
+        load_config(ExecutiveConfig, "executive", None, ['method="greedy"'])
