@@ -46,8 +46,10 @@ class MissionClock:
     def follow(self, bus: Bus, keys: RoverKeys) -> None:
         """Track the simulator bridge's clock ticks in the background."""
 
+        ticks = bus.subscribe(keys.clock, ClockTick)  # declared now, before any token
+
         async def _run() -> None:
-            async for _key, tick in bus.subscribe(keys.clock, ClockTick):
+            async for _key, tick in ticks:
                 self.observe(tick.mission_time_s)
 
         self._task = asyncio.ensure_future(_run())

@@ -278,6 +278,56 @@ def ergodic_metric_gradient(
     return energy, grad
 
 
+def ergodic_metric_hessian(
+    basis: Basis,
+    points: np.ndarray,
+    phi_k: np.ndarray,
+    weight: float | None = None,
+    c_offset: np.ndarray | float = 0.0,
+) -> np.ndarray:
+    """Analytic Hessian d^2E/dw^2 with respect to every point coordinate.
+
+    With c_k = c_offset + weight sum_t F_k(w_t) and r_k = c_k - phi_k,
+
+        d^2E/dw dw' = sum_k 2 Lambda_k (dc_k/dw)(dc_k/dw') + 2 Lambda_k r_k d^2c_k/dw dw'.
+
+    The first (Gauss-Newton) term is dense, J^T J with J_k,(t,i) = sqrt(2 Lambda_k) dc_k/dw_ti
+    built separably; the second couples only the two coordinates of the same point.
+
+    Returns:
+        (2T, 2T) symmetric matrix; row/column 2t + i is coordinate i of point t [1/box units^2]
+    """
+    pts = np.asarray(points, dtype=float).reshape(-1, 2)
+    n = len(pts)
+    if weight is None:
+        weight = 1.0 / n
+    d_0 = pts[:, 0] - basis.lower[0]
+    d_1 = pts[:, 1] - basis.lower[1]
+    a_0 = np.outer(d_0, basis.kappa_0)
+    a_1 = np.outer(d_1, basis.kappa_1)
+    c_0, c_1 = np.cos(a_0), np.cos(a_1)
+    ds_0 = -np.sin(a_0) * basis.kappa_0
+    ds_1 = -np.sin(a_1) * basis.kappa_1
+    residual = c_offset + weight * (c_0.T @ c_1) / basis.h_k - phi_k
+    n_k = basis.h_k.size
+    scale = (weight * np.sqrt(2.0 * basis.lambda_k) / basis.h_k).ravel()
+    jac = np.empty((n, 2, n_k))  # Khatri-Rao rows: (t, i) -> sqrt(2 Lambda_k) dc_k/dw_ti
+    jac[:, 0] = (ds_0[:, :, None] * c_1[:, None, :]).reshape(n, n_k) * scale
+    jac[:, 1] = (c_0[:, :, None] * ds_1[:, None, :]).reshape(n, n_k) * scale
+    jac = jac.reshape(2 * n, n_k)
+    hess = jac @ jac.T
+    a = 2.0 * weight * basis.lambda_k * residual / basis.h_k
+    dd_0 = -c_0 * basis.kappa_0**2
+    dd_1 = -c_1 * basis.kappa_1**2
+    i = 2 * np.arange(n)
+    hess[i, i] += np.sum((dd_0 @ a) * c_1, axis=1)
+    hess[i + 1, i + 1] += np.sum((c_0 @ a) * dd_1, axis=1)
+    cross = np.sum((ds_0 @ a) * ds_1, axis=1)
+    hess[i, i + 1] += cross
+    hess[i + 1, i] += cross
+    return hess
+
+
 # --- CasADi (symbolic) versions, used to build the NLPs -------------------------------------
 
 
@@ -315,3 +365,78 @@ def ergodic_metric_casadi(
     c_k = trajectory_coefficients_casadi(basis, w_0, w_1, weight, c_offset)
     residual = c_k - phi_k
     return ca.sum1(ca.sum2(ca.DM(basis.lambda_k) * residual**2))
+
+
+class ErgodicHessianCallback(ca.Callback):
+    """d^2E/dw^2 of T points as a CasADi function, scattered into an NLP's upper triangle.
+
+    CasADi's own second derivatives of E cost O((2T)^2 K) scalar instructions (~1e6 for
+    T = 48, 10 x 10 modes, ~2 ms per evaluation); this evaluates `ergodic_metric_hessian`
+    with numpy (~0.1 ms) through the zero-copy buffer interface. Inputs: w_0 (T x 1),
+    w_1 (T x 1), phi_k (K_0 x K_1); output: an n_x x n_x sparse matrix holding the upper
+    triangle of the Hessian at the decision-vector indices of the points.
+
+    Keep a reference to the object as long as any Function using it lives.
+    """
+
+    def __init__(
+        self,
+        name: str,
+        basis: Basis,
+        index: np.ndarray,
+        n_x: int,
+        weight: float | None = None,
+    ) -> None:
+        """
+        Args:
+            name: CasADi function name
+            basis: the cosine basis
+            index: (T, 2) int, index[t, i] = position of coordinate i of point t in the
+                NLP decision vector
+            n_x: length of the decision vector
+            weight: per-point weight of c_k, default 1/T
+        """
+        ca.Callback.__init__(self)
+        self._basis = basis
+        idx = np.asarray(index, dtype=int).reshape(-1)  # order 2t + i, as the Hessian
+        self._n = len(idx) // 2
+        self._weight = 1.0 / self._n if weight is None else weight
+        rows, cols = np.meshgrid(idx, idx, indexing="ij")
+        keep = rows <= cols
+        flat = np.arange(idx.size**2, dtype=float).reshape(idx.size, idx.size)
+        # A DM holding each kept entry's flat Hessian index tells the nonzero order.
+        order = ca.DM.triplet(
+            rows[keep].tolist(), cols[keep].tolist(), ca.DM(flat[keep] + 1.0), n_x, n_x
+        )
+        self._sparsity = order.sparsity()
+        self._gather = np.asarray(order.nonzeros(), dtype=int) - 1
+        self.construct(name, {})
+
+    def get_n_in(self) -> int:
+        return 3
+
+    def get_n_out(self) -> int:
+        return 1
+
+    def get_sparsity_in(self, i: int) -> ca.Sparsity:
+        if i < 2:
+            return ca.Sparsity.dense(self._n, 1)
+        return ca.Sparsity.dense(*self._basis.n_modes)
+
+    def get_sparsity_out(self, i: int) -> ca.Sparsity:
+        return self._sparsity
+
+    def has_eval_buffer(self) -> bool:
+        return True
+
+    def eval_buffer(self, arg: list, res: list) -> int:
+        k_0, k_1 = self._basis.n_modes
+        w_0 = np.frombuffer(arg[0], dtype=float)
+        w_1 = np.frombuffer(arg[1], dtype=float)
+        phi_k = np.frombuffer(arg[2], dtype=float).reshape(k_1, k_0).T  # column-major
+        hess = ergodic_metric_hessian(
+            self._basis, np.column_stack([w_0, w_1]), phi_k, weight=self._weight
+        )
+        out = np.frombuffer(res[0], dtype=float)
+        out[:] = hess.ravel()[self._gather]
+        return 0

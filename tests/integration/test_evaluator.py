@@ -1,0 +1,178 @@
+"""The evaluator as a process: fake truth / Phi_c responders, a scripted mission on a real bus."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from common.bus import Bus
+from common.clock import ClockSource
+from common.keys import RoverKeys
+from common.messages import (
+    CameraPose,
+    Detection,
+    Empty,
+    GroundTruth,
+    ImageLabel,
+    ImageTruth,
+    MissionDone,
+    PhiCReply,
+    PhiCRequest,
+    Region,
+    RockTruth,
+    RoverState,
+)
+
+WAIT = 20.0
+
+
+def detection(image_id: str, t: float, xy: tuple[float, float] | None) -> Detection:
+    pose = CameraPose(
+        position=np.zeros(3), R_world_cam=np.eye(3), yaw=0.0, pitch=-0.5, body_heading=0.0
+    )
+    return Detection(
+        image_id=image_id,
+        time_s=t,
+        label="igneous",
+        confidence=0.9,
+        pixel=(10.0, 20.0),
+        position=None if xy is None else (*xy, 0.0),
+        bearing_yaw=0.0,
+        bearing_pitch=-0.5,
+        pose=pose,
+    )
+
+
+async def test_evaluator_scores_a_scripted_mission(bus: Bus, start_service, tmp_path: Path) -> None:
+    keys = RoverKeys("ev1")
+    out = tmp_path / "out"
+    rocks = [
+        RockTruth(id=0, x=20, y=20, z=0, kind="igneous", size_m=0.4),
+        RockTruth(id=1, x=60, y=60, z=0, kind="sedimentary", size_m=0.3),
+        RockTruth(id=2, x=80, y=10, z=0, kind="igneous", size_m=0.5),
+    ]
+    regions = [Region(name="a", x_min=10, x_max=30, y_min=10, y_max=30)]
+    phi_calls: list[float] = []
+    clock = ClockSource(bus, keys)
+    phi_marks = asyncio.Queue()
+
+    async def truth(_: Empty) -> GroundTruth:
+        return GroundTruth(rocks=rocks, regions=regions, size_m=100.0)
+
+    async def phi_c(_: PhiCRequest) -> PhiCReply:
+        phi = np.ones((100, 100))
+        phi[10:30, 10:30] *= 50.0
+        phi_calls.append(clock.now)
+        phi_marks.put_nowait(clock.now)
+        return PhiCReply(version=len(phi_calls), phi=phi)
+
+    bus.serve(keys.truth, truth, Empty)
+    bus.serve(keys.phi_c, phi_c, PhiCRequest)
+    proc = start_service(
+        "services.evaluator",
+        "--set",
+        f'out="{out}"',
+        "--set",
+        "seed=7",
+        "--set",
+        'method="fixed"',
+        "--set",
+        "minutes=3.0",
+        "--set",
+        "figure_minutes=[1, 2, 9]",
+        "--set",
+        "figure_px=300",
+        "--set",
+        "settle_s=0.3",
+        rover_id="ev1",
+    )
+    assert not await bus.wait_alive([keys.alive("evaluator")], timeout=WAIT), proc.log()
+
+    # drive (10,10) -> (40,10) -> (40,50): 30 m + 40 m, odometry every 10 s of mission time
+    path = [(10.0 + 3.0 * i, 10.0) for i in range(11)] + [
+        (40.0, 10.0 + 4.0 * i) for i in range(1, 11)
+    ]
+    for i, (x, y) in enumerate(path):
+        t = 10.0 * i
+        bus.publish(
+            keys.odometry,
+            RoverState(
+                time_s=t,
+                x=x,
+                y=y,
+                z=0.0,
+                heading=0.0,
+                odometer_m=min(3.0 * i, 30.0) + 4.0 * max(0, i - 10),
+            ),
+        )
+        if t == 50.0:
+            bus.publish(keys.detections, detection("img1", t, (22.0, 23.0)))  # found rock 0
+            bus.publish(keys.detections, detection("img1b", t, (21.0, 19.0)))  # rock 0 again
+        if t == 70.0:
+            bus.publish(keys.detections, detection("img2", t, (40.0, 40.0)))  # false
+        if t == 130.0:
+            bus.publish(keys.detections, detection("img3", t, None))  # unlocalised
+        clock.set(t)
+        if t == 60.0:
+            assert await asyncio.wait_for(phi_marks.get(), WAIT) == 60.0  # the 1-min mark
+    clock.set(200.0)
+    assert await asyncio.wait_for(phi_marks.get(), WAIT) >= 120.0  # the 2-min mark
+
+    truth_labels = {
+        "img1": "igneous",
+        "img1b": "igneous",
+        "img2": "background",
+        "img3": "igneous",
+        "img4": "background",
+    }
+    for image_id, label in truth_labels.items():
+        bus.publish(keys.image_truth, ImageTruth(image_id=image_id, label=label))
+    predicted = {"img1": "igneous", "img1b": "igneous", "img2": "igneous", "img3": "igneous"}
+    for image_id, label in predicted.items():
+        bus.publish(
+            keys.image_labels,
+            ImageLabel(image_id=image_id, label=label, confidence=0.8, time_s=0.0),
+        )
+    bus.publish(
+        keys.mission_done,
+        MissionDone(
+            time_s=200.0,
+            method="fixed",
+            reason="time",
+            images=5,
+            detections=4,
+            coarse_replans=3,
+            fine_replans=0,
+            coarse_steps=20,
+        ),
+    )
+    code = await asyncio.to_thread(proc.wait, WAIT)
+    assert code == 0, proc.log()
+
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["complete"] is True and rep["method"] == "fixed" and rep["seed"] == 7
+    assert rep["minutes"] == 3.0 and rep["mission_time_s"] == 200.0
+    assert rep["rocks_total"] == 3 and rep["rocks_found"] == 1 and rep["found_rock_ids"] == [0]
+    assert abs(rep["fraction_found"] - 1 / 3) < 1e-9
+    assert rep["false_detections"] == 1 and rep["unlocalised_detections"] == 1
+    assert rep["detections_total"] == 4
+    assert abs(rep["path_length_m"] - 70.0) < 1e-6 and abs(rep["odometer_m"] - 70.0) < 1e-6
+    assert rep["images"] == 5 and rep["image_labels_scored"] == 4
+    assert rep["image_label_accuracy"] == 0.75 and rep["image_labels_missing"] == 1
+    assert rep["coarse_replans"] == 3 and rep["fine_replans"] == 0
+    assert rep["wall_s"] > 0.0
+    assert [d["status"] for d in rep["detections"]] == ["found", "found", "false", "unlocalised"]
+    assert [r["found"] for r in rep["rocks"]] == [True, False, False]
+
+    assert len(phi_calls) == 3  # 1 min, 2 min (9 min is outside the mission), final
+    for name in ("fig_001min", "fig_002min", "fig_final", "fig_panels"):
+        img = cv2.imread(str(out / f"{name}.png"))
+        assert img is not None and img.shape[0] > 300, name
+    assert not (out / "fig_009min.png").exists()
+    assert sorted(rep["figures"]) == sorted(
+        ["fig_001min.png", "fig_002min.png", "fig_final.png", "fig_panels.png"]
+    )
