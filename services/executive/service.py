@@ -17,7 +17,7 @@ from typing import Any, ClassVar
 import numpy as np
 from pydantic import BaseModel, Field
 
-from common.bus import NoResponder, RemoteError, RequestTimeout
+from common.bus import BusError, NoResponder, RemoteError, RequestTimeout
 from common.keys import service_from_alive_key
 from common.messages import (
     AdvanceReply,
@@ -107,6 +107,12 @@ class ExecutiveConfig(ServiceConfig, MissionConfig):
     )
     linger_s: float = Field(
         0.3, ge=0.0, description="let the last messages leave before the session closes [s wall]"
+    )
+    prior_wait_s: float = Field(
+        30.0,
+        ge=0.0,
+        description="wait for the uplinked science prior to be on board (Phi_c version >= 1) "
+        "before the first plan; the rover never waits longer [s wall]",
     )
 
 
@@ -252,6 +258,22 @@ class ExecutiveService(Service):
         Port("pub", "plan_events", PlanEvent),
     )
 
+    async def _wait_for_prior(self, wait_s: float) -> None:
+        """Bounded wait until the map server has applied an update (the prior) [s wall]."""
+        deadline = asyncio.get_running_loop().time() + wait_s
+        while wait_s > 0:
+            try:
+                reply = await self.call("phi_c", PhiCRequest(), timeout=5.0)
+                if reply.version >= 1:
+                    self.log.info("science prior on board (map version %d)", reply.version)
+                    return
+            except BusError as exc:
+                self.log.warning("map server not answering yet: %s", exc)
+            if asyncio.get_running_loop().time() > deadline:
+                self.log.warning("no science prior after %.0f s: exploring without it", wait_s)
+                return
+            await asyncio.sleep(0.2)
+
     async def run(self) -> None:
         config: ExecutiveConfig = self.config  # type: ignore[assignment]
         names = config.required_services
@@ -275,6 +297,7 @@ class ExecutiveService(Service):
                 coarse_steps=0,
             )
         else:
+            await self._wait_for_prior(config.prior_wait_s)
             self.log.info(
                 "method %s, %.1f min, seed %d", config.method, config.minutes, config.seed
             )

@@ -225,7 +225,14 @@ async def test_executive_runs_the_nested_schedule_and_exits(bus: Bus, start_serv
         asyncio.ensure_future(_collect(bus.subscribe(keys.plan_events, PlanEvent), plans)),
     ]
     proc = start_service(
-        "services.executive", "--set", 'method="bl-eto"', "--set", "minutes=1.5", rover_id="ex1"
+        "services.executive",
+        "--set",
+        'method="bl-eto"',
+        "--set",
+        "minutes=1.5",
+        "--set",
+        "prior_wait_s=0.5",
+        rover_id="ex1",
     )
     try:
         _, done = await asyncio.wait_for(done_sub.__anext__(), 25.0)
@@ -331,6 +338,8 @@ async def test_executive_stops_when_a_service_vanishes(bus: Bus, bus_config, sta
         perception.declare_token(keys.alive("perception"))
         proc = start_service(
             "services.executive",
+            "--set",
+            "prior_wait_s=0",
             "--set",
             "service_wait_s=1.0",
             "--set",
