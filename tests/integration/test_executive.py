@@ -231,7 +231,7 @@ async def test_executive_runs_the_nested_schedule_and_exits(bus: Bus, start_serv
         "--set",
         "minutes=1.5",
         "--set",
-        "prior_wait_s=0.5",
+        "prior_wait_s=0",
         rover_id="ex1",
     )
     try:
