@@ -104,8 +104,11 @@ def _to_uint8(img: FloatImage) -> RGBImage:
     return np.clip(np.rint(img * 255.0), 0, 255).astype(np.uint8)
 
 
-def regolith_texture(seed: int, size: int = 256) -> RGBImage:
-    """Tileable Martian regolith: ochre dust, mottling and sparse pebbles.
+def regolith_texture(seed: int, size: int = 1024) -> RGBImage:
+    """Tileable Martian regolith: ochre dust and sand, mottling and sparse pebbles.
+
+    Scales are relative to the tile: at the simulator's default 8 m tile a 1024 px texture
+    has 0.8 cm texels, about one camera pixel at 1.3 m range.
 
     Args:
         seed: texture seed.
@@ -115,18 +118,19 @@ def regolith_texture(seed: int, size: int = 256) -> RGBImage:
         (size, size, 3) uint8 RGB image, periodic in both axes.
     """
     rng = _rng(seed, REGOLITH_STREAM)
+    px = size / 1024.0  # texels per 0.8 cm
     base = np.array([0.62, 0.45, 0.33]) * rng.uniform(0.95, 1.05, 3)
-    clouds = periodic_noise(rng, size, beta=2.2, min_wavelength_px=4.0)
+    clouds = periodic_noise(rng, size, beta=2.2, min_wavelength_px=8.0 * px)
     sand = periodic_noise(rng, size, beta=0.6, min_wavelength_px=1.0)
-    tint = periodic_noise(rng, size, beta=2.6, min_wavelength_px=16.0)
-    lum = 1.0 + 0.10 * clouds + 0.06 * sand
+    tint = periodic_noise(rng, size, beta=2.6, min_wavelength_px=64.0 * px)
+    lum = 1.0 + 0.12 * clouds + 0.07 * sand
     img = base[None, None, :] * lum[..., None]
     # Low-frequency hue drift: darker, browner patches vs. brighter dust.
     img[..., 0] += 0.03 * tint
     img[..., 2] -= 0.02 * tint
-    n_pebbles = int(size * size / 900)
+    n_pebbles = int(size * size / 2500)
     centres = rng.uniform(0, size, (n_pebbles, 2))
-    radii = rng.uniform(0.6, 2.2, n_pebbles)
+    radii = px * rng.uniform(0.7, 4.0, n_pebbles) ** 1.0
     shade = rng.uniform(0.55, 1.15, n_pebbles)[:, None] * base[None, :]
     _splat_discs(img, centres, radii, shade, wrap=True)
     return _to_uint8(img)

@@ -237,6 +237,7 @@ class WorldAssets:
 
     directory: Path
     terrain_texture: Path
+    terrain_mesh: Path
     rock_meshes: dict[int, Path]
     rock_textures: dict[int, Path]
 
@@ -283,27 +284,23 @@ def convex_hull(points: NDArray[np.float64]) -> NDArray[np.int64]:
         nrm = np.cross(pts[b] - pts[a], pts[c] - pts[a])
         return (a, b, c) if nrm @ (pts[a] - interior) > 0 else (a, c, b)
 
-    faces = [
-        oriented(i0, i1, i2),
-        oriented(i0, i1, i3),
-        oriented(i0, i2, i3),
-        oriented(i1, i2, i3),
-    ]
+    faces = np.array(
+        [oriented(i0, i1, i2), oriented(i0, i1, i3), oriented(i0, i2, i3), oriented(i1, i2, i3)],
+        dtype=np.int64,
+    )
     for k in range(n):
         if k in (i0, i1, i2, i3):
             continue
-        p = pts[k]
-        visible, hidden = [], []
-        for f in faces:
-            a, b, c = (pts[i] for i in f)
-            side = np.cross(b - a, c - a) @ (p - a)
-            (visible if side > eps else hidden).append(f)
-        if not visible:
+        a, b, c = pts[faces[:, 0]], pts[faces[:, 1]], pts[faces[:, 2]]
+        side = np.einsum("ij,ij->i", np.cross(b - a, c - a), pts[k] - a)
+        visible = side > eps
+        if not visible.any():
             continue  # inside the current hull
-        edges = {(f[i], f[(i + 1) % 3]) for f in visible for i in range(3)}
-        horizon = [(a, b) for (a, b) in edges if (b, a) not in edges]
-        faces = hidden + [(a, b, k) for (a, b) in sorted(horizon)]
-    return np.array(faces, dtype=np.int64)
+        edges = {(int(f[i]), int(f[(i + 1) % 3])) for f in faces[visible] for i in range(3)}
+        horizon = sorted((u, v) for (u, v) in edges if (v, u) not in edges)
+        fan = np.array([(u, v, k) for (u, v) in horizon], dtype=np.int64)
+        faces = np.concatenate([faces[~visible], fan])
+    return faces
 
 
 # --------------------------------------------------------------------------------------------
@@ -400,7 +397,7 @@ def _rock_mesh(size_m: float, shape_seed: int) -> RockMesh:
     """Irregular rock: convex hull of jittered points on a squashed, randomly yawed ellipsoid."""
     rng = np.random.default_rng(np.random.SeedSequence([shape_seed, _SHAPE_STREAM]))
     a = size_m / 2.0
-    axes = np.array([a, a * rng.uniform(0.6, 1.0), a * rng.uniform(0.4, 0.75)])
+    axes = np.array([a, a * rng.uniform(0.6, 1.0), a * rng.uniform(0.45, 0.8)])
     d = rng.standard_normal((40, 3))
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     pts = d * axes * rng.uniform(0.82, 1.0, (40, 1))
@@ -412,6 +409,7 @@ def _rock_mesh(size_m: float, shape_seed: int) -> RockMesh:
     remap = np.full(len(pts), -1, dtype=np.int64)
     remap[used] = np.arange(len(used))
     verts = pts[used]
+    verts *= size_m / _extent_xy(verts)  # longest horizontal extent = size_m exactly
     faces = remap[faces]
     z0, z1 = verts[:, 2].min(), verts[:, 2].max()
     uvs = np.stack(
@@ -432,10 +430,10 @@ def _generate_rocks(
 ) -> tuple[tuple[Rock, ...], dict[int, RockMesh]]:
     rng = _rng(cfg.seed, _ROCK_STREAM)
     n = cfg.n_rocks
-    n_ig = int(math.floor(n * cfg.igneous_share + 0.5))
-    kinds = np.array(["igneous"] * n_ig + ["sedimentary"] * (n - n_ig))
-    rng.shuffle(kinds)
-    n_roi = int(math.floor(n * cfg.roi_share + 0.5)) if regions else 0
+    n_ig = math.floor(n * cfg.igneous_share + 0.5)
+    order = rng.permutation(n)
+    kinds: list[RockKind] = ["igneous" if k < n_ig else "sedimentary" for k in order]
+    n_roi = math.floor(n * cfg.roi_share + 0.5) if regions else 0
     s, margin = cfg.size_m, cfg.rock_margin_m
     start = np.array([cfg.start_x_m, cfg.start_y_m])
 
@@ -451,7 +449,9 @@ def _generate_rocks(
         if rid < n_roi:
             reg = regions[rid % len(regions)]
             lo = np.array([max(reg.x_min + radius, margin), max(reg.y_min + radius, margin)])
-            hi = np.array([min(reg.x_max - radius, s - margin), min(reg.y_max - radius, s - margin)])
+            hi = np.array(
+                [min(reg.x_max - radius, s - margin), min(reg.y_max - radius, s - margin)]
+            )
         else:
             lo, hi = np.array([margin, margin]), np.array([s - margin, s - margin])
         if np.any(hi <= lo):
@@ -460,7 +460,9 @@ def _generate_rocks(
             x, y = rng.uniform(lo, hi)
             if np.hypot(x - start[0], y - start[1]) < cfg.start_clearance_m + radius:
                 continue
-            if any(math.hypot(x - cx, y - cy) < r + radius + cfg.rock_gap_m for cx, cy, r in centres):
+            if any(
+                math.hypot(x - cx, y - cy) < r + radius + cfg.rock_gap_m for cx, cy, r in centres
+            ):
                 continue
             break
         else:
@@ -480,7 +482,7 @@ def _generate_rocks(
                 x=float(x),
                 y=float(y),
                 z=z,
-                kind=str(kinds[rid]),  # type: ignore[arg-type]
+                kind=kinds[rid],
                 size_m=2.0 * radius,
                 height_m=float(z1 - z0),
                 texture_seed=texture_seed,
@@ -515,6 +517,38 @@ def mesh_to_obj(mesh: RockMesh) -> str:
     for k, (a, b, c) in enumerate(mesh.faces + 1):
         lines.append(f"f {a}/{a}/{k + 1} {b}/{b}/{k + 1} {c}/{c}/{k + 1}")
     return "\n".join(lines) + "\n"
+
+
+def terrain_obj(heights: NDArray[np.float64], size_m: float, tile_m: float) -> str:
+    """Wavefront OBJ of the terrain surface, for rendering.
+
+    Vertices are on the DEM grid, relative to the centre of the heightfield's bounding box (the
+    origin pybullet gives a heightfield body), with smooth normals from the DEM gradient and
+    texture coordinates u = x / tile_m, v = y / tile_m (the TinyRenderer wraps them, so the
+    regolith texture repeats every ``tile_m``). Each grid cell is split along its (i, j) -
+    (i+1, j+1) diagonal, as Bullet's heightfield does by default.
+    """
+    n = heights.shape[0]
+    cell = size_m / (n - 1)
+    grid = np.linspace(0.0, size_m, n)
+    X, Y = np.meshgrid(grid, grid, indexing="ij")
+    zc = (float(heights.min()) + float(heights.max())) / 2.0
+    gx, gy = np.gradient(heights, cell)
+    nrm = np.stack([-gx, -gy, np.ones_like(gx)], -1)
+    nrm /= np.linalg.norm(nrm, axis=-1, keepdims=True)
+    k = np.arange(n * n).reshape(n, n) + 1  # OBJ indices, vertex (i, j) -> i * n + j + 1
+    a, b, c, d = k[:-1, :-1], k[1:, :-1], k[1:, 1:], k[:-1, 1:]
+    tris = np.concatenate(
+        [np.stack([a, b, c], -1).reshape(-1, 3), np.stack([a, c, d], -1).reshape(-1, 3)]
+    )
+    v = np.stack([X - size_m / 2, Y - size_m / 2, heights - zc], -1).reshape(-1, 3)
+    vt = np.stack([X / tile_m, Y / tile_m], -1).reshape(-1, 2)
+    out = ["# terrain (bl-eto sim_bridge)"]
+    out += [f"v {x:.4f} {y:.4f} {z:.4f}" for x, y, z in v]
+    out += [f"vt {u:.5f} {w:.5f}" for u, w in vt]
+    out += [f"vn {x:.4f} {y:.4f} {z:.4f}" for x, y, z in nrm.reshape(-1, 3)]
+    out += [f"f {i}/{i}/{i} {j}/{j}/{j} {m}/{m}/{m}" for i, j, m in tris]
+    return "\n".join(out) + "\n"
 
 
 @dataclass
@@ -607,8 +641,12 @@ class World:
         """:meth:`to_dict` as deterministic JSON text."""
         return json.dumps(self.to_dict(), sort_keys=True, indent=1)
 
-    def write_assets(self, cache_root: str | os.PathLike[str] | None = None) -> WorldAssets:
-        """Write terrain texture, rock OBJs and rock textures; reuse them if already there.
+    def write_assets(
+        self, cache_root: str | os.PathLike[str] | None = None, texture_tile_m: float = 8.0
+    ) -> WorldAssets:
+        """Write terrain mesh and texture, rock OBJs and rock textures; reuse existing ones.
+
+        ``texture_tile_m`` [m] is the ground covered by one repeat of the regolith texture.
 
         Files go to ``<cache_root>/world-<config hash>/`` (default cache root:
         ``$TMPDIR/bl_eto_sim``). Writes are atomic, so processes may share the cache.
@@ -619,6 +657,11 @@ class World:
         terrain_tex = directory / "regolith.png"
         if not terrain_tex.exists():
             textures.write_png(terrain_tex, textures.regolith_texture(self.config.seed))
+        terrain_mesh = directory / f"terrain_tile{texture_tile_m:g}.obj"
+        if not terrain_mesh.exists():
+            _write_text_atomic(
+                terrain_mesh, terrain_obj(self.heights, self.config.size_m, texture_tile_m)
+            )
         meshes, texs = {}, {}
         for r in self.rocks:
             obj = directory / f"rock_{r.id:03d}.obj"
@@ -628,4 +671,4 @@ class World:
             if not tex.exists():
                 textures.write_png(tex, textures.rock_texture(r.kind, r.texture_seed))
             meshes[r.id], texs[r.id] = obj, tex
-        return WorldAssets(directory, terrain_tex, meshes, texs)
+        return WorldAssets(directory, terrain_tex, terrain_mesh, meshes, texs)

@@ -1,0 +1,251 @@
+"""Simulator bridge: the PyBullet world behind queryables; owner of the mission clock.
+
+One `Simulation` (one pybullet DIRECT client) serves drive, camera, capture, pose, DEM and
+advance requests one at a time, in a worker thread so the event loop stays responsive. Mission
+time is the simulation's own (`Simulation.time_s`): it advances with physics while driving and
+with the charges of the time model (slews, captures, explicit `advance`), and is published on
+the clock key after every request (plus a wall-time heartbeat of the same value for late
+joiners). Odometry is published during drives and after every request.
+
+Ground truth is served only on the truth keys (`truth`, `image_truth`) for the evaluator.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from typing import ClassVar
+
+import numpy as np
+from pydantic import Field
+
+from common.messages import (
+    AdvanceReply,
+    AdvanceRequest,
+    CameraPose,
+    ClockTick,
+    DemReply,
+    DriveReply,
+    DriveRequest,
+    Empty,
+    GroundTruth,
+    Image,
+    ImageTruth,
+    Intrinsics,
+    OrbitalData,
+    PointCameraReply,
+    PointCameraRequest,
+    Region,
+    RockTruth,
+    RoverState,
+)
+from common.service import Port, Service, ServiceConfig
+from sim_bridge import simulation as sim_mod
+from sim_bridge.labels import label_from_segmentation
+from sim_bridge.simulation import SimConfig, Simulation
+from sim_bridge.world import World, WorldConfig
+
+
+class SimBridgeConfig(ServiceConfig):
+    world: WorldConfig = Field(default_factory=WorldConfig, description="the generated world")
+    sim: SimConfig = Field(
+        default_factory=SimConfig,
+        description="simulator parameters; speed, slew rate and capture cost come from "
+        "[common.time_model]",
+    )
+    heartbeat_s: float = Field(1.0, gt=0.0, description="wall period of clock re-publication [s]")
+    odometry_period_s: float = Field(
+        1.0, gt=0.0, description="mission-time period of odometry during drives [s]"
+    )
+
+
+def state_message(s: sim_mod.RoverState) -> RoverState:
+    return RoverState(
+        time_s=s.time_s,
+        x=s.x,
+        y=s.y,
+        z=s.z,
+        heading=s.heading,
+        roll=s.roll,
+        pitch=s.pitch,
+        mast_yaw=s.mast_yaw,
+        mast_pitch=s.mast_pitch,
+        odometer_m=s.odometer_m,
+        R_world_body=np.asarray(s.R_world_body, dtype=float),
+    )
+
+
+class SimBridge(Service):
+    name = "sim_bridge"
+    config_type = SimBridgeConfig
+    follows_clock = False  # it IS the clock
+    ports: ClassVar = (
+        Port("pub", "clock", ClockTick),
+        Port("pub", "odometry", RoverState),
+        Port("pub", "image_truth", ImageTruth),
+        Port("serve", "drive", DriveRequest, DriveReply),
+        Port("serve", "point_camera", PointCameraRequest, PointCameraReply),
+        Port("serve", "capture", Empty, Image),
+        Port("serve", "pose", Empty, RoverState),
+        Port("serve", "dem", Empty, DemReply),
+        Port("serve", "advance", AdvanceRequest, AdvanceReply),
+        Port("serve", "orbital", Empty, OrbitalData),
+        Port("serve", "truth", Empty, GroundTruth),
+    )
+
+    config: SimBridgeConfig
+
+    async def start(self) -> None:
+        tm = self.config.time_model
+        sim_config = self.config.sim.model_copy(
+            update={
+                "drive_speed_m_s": tm.drive_speed_m_s,
+                "slew_rate_deg_s": tm.slew_rate_deg_s,
+                "capture_cost_s": tm.capture_classify_s,
+            }
+        )
+        self.world = await asyncio.to_thread(World.generate, self.config.world)
+        self.sim = await asyncio.to_thread(Simulation, self.world, sim_config)
+        self.lock = asyncio.Lock()
+        self.images = 0
+        self.loop = asyncio.get_running_loop()
+        self.log.info(
+            "world seed %d: %d rocks, regions %s; rover at (%.1f, %.1f)",
+            self.config.world.seed,
+            len(self.world.rocks),
+            ", ".join(r.name for r in self.world.regions),
+            self.world.start_pose.x,
+            self.world.start_pose.y,
+        )
+        for key, handler in (
+            ("drive", self._drive),
+            ("point_camera", self._point),
+            ("capture", self._capture),
+            ("pose", self._pose),
+            ("dem", self._dem),
+            ("advance", self._advance),
+            ("orbital", self._orbital),
+            ("truth", self._truth),
+        ):
+            self.serve(key, handler)
+        self._publish_time()
+        self.spawn(self._heartbeat(), "clock heartbeat")
+
+    async def shutdown(self) -> None:
+        self.sim.close()
+
+    # helpers -------------------------------------------------------------------------------
+    async def _run(self, fn, *args):
+        """Run a simulation call in the worker thread, one at a time."""
+        async with self.lock:
+            return await asyncio.to_thread(fn, *args)
+
+    def _publish_time(self) -> None:
+        self.publish("clock", ClockTick(mission_time_s=self.sim.time_s))
+        self.publish("odometry", state_message(self.sim.pose()))
+
+    async def _heartbeat(self) -> None:
+        while True:
+            await asyncio.sleep(self.config.heartbeat_s)
+            if not self.lock.locked():
+                self.publish("clock", ClockTick(mission_time_s=self.sim.time_s))
+
+    def _odometry_from_thread(self, state: sim_mod.RoverState) -> None:
+        msg = state_message(state)
+        self.loop.call_soon_threadsafe(self.publish, "odometry", msg)
+        self.loop.call_soon_threadsafe(
+            self.publish, "clock", ClockTick(mission_time_s=state.time_s)
+        )
+
+    # handlers ------------------------------------------------------------------------------
+    async def _drive(self, req: DriveRequest) -> DriveReply:
+        result = await self._run(self._drive_blocking, req)
+        self._publish_time()
+        if result.flipped:
+            self.log.error("rover flipped driving to (%.1f, %.1f)", req.x, req.y)
+        return DriveReply(
+            state=state_message(result.final),
+            reached=result.reached,
+            distance_m=result.distance_m,
+            elapsed_s=result.elapsed_s,
+            tracking_error_m=result.max_cross_track_m,
+        )
+
+    def _drive_blocking(self, req: DriveRequest) -> sim_mod.DriveResult:
+        return self.sim.drive_to(
+            req.x,
+            req.y,
+            req.timeout_s,
+            on_odometry=self._odometry_from_thread,
+            odometry_period_s=self.config.odometry_period_s,
+        )
+
+    async def _point(self, req: PointCameraRequest) -> PointCameraReply:
+        r = await self._run(self.sim.point_camera, req.yaw, req.pitch)
+        self._publish_time()
+        return PointCameraReply(
+            yaw=r.yaw,
+            pitch=r.pitch,
+            error_rad=math.hypot(r.yaw_error, r.pitch_error),
+            elapsed_s=r.elapsed_s,
+            time_s=self.sim.time_s,
+        )
+
+    async def _capture(self, _: Empty) -> Image:
+        cap = await self._run(self.sim.capture)
+        self.images += 1
+        image_id = f"{self.config.rover_id}-img{self.images:05d}"
+        label, rock_id, visible = label_from_segmentation(cap.segmentation, self.world.rock_kinds())
+        self.publish(
+            "image_truth",
+            ImageTruth(
+                image_id=image_id, label=label, rock_id=rock_id, visible_pixels=int(visible)
+            ),
+        )
+        self._publish_time()
+        intr = cap.intrinsics
+        return Image(
+            image_id=image_id,
+            time_s=cap.time_s,
+            rgb=cap.rgb,
+            pose=CameraPose(
+                position=np.asarray(cap.camera_position, dtype=float),
+                R_world_cam=np.asarray(cap.R_world_cam, dtype=float),
+                yaw=cap.yaw,
+                pitch=cap.pitch,
+                body_heading=cap.rover.heading,
+                R_world_body=np.asarray(cap.rover.R_world_body, dtype=float),
+            ),
+            intrinsics=Intrinsics(
+                width=intr.width, height=intr.height, fx=intr.fx, fy=intr.fy, cx=intr.cx, cy=intr.cy
+            ),
+        )
+
+    async def _pose(self, _: Empty) -> RoverState:
+        return state_message(await self._run(self.sim.pose))
+
+    async def _dem(self, _: Empty) -> DemReply:
+        return DemReply(
+            heights=np.asarray(self.world.heights, dtype=float), size_m=self.world.size_m
+        )
+
+    async def _advance(self, req: AdvanceRequest) -> AdvanceReply:
+        await self._run(self.sim.advance, req.seconds)
+        self._publish_time()
+        return AdvanceReply(time_s=self.sim.time_s)
+
+    def _regions(self) -> list[Region]:
+        return [
+            Region(name=r.name, x_min=r.x_min, x_max=r.x_max, y_min=r.y_min, y_max=r.y_max)
+            for r in self.world.regions
+        ]
+
+    async def _orbital(self, _: Empty) -> OrbitalData:
+        return OrbitalData(regions=self._regions(), size_m=self.world.size_m)
+
+    async def _truth(self, _: Empty) -> GroundTruth:
+        rocks = [
+            RockTruth(id=r.id, x=r.x, y=r.y, z=r.z, kind=r.kind, size_m=r.size_m)
+            for r in self.world.rocks
+        ]
+        return GroundTruth(rocks=rocks, regions=self._regions(), size_m=self.world.size_m)
