@@ -1,0 +1,61 @@
+"""Coarse planner service: body ETO (paper Eq. 4) on request, warm-started across requests.
+
+The NLP is built once at start (`CoarsePlanner`); each `CoarsePlanRequest` is re-solved with
+the new Phi_c and start, warm-started from the previous plan shifted by the steps the rover
+executed since. Solves run in a worker thread so the service stays responsive.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from typing import ClassVar
+
+import numpy as np
+from pydantic import Field
+
+from common.messages import CoarsePlanReply, CoarsePlanRequest
+from common.service import Port, Service, ServiceConfig
+from services.coarse_planner.planner import CoarsePlanner, CoarsePlannerConfig
+
+
+class CoarsePlannerServiceConfig(ServiceConfig):
+    planner: CoarsePlannerConfig = Field(
+        default_factory=CoarsePlannerConfig, description="the body ETO problem"
+    )
+
+
+class CoarsePlannerService(Service):
+    name = "coarse_planner"
+    config_type = CoarsePlannerServiceConfig
+    follows_clock = False
+    ports: ClassVar = (Port("serve", "coarse_plan", CoarsePlanRequest, CoarsePlanReply),)
+
+    config: CoarsePlannerServiceConfig
+
+    async def start(self) -> None:
+        self.planner = await asyncio.to_thread(CoarsePlanner, self.config.planner)
+        self.serve("coarse_plan", self._on_plan)
+
+    async def _on_plan(self, req: CoarsePlanRequest) -> CoarsePlanReply:
+        plan = await asyncio.to_thread(
+            self.planner.replan, req.phi, np.asarray(req.start, dtype=float), req.steps_executed
+        )
+        level = self.log.info if plan.status in ("solved", "acceptable") else self.log.warning
+        level(
+            "plan from (%.1f, %.1f): E=%.4f %s, %d iterations, %.0f ms%s",
+            req.start[0],
+            req.start[1],
+            plan.ergodic_metric,
+            plan.status,
+            plan.iterations,
+            plan.solve_ms,
+            " (warm)" if plan.warm_started else "",
+        )
+        return CoarsePlanReply(
+            states=plan.states,
+            controls=plan.controls,
+            ergodic_metric=plan.ergodic_metric,
+            status=plan.status,
+            iterations=plan.iterations,
+            solve_ms=plan.solve_ms,
+        )

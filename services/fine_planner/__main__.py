@@ -1,0 +1,13 @@
+"""``python -m services.fine_planner`` runs the service; ``... plan --help``: plan in a shell."""
+
+import sys
+
+if __name__ == "__main__":
+    if len(sys.argv) > 1 and sys.argv[1] == "plan":
+        from services.fine_planner import cli
+
+        sys.exit(cli.main(sys.argv[1:]))
+    from common.service import run_service
+    from services.fine_planner.service import FinePlannerService
+
+    sys.exit(run_service(FinePlannerService))
