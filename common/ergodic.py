@@ -160,6 +160,22 @@ def validate_map(arr: object, shape: tuple[int, int]) -> np.ndarray:
     return a / total
 
 
+def load_map(path: str, shape: tuple[int, int]) -> np.ndarray:
+    """Read a .npy map file (no pickles) and `validate_map` it.
+
+    Raises:
+        ValueError: one line naming the file and the reason (unreadable or invalid).
+    """
+    try:
+        arr = np.load(path, allow_pickle=False)
+    except (OSError, ValueError, EOFError) as exc:
+        raise ValueError(f"cannot read map {path}: {exc}") from exc
+    try:
+        return validate_map(arr, shape)
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from exc
+
+
 def cell_centres(basis: Basis, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
     """Cell-centre coordinates per axis of a grid of `shape` covering the basis box.
 

@@ -1,0 +1,209 @@
+"""Properties of the coarse (rover body) planner and its CLI."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from services.coarse_planner import cli
+from services.coarse_planner.planner import (
+    CoarsePlan,
+    CoarsePlanner,
+    CoarsePlannerConfig,
+    unicycle_rollout,
+)
+
+CFG = CoarsePlannerConfig()
+L = 100.0
+#: Tolerances: the NLP solves to 1e-4 of the workspace (1 cm), see planner._FEAS_TOL.
+TOL_M = 0.011
+
+
+def two_region_map() -> np.ndarray:
+    """The paper's prior: uniform with two regions scaled by 50 (Sec. IV-B)."""
+    phi = np.ones((100, 100))
+    phi[15:35, 55:80] *= 50.0
+    phi[60:85, 15:40] *= 50.0
+    return phi
+
+
+def in_regions(states: np.ndarray) -> float:
+    x, y = states[1:, 0], states[1:, 1]
+    a = (x >= 15) & (x < 35) & (y >= 55) & (y < 80)
+    b = (x >= 60) & (x < 85) & (y >= 15) & (y < 40)
+    return float(np.mean(a | b))
+
+
+def spiky_map(seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    ii, jj = np.meshgrid(np.arange(100) + 0.5, np.arange(100) + 0.5, indexing="ij")
+    phi = two_region_map()
+    for _ in range(3):
+        c = rng.uniform(10, 90, 2)
+        phi += 100 * np.exp(-((ii - c[0]) ** 2 + (jj - c[1]) ** 2) / 18.0)
+    return phi
+
+
+@pytest.fixture(scope="module")
+def planner() -> CoarsePlanner:
+    return CoarsePlanner()
+
+
+def assert_valid(plan: CoarsePlan, start: np.ndarray, cfg: CoarsePlannerConfig = CFG) -> None:
+    T = cfg.horizon
+    assert plan.states.shape == (T + 1, 3)
+    assert plan.controls.shape == (T, 2)
+    np.testing.assert_allclose(plan.states[0], start, atol=1e-9)
+    # Dynamics: the states are the unicycle rollout of the controls.
+    np.testing.assert_allclose(unicycle_rollout(start, plan.controls), plan.states, atol=TOL_M)
+    speed, turn = plan.controls.T
+    assert np.all(speed >= -1e-6) and np.all(speed <= cfg.max_step_m + 1e-6)
+    assert np.all(np.abs(turn) <= cfg.max_turn_rad + 1e-6)
+    steps = np.linalg.norm(np.diff(plan.states[:, :2], axis=0), axis=1)
+    assert np.all(steps <= cfg.max_step_m + TOL_M)
+    lo = np.minimum(cfg.margin_m, start[:2]) - TOL_M
+    hi = np.maximum(L - cfg.margin_m, start[:2]) + TOL_M
+    assert np.all(plan.states[1:, :2] >= lo) and np.all(plan.states[1:, :2] <= hi)
+    assert plan.feasible
+    assert np.isfinite(plan.ergodic_metric) and plan.ergodic_metric >= 0
+    assert plan.cost >= plan.ergodic_metric
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_plan_respects_dynamics_bounds_and_step_limit(planner, seed):
+    rng = np.random.default_rng(seed)
+    start = np.array([rng.uniform(5, 95), rng.uniform(5, 95), rng.uniform(-np.pi, np.pi)])
+    plan = planner.plan(spiky_map(seed), start)
+    assert plan.status in ("solved", "acceptable")
+    assert not plan.warm_started
+    assert_valid(plan, start)
+
+
+def test_start_inside_margin_heading_out_stays_feasible(planner):
+    start = np.array([0.3, 50.0, np.pi])  # at the west edge, facing west
+    plan = planner.plan(two_region_map(), start)
+    assert_valid(plan, start)
+    assert np.all(plan.states[:, :2] >= -TOL_M) and np.all(plan.states[:, :2] <= L + TOL_M)
+
+
+def test_two_region_plan_spends_more_time_in_the_regions_than_uniform_plan(planner):
+    for start in (np.array([50.0, 50.0, 0.0]), np.array([80.0, 70.0, 2.5])):
+        informed = planner.plan(two_region_map(), start)
+        uniform = planner.plan(np.ones((100, 100)), start)
+        # The regions hold 85% of the prior's mass and 10% of the area.
+        assert in_regions(informed.states) > in_regions(uniform.states) + 0.2
+        assert in_regions(informed.states) > 0.5
+
+
+def test_warm_start_needs_fewer_iterations_than_cold(planner):
+    cold_planner = CoarsePlanner()
+    warm_iters, cold_iters = 0, 0
+    for seed, start in enumerate([(50.0, 50.0, 0.0), (20.0, 30.0, 1.0), (70.0, 80.0, -2.0)]):
+        phi = spiky_map(seed)
+        first = planner.plan(phi, start)
+        warm = planner.replan(phi, first.states[1], steps_executed=1)
+        cold = cold_planner.plan(phi, first.states[1])
+        assert warm.warm_started
+        assert_valid(warm, first.states[1])
+        warm_iters += warm.iterations
+        cold_iters += cold.iterations
+    assert warm_iters < cold_iters
+
+
+def test_replan_shifts_by_steps_executed_and_falls_back_to_cold(planner):
+    phi = two_region_map()
+    first = planner.plan(phi, (30.0, 30.0, 0.5))
+    warm = planner.replan(phi, first.states[3], steps_executed=3)
+    assert warm.warm_started
+    assert_valid(warm, first.states[3])
+    # Nothing of the previous plan left: cold.
+    cold = planner.replan(phi, warm.states[-1], steps_executed=CFG.horizon)
+    assert not cold.warm_started
+    planner.reset()
+    assert not planner.replan(phi, cold.states[1]).warm_started
+
+
+def test_iteration_limit_reports_status_with_a_feasible_plan():
+    cfg = CoarsePlannerConfig(max_iter=1, horizon=12)
+    plan = CoarsePlanner(cfg).plan(two_region_map(), (40.0, 40.0, 0.0))
+    assert plan.status == "max_iter"
+    assert_valid(plan, np.array([40.0, 40.0, 0.0]), cfg)
+
+
+@pytest.mark.parametrize("start", [(-1.0, 50.0, 0.0), (50.0, 100.5, 0.0), (np.nan, 1.0, 0.0)])
+def test_start_outside_workspace_is_rejected(planner, start):
+    with pytest.raises(ValueError, match="start"):
+        planner.plan(two_region_map(), start)
+
+
+def test_bad_map_is_rejected(planner):
+    with pytest.raises(ValueError, match="shape"):
+        planner.plan(np.ones((270, 180)), (50.0, 50.0, 0.0))
+
+
+# --- CLI ---------------------------------------------------------------------------------------
+
+
+@pytest.fixture
+def map_file(tmp_path):
+    def write(arr: object, name: str = "map.npy") -> str:
+        path = tmp_path / name
+        np.save(path, arr)
+        return str(path)
+
+    return write
+
+
+def test_cli_prints_one_json_object(map_file, capsys):
+    path = map_file(two_region_map())
+    assert cli.main(["plan", "--map", path, "--start", "50", "50", "0", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert np.asarray(out["states"]).shape == (CFG.horizon + 1, 3)
+    assert np.asarray(out["controls"]).shape == (CFG.horizon, 2)
+    assert out["states"][0] == [50.0, 50.0, 0.0]
+    for key in ("ergodic_metric", "solve_ms_cold", "solve_ms_warm", "iterations", "status"):
+        assert key in out
+
+
+@pytest.mark.parametrize(
+    ("arr", "start", "reason"),
+    [
+        (np.full((100, 100), np.nan), ("50", "50", "0"), "NaN"),
+        (np.full((100, 100), np.inf), ("50", "50", "0"), "infinite"),
+        (-np.ones((100, 100)), ("50", "50", "0"), "negative"),
+        (np.zeros((100, 100)), ("50", "50", "0"), "all zero"),
+        (np.ones((50, 100)), ("50", "50", "0"), "shape"),
+        (np.ones((100, 100)), ("150", "50", "0"), "outside the workspace"),
+    ],
+)
+def test_cli_bad_input_exits_nonzero_with_one_line(map_file, capsys, arr, start, reason):
+    code = cli.main(["plan", "--map", map_file(arr), "--start", *start, "--json"])
+    captured = capsys.readouterr()
+    assert code != 0
+    assert captured.out == ""
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1 and reason in lines[0]
+
+
+def test_cli_unreadable_or_missing_file(tmp_path, capsys):
+    garbage = tmp_path / "garbage.npy"
+    garbage.write_text("not a numpy file")
+    for path in (str(garbage), str(tmp_path / "missing.npy")):
+        assert cli.main(["plan", "--map", path, "--start", "1", "1", "0"]) == 1
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "cannot read map" in err[0]
+
+
+def test_cli_usage_error_and_module_entry_point(tmp_path):
+    assert cli.main(["plan", "--start", "1", "2"]) == 2  # argparse usage error
+    run = subprocess.run(
+        [sys.executable, "-m", "services.coarse_planner", "plan", "--help"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert run.returncode == 0 and "--start X Y HEADING" in run.stdout
