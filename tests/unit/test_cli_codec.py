@@ -28,3 +28,9 @@ def test_decoder_shows_messages_readably() -> None:
 def test_encoder_builds_envelopes() -> None:
     payload = encode_msgpack("k", '{"schema": "ClockTick", "body": {"mission_time_s": 4}}')
     assert decode(payload, ClockTick).mission_time_s == 4.0
+
+
+def test_messages_doc_is_current() -> None:
+    from deploy.docs import OUT, render
+
+    assert OUT.read_text() == render(), "docs/messages.md is stale: run python -m deploy.docs"
