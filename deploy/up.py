@@ -155,9 +155,14 @@ async def run(args: argparse.Namespace) -> int:
                     waiting,
                     asyncio.ensure_future(stop.wait()),
                     asyncio.ensure_future(sup.failure.wait()),
+                    asyncio.ensure_future(sup.mission_over.wait()),
                 },
                 return_when=asyncio.FIRST_COMPLETED,
             )
+            if sup.mission_over.is_set():  # a very short mission can end before the wait does
+                waiting.cancel()
+                log.info("mission over while services were still coming up")
+                return 0
             if not waiting.done():
                 waiting.cancel()
                 log.error("stopped before every service was up")
