@@ -159,21 +159,22 @@ async def run(args: argparse.Namespace) -> int:
                 },
                 return_when=asyncio.FIRST_COMPLETED,
             )
-            if sup.mission_over.is_set():  # a very short mission can end before the wait does
+            early_end = sup.mission_over.is_set()  # a very short mission can end first
+            if early_end:
                 waiting.cancel()
                 log.info("mission over while services were still coming up")
-                return 0
-            if not waiting.done():
+            elif not waiting.done():
                 waiting.cancel()
                 log.error("stopped before every service was up")
                 return 1 if sup.failure.is_set() else 130
-            missing = waiting.result()
+            missing = [] if early_end else waiting.result()
             if missing:
                 names = [k.rsplit("/", 1)[-1] for k in missing]
                 log.error("not up after %.0f s: %s", timeout, ", ".join(names))
                 sup.report_missing(names)
                 return 1
-            log.info("all %d services up in %.1f s", len(wanted), time.monotonic() - t0)
+            if not early_end:
+                log.info("all %d services up in %.1f s", len(wanted), time.monotonic() - t0)
             if not any(s.mission_end for s in specs):
                 log.info("this deployment has no mission process: everything is up, stopping")
                 return 0
