@@ -42,6 +42,7 @@ C = TypeVar("C", bound="ServiceConfig")
 M = TypeVar("M", bound=Message)
 R = TypeVar("R", bound=Message)
 
+_T_START = time.monotonic()
 DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "deploy" / "mission.toml"
 
 
@@ -306,7 +307,9 @@ async def _amain(cls: type[Service], config: ServiceConfig) -> int:
             loop.add_signal_handler(sig, service.stopping.set)
         service.log.info("configured (rover %s, router %s)", config.rover_id, config.bus.connect)
         code = await service.serve_forever()
-    logging.getLogger(cls.name).info("stopped")
+    logging.getLogger(cls.name).info(
+        "stopped (%.1f s wall, %.1f s cpu)", time.monotonic() - _T_START, time.process_time()
+    )
     return code
 
 
