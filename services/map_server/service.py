@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import math
 from typing import ClassVar
 
 from pydantic import Field
@@ -30,9 +31,31 @@ from common.messages import (
 )
 from common.service import Port, Service, ServiceConfig
 from services.map_server.journal import Journal
-from services.map_server.maps import FineSweep, MapConfig, MapState
+from services.map_server.maps import (
+    PITCH_MAX_DEG,
+    PITCH_MIN_DEG,
+    YAW_MAX_DEG,
+    YAW_MIN_DEG,
+    FineSweep,
+    MapConfig,
+    MapState,
+)
 
 log = logging.getLogger("map_server")
+
+
+_HALF_CELL = math.radians(0.5)
+
+
+def fine_cell_bearing(yaw: float, pitch: float) -> tuple[float, float]:
+    """A detection ray's (yaw, pitch) [rad] moved into the Phi_f grid.
+
+    A rock at the edge of an image taken near the mast's yaw limit can lie a few degrees
+    beyond the grid's +-135 deg; it raises the edge cells instead of being dropped.
+    """
+    y_lo, y_hi = math.radians(YAW_MIN_DEG) + _HALF_CELL, math.radians(YAW_MAX_DEG) - _HALF_CELL
+    p_lo, p_hi = math.radians(PITCH_MIN_DEG) + _HALF_CELL, math.radians(PITCH_MAX_DEG) - _HALF_CELL
+    return min(max(yaw, y_lo), y_hi), min(max(pitch, p_lo), p_hi)
 
 
 class MapServerConfig(ServiceConfig):
@@ -110,7 +133,8 @@ class MapServer(Service):
         record = {"kind": "detection", "x": x, "y": y, "label": det.label, "stamp_s": det.time_s}
         reply = self._commit(record, "detection", f"{det.label} at ({x:.1f}, {y:.1f}) m")
         if msg.sweep_id is not None and msg.sweep_id == self.sweep_id and self.sweep is not None:
-            fine_applied = self.sweep.apply_detection(det.bearing_yaw, det.bearing_pitch)
+            yaw, pitch = fine_cell_bearing(det.bearing_yaw, det.bearing_pitch)
+            fine_applied = self.sweep.apply_detection(yaw, pitch)
             reply.detail += "; phi_f raised" if fine_applied else "; phi_f clipped"
         if reply.applied:
             self.log.info("detection %s -> version %d", reply.detail, reply.version)

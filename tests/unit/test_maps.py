@@ -299,3 +299,11 @@ def test_fine_detection_at_grid_corner():
     sweep = FineSweep(np.ones(FINE_SHAPE))
     assert sweep.apply_detection(math.radians(135.0), math.radians(90.0))
     assert sweep.phi_f[-1, -1] == sweep.phi_f.max()
+
+
+def test_detection_bearing_beyond_the_grid_raises_the_edge_cells() -> None:
+    from services.map_server.service import fine_cell_bearing
+
+    yaw, pitch = fine_cell_bearing(math.radians(140.0), math.radians(-95.0))
+    assert math.degrees(yaw) == pytest.approx(134.5) and math.degrees(pitch) == pytest.approx(-89.5)
+    assert fine_cell_bearing(0.1, -0.2) == (0.1, -0.2)
