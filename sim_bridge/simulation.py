@@ -166,6 +166,21 @@ class SimConfig(BaseModel):
     arrival_tolerance_m: float = Field(
         default=0.3, gt=0.0, description="Distance to the goal that counts as arrived [m]."
     )
+    hazard_avoidance: bool = Field(
+        default=True,
+        description=(
+            "Onboard hazard avoidance (as a rover's AutoNav, paper Sec. I): a drive detours "
+            "around rocks in its way and stops short of a goal inside a rock's keep-out."
+        ),
+    )
+    hazard_clearance_m: float = Field(
+        default=0.7,
+        ge=0.0,
+        description="Keep-out around a rock: its radius plus this [m] (half the track + margin).",
+    )
+    via_tolerance_m: float = Field(
+        default=0.6, gt=0.0, description="Distance at which a detour point counts as passed [m]."
+    )
     edge_margin_m: float = Field(
         default=0.75,
         ge=0.0,
@@ -724,6 +739,55 @@ class Simulation:
         steer_all = np.where(still, 0.0, angle)
         return steer_all[self._steered_mask], speed / self.spec.wheel_radius
 
+    def _outside_keep_outs(
+        self, start: NDArray[np.float64], goal: NDArray[np.float64]
+    ) -> tuple[float, float]:
+        """A goal inside a rock's keep-out moved to its edge, away from the rock [m]."""
+        for rock in self.world.rocks:
+            centre = np.array([rock.x, rock.y])
+            keep_out = 0.5 * rock.size_m + self.config.hazard_clearance_m
+            rel = goal - centre
+            dist = float(np.hypot(*rel))
+            if dist < keep_out:
+                if dist < 1e-6:
+                    rel = start - centre
+                    dist = max(float(np.hypot(*rel)), 1e-6)
+                goal = centre + rel / dist * keep_out
+        return float(goal[0]), float(goal[1])
+
+    def _hazard_detour(
+        self, start: NDArray[np.float64], goal: NDArray[np.float64]
+    ) -> list[tuple[float, float]]:
+        """Detour points around the rocks that block the straight drive start -> goal [m].
+
+        The rover's own hazard avoidance (as AutoNav, paper Sec. I), not the explorer's
+        knowledge: for each rock whose keep-out disc (radius + ``hazard_clearance_m``) the
+        segment crosses, in order along it, a point beside the rock on the side the segment
+        passes, a keep-out radius plus 0.3 m from its centre. A goal inside a keep-out was
+        already moved to its edge by `_outside_keep_outs`.
+        """
+        seg = goal - start
+        length = float(np.hypot(*seg))
+        if length < 1e-6:
+            return []
+        along_unit = seg / length
+        normal = np.array([-along_unit[1], along_unit[0]])
+        blocking = []
+        for rock in self.world.rocks:
+            centre = np.array([rock.x, rock.y])
+            keep_out = 0.5 * rock.size_m + self.config.hazard_clearance_m
+            rel = centre - start
+            along, side = float(rel @ along_unit), float(rel @ normal)
+            if 0.0 < along < length and abs(side) < keep_out:
+                blocking.append((along, side, centre, keep_out))
+        lo, hi = self.config.edge_margin_m, self.world.size_m - self.config.edge_margin_m
+        points = []
+        for _along, side, centre, keep_out in sorted(blocking, key=lambda b: b[0]):
+            away = -1.0 if side > 0 else 1.0  # pass on the side away from the rock centre
+            p = np.clip(centre + away * normal * (keep_out + 0.3), lo, hi)
+            points.append((float(p[0]), float(p[1])))
+        return points
+
     def drive_to(
         self,
         x: float,
@@ -795,6 +859,12 @@ class Simulation:
         turning = False
         prev = start
         next_odometry = t0 + odometry_period_s
+        if cfg.hazard_avoidance:
+            gx, gy = self._outside_keep_outs(start, np.array([gx, gy]))
+        legs = self._hazard_detour(start, np.array([gx, gy])) if cfg.hazard_avoidance else []
+        legs.append((gx, gy))
+        final_goal = legs[-1]
+        gx, gy = legs.pop(0)
         while True:
             pos, R, _ = self._body_pose()
             xy = pos[:2]
@@ -807,6 +877,9 @@ class Simulation:
                 cross.append(abs(seg[0] * rel[1] - seg[1] * rel[0]) / seg_len)
             dx, dy = gx - xy[0], gy - xy[1]
             dist = math.hypot(dx, dy)
+            if legs and dist <= cfg.via_tolerance_m:
+                gx, gy = legs.pop(0)  # detour point passed: on to the next leg
+                continue
             if dist <= cfg.arrival_tolerance_m:
                 reached = True
                 break
@@ -844,6 +917,7 @@ class Simulation:
 
         self._settle()
         final = self.pose()
+        gx, gy = final_goal
         err = math.hypot(gx - final.x, gy - final.y)
         cross_arr = np.array(cross) if cross else np.zeros(1)
         return DriveResult(

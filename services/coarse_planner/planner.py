@@ -86,6 +86,13 @@ class CoarsePlannerConfig(BaseModel):
     horizon: int = Field(48, ge=1, description="planning horizon T [steps] (paper: 48)")
     n_modes: int = Field(10, ge=1, description="Fourier modes per axis K [-]")
     max_step_m: float = Field(5.5, gt=0, description="maximum step length v_max [m/step]")
+    min_step_m: float = Field(
+        0.0,
+        ge=0,
+        description="minimum step length v_min [m/step]; > 0 makes every coarse step move the "
+        "rover (the paper's first draft asked for equal steps), so a camera sweep per step "
+        "never re-images the same spot",
+    )
     max_turn_rad: float = Field(1.0, gt=0, description="maximum turn per step [rad/step]")
     control_weight: tuple[float, float] = Field(
         (1e-6, 1e-4),
@@ -126,6 +133,8 @@ class CoarsePlannerConfig(BaseModel):
             raise ValueError("map_shape must be positive")
         if min(self.control_weight) < 0:
             raise ValueError("control_weight must be non-negative")
+        if self.min_step_m > self.max_step_m:
+            raise ValueError("min_step_m must not exceed max_step_m")
         return self
 
 
@@ -214,13 +223,15 @@ def smc_guess(
     first_turn: float | None = None,
     speed_fraction: float = 0.7,
     gain: float = 0.5,
+    v_min: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Feasible initial guess from spectral multiscale coverage on the unicycle.
 
     Mathew & Mezic (2011) steer along -B with B = sum_k Lambda_k S_k grad F_k(x_t) and
     S_k = sum_{s <= t} (F_k(x_s) - phi_k). Here the heading turns towards -B by at most
     omega_max per step (gain times the heading error), the step length is
-    speed_fraction * v_max, shortened where it would leave [lower, upper].
+    max(v_min, speed_fraction * v_max), shortened where it would leave [lower, upper] (then
+    the guess may break the v_min bound for a step, which IPOPT repairs).
 
     Args:
         basis, phi_k: basis and map coefficients, in the same units as `start`
@@ -240,7 +251,7 @@ def smc_guess(
         x, y, heading = states[t]
         step = np.array([np.cos(heading), np.sin(heading)])
         # Longest step along the heading that stays inside the bounds.
-        v = speed_fraction * v_max
+        v = max(v_min, speed_fraction * v_max)
         for i, p in enumerate((x, y)):
             if step[i] > 1e-12:
                 v = min(v, (upper[i] - p) / step[i])
@@ -488,7 +499,7 @@ class CoarsePlanner:
         x_lo = np.tile([lower[0], lower[1], -np.inf], T + 1)
         x_hi = np.tile([upper[0], upper[1], np.inf], T + 1)
         x_lo[:3], x_hi[:3] = -np.inf, np.inf  # x_0 is fixed by its equality constraint
-        u_lo = np.tile([0.0, -cfg.max_turn_rad], T)
+        u_lo = np.tile([cfg.min_step_m * self._scale, -cfg.max_turn_rad], T)
         u_hi = np.tile([cfg.max_step_m * self._scale, cfg.max_turn_rad], T)
         return _Problem(
             phi_k=map_coefficients(self.basis, p),
@@ -512,6 +523,7 @@ class CoarsePlanner:
             problem.upper,
             first_turn=first_turn,
             speed_fraction=fraction,
+            v_min=self.config.min_step_m * self._scale,
         )
         return _Solution(
             x=states.T,

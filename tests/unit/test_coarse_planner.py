@@ -207,3 +207,15 @@ def test_cli_usage_error_and_module_entry_point(tmp_path):
         timeout=60,
     )
     assert run.returncode == 0 and "--start X Y HEADING" in run.stdout
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_minimum_step_keeps_every_step_moving(seed):
+    cfg = CoarsePlannerConfig(min_step_m=3.0)
+    planner = CoarsePlanner(cfg)
+    rng = np.random.default_rng(seed)
+    start = np.array([*rng.uniform(10, 90, 2), rng.uniform(-np.pi, np.pi)])
+    plan = planner.plan(two_region_map(), start)
+    assert plan.feasible and plan.status in ("solved", "acceptable")
+    steps = np.hypot(*np.diff(plan.states[:, :2], axis=0).T)
+    assert steps.min() >= 3.0 - 1e-3 and steps.max() <= cfg.max_step_m + 1e-3

@@ -191,7 +191,10 @@ def test_drives_10m_up_a_hill_without_flipping(sim, world):
     res = sim.drive_to(xt, yt, on_odometry=lambda s: tilts.append(s.tilt), odometry_period_s=0.5)
     assert res.reached and not res.flipped
     assert res.final_error_m < sim.config.arrival_tolerance_m + 0.1
-    assert math.hypot(res.final.x - xt, res.final.y - yt) == pytest.approx(res.final_error_m)
+    # error to the goal actually driven to (moved out of a rock's keep-out if need be)
+    assert math.hypot(res.final.x - res.target_x, res.final.y - res.target_y) == pytest.approx(
+        res.final_error_m
+    )
     assert 9.0 < res.distance_m < 13.0
     assert res.final.odometer_m - odo0 == pytest.approx(res.distance_m)
     assert res.elapsed_s < 10.0 / sim.config.drive_speed_m_s * 2.0
@@ -346,3 +349,16 @@ def test_sim_config_validation():
         SimConfig(physics_hz=240, control_hz=7)
     with pytest.raises(ValueError):
         SimConfig(vfov_deg=0.0)
+
+
+def test_drive_detours_around_a_rock_in_the_way(sim):
+    """Hazard avoidance: a goal straight behind a rock is reached without touching it."""
+    rock = max(sim.world.rocks, key=lambda r: r.size_m)
+    heading = 0.3
+    back = np.array([np.cos(heading), np.sin(heading)])
+    start = np.array([rock.x, rock.y]) - 5.0 * back
+    goal = np.array([rock.x, rock.y]) + 4.0 * back
+    sim.place_rover(float(start[0]), float(start[1]), heading)
+    result = sim.drive_to(float(goal[0]), float(goal[1]), timeout_s=120.0)
+    assert result.reached and not result.flipped
+    assert result.distance_m > 9.0  # went around, not through
