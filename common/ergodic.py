@@ -35,6 +35,7 @@ trajectories), never with per-cell or per-mode loops.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any, Literal
 
 import casadi as ca
 import numpy as np
@@ -456,3 +457,18 @@ class ErgodicHessianCallback(ca.Callback):
         out = np.frombuffer(res[0], dtype=float)
         out[:] = hess.ravel()[self._gather]
         return 0
+
+
+SolveStatus = Literal["solved", "acceptable", "max_iter", "failed"]
+"""Outcome of an IPOPT solve as both planners report it."""
+
+_IPOPT_STATUS: dict[str, SolveStatus] = {
+    "Solve_Succeeded": "solved",
+    "Solved_To_Acceptable_Level": "acceptable",
+    "Maximum_Iterations_Exceeded": "max_iter",
+}
+
+
+def solve_status(stats: dict[str, Any]) -> SolveStatus:
+    """IPOPT's ``return_status`` (from ``solver.stats()``) as a `SolveStatus`; else "failed"."""
+    return _IPOPT_STATUS.get(stats.get("return_status", ""), "failed")

@@ -42,7 +42,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field, replace
-from typing import Any, Literal
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -51,20 +51,13 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from common.ergodic import (
     Basis,
     ErgodicHessianCallback,
+    SolveStatus,
     ergodic_metric,
     ergodic_metric_casadi,
     map_coefficients,
+    solve_status,
     validate_map,
 )
-
-Status = Literal["solved", "acceptable", "max_iter", "failed"]
-
-#: IPOPT return statuses mapped to our status strings; anything else is "failed".
-_IPOPT_STATUS: dict[str, Status] = {
-    "Solve_Succeeded": "solved",
-    "Solved_To_Acceptable_Level": "acceptable",
-    "Maximum_Iterations_Exceeded": "max_iter",
-}
 
 #: Feasibility tolerance for dynamics and bounds in the scaled NLP [unit box]; IPOPT's own
 #: constr_viol_tol (1e-4) so that what IPOPT calls solved is feasible here (1 cm at 100 m).
@@ -161,7 +154,7 @@ class CoarsePlan:
     controls: np.ndarray
     ergodic_metric: float
     cost: float
-    status: Status
+    status: SolveStatus
     feasible: bool
     iterations: int
     solve_ms: float
@@ -190,7 +183,7 @@ class _Solution:
     lam_x: np.ndarray
     lam_g: np.ndarray
     cost: float
-    status: Status
+    status: SolveStatus
     feasible: bool
     iterations: int
     from_solver: bool = field(default=True)
@@ -576,7 +569,7 @@ class CoarsePlanner:
             lam_g0=guess.lam_g,
         )
         stats = solver.stats()
-        status = _IPOPT_STATUS.get(stats.get("return_status", ""), "failed")
+        status = solve_status(stats)
         w = np.asarray(res["x"]).ravel()
         x = w[: self._n_x].reshape(self._T + 1, 3).T
         u = w[self._n_x :].reshape(self._T, 2).T

@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -40,20 +40,14 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from common.ergodic import (
     Basis,
+    SolveStatus,
     ergodic_metric,
     ergodic_metric_casadi,
     map_coefficients,
+    solve_status,
     trajectory_coefficients,
     validate_map,
 )
-
-Status = Literal["solved", "acceptable", "max_iter", "failed"]
-
-_IPOPT_STATUS: dict[str, Status] = {
-    "Solve_Succeeded": "solved",
-    "Solved_To_Acceptable_Level": "acceptable",
-    "Maximum_Iterations_Exceeded": "max_iter",
-}
 
 #: Feasibility tolerance for bounds and slew limits [rad].
 _FEAS_TOL = 1e-6
@@ -139,7 +133,7 @@ class FinePlan:
     visited: np.ndarray
     ergodic_metric: float
     cost: float
-    status: Status
+    status: SolveStatus
     feasible: bool
     iterations: int
     solve_ms: float
@@ -216,7 +210,7 @@ class FinePlanner:
             )
             stats = solver.stats()
             iterations += int(stats.get("iter_count", 0))
-            status = _IPOPT_STATUS.get(stats.get("return_status", ""), "failed")
+            status = solve_status(stats)
             states = np.asarray(res["x"]).reshape(steps, 2)
             if not self._is_feasible(states, start, lower, upper):
                 states, status = guess, "max_iter" if status == "max_iter" else "failed"
