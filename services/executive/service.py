@@ -207,7 +207,10 @@ class BusRover:
         return image
 
     async def classify(self, image: Image) -> Classification:
-        return await self._call("classify", image)
+        reply: Classification = await self._call("classify", image)
+        if reply.detection is not None:  # the ground hears of every rock, a light time later
+            self.svc.publish("downlink_detections", reply.detection)
+        return reply
 
     async def update(self, detection: Detection, sweep_id: str | None) -> MapUpdateReply:
         return await self._call(
@@ -254,6 +257,7 @@ class ExecutiveService(Service):
         Port("call", "fine_plan", FinePlanRequest, FinePlanReply),
         Port("pub", "mission_status", MissionStatus),
         Port("pub", "downlink_status", MissionStatus),
+        Port("pub", "downlink_detections", Detection),
         Port("pub", "mission_done", MissionDone),
         Port("pub", "plan_events", PlanEvent),
     )

@@ -163,6 +163,7 @@ class LinkService(Service):
     ports: ClassVar = (
         Port("sub", "ground_prior", (LinkFrame, PriorUpdate)),
         Port("sub", "downlink_status", MissionStatus),
+        Port("sub", "downlink_detections", Detection),
         Port("pub", "uplink_prior", PriorUpdate),
         Port("pub", "ground_received_all", (MissionStatus, Detection)),
     )

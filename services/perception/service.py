@@ -1,0 +1,169 @@
+"""Perception service: classify camera images (gamma) and publish detections (gamma^-1).
+
+Serves ``classify`` (Image -> Classification) and publishes every image's label on
+``image_labels`` (for the evaluator). For a rock classified with confidence at or above
+``confidence_threshold`` the reply carries a `Detection` (pixel, terrain point, mast-space
+bearing, camera pose), which is also published on ``detections``. The terrain DEM is fetched
+once from the simulator bridge at start (``dem``), retried until it answers; the service only
+declares itself alive once it has the DEM or ``dem_wait_s`` passed (then it logs a warning,
+keeps retrying in the background and publishes detections with position None meanwhile).
+
+Bad input (wrong shape or dtype, empty image, invalid pose) raises ValueError naming the
+problem, which the bus turns into an "invalid" error reply; the service keeps running. Weights
+whose metadata does not match the model are refused at start (exit code 2).
+
+Inference (~1 ms) and the single ray cast run directly on the event loop: cheaper than a thread
+hop and the bus answers queries one at a time anyway.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from typing import ClassVar, Literal
+
+from pydantic import Field
+
+from common.bus import BusError
+from common.geometry import DEM
+from common.messages import Classification, DemReply, Detection, Empty, Image, ImageLabel
+from common.service import Port, Service, ServiceConfig
+from services.perception.model import INPUT_SIZE, WEIGHTS_DIR
+
+
+class PerceptionConfig(ServiceConfig):
+    """Parameters of the perception service."""
+
+    weights_dir: str = Field(
+        str(WEIGHTS_DIR), description="directory with rocknet.pt + rocknet.json (committed)"
+    )
+    confidence_threshold: float = Field(
+        0.6, ge=0.0, le=1.0, description="smallest rock probability that yields a detection [-]"
+    )
+    input_size: int = Field(INPUT_SIZE, gt=0, description="network input side; must match [px]")
+    torch_threads: int = Field(1, ge=1, description="torch intra-op threads [-]")
+    localise_method: Literal["peak", "cam", "colour"] = Field(
+        "colour", description="how the rock pixel is found (see localise.py)"
+    )
+    v_quantile: float = Field(
+        0.85, ge=0.0, le=1.0, description="row quantile of the rock mask used as its pixel [-]"
+    )
+    max_range_m: float = Field(60.0, gt=0.0, description="farthest terrain hit accepted [m]")
+    rotation_tolerance: float = Field(
+        1e-3, gt=0.0, description="max |R^T R - I| accepted in a pose [-]"
+    )
+    dem_wait_s: float = Field(
+        60.0, ge=0.0, description="how long start waits for the DEM before going live [s]"
+    )
+    dem_retry_s: float = Field(1.0, gt=0.0, description="DEM request timeout and retry period [s]")
+
+
+class PerceptionService(Service):
+    name = "perception"
+    config_type = PerceptionConfig
+    follows_clock = False  # image messages carry their own time
+    ports: ClassVar = (
+        Port("serve", "classify", Image, Classification),
+        Port("pub", "detections", Detection),
+        Port("pub", "image_labels", ImageLabel),
+        Port("pub", "image_labels", ImageLabel),
+        Port("call", "dem", Empty, DemReply),
+    )
+
+    config: PerceptionConfig
+
+    async def start(self) -> None:
+        import torch
+
+        from services.perception.localise import LocaliseParams
+        from services.perception.model import WeightsMismatchError, load_classifier
+
+        cfg = self.config
+        torch.set_num_threads(cfg.torch_threads)
+        try:
+            self.classifier = load_classifier(cfg.weights_dir, cfg.input_size)
+        except (WeightsMismatchError, FileNotFoundError) as exc:
+            self.log.error("refusing weights in %s: %s", cfg.weights_dir, exc)
+            raise SystemExit(2) from exc
+        meta = self.classifier.metadata
+        self.log.info(
+            "weights %s (trained %s, val accuracy %.4f, input %d px)",
+            meta.get("architecture_hash"),
+            meta.get("date"),
+            meta.get("val_accuracy", float("nan")),
+            self.classifier.input_size,
+        )
+        self.params = LocaliseParams(method=cfg.localise_method, v_quantile=cfg.v_quantile)
+        self.dem: DEM | None = None
+        self.images = 0
+        self.detections = 0
+        self.serve("classify", self._classify)
+        fetch = self.spawn(self._fetch_dem(), "DEM fetch")
+        done, _ = await asyncio.wait({fetch}, timeout=cfg.dem_wait_s)
+        if not done:
+            self.log.warning(
+                "no DEM from the simulator bridge after %.0f s; going live without "
+                "it (detections have position None) and still retrying",
+                cfg.dem_wait_s,
+            )
+
+    async def _fetch_dem(self) -> None:
+        t0 = time.monotonic()
+        attempts = 0
+        while self.dem is None:
+            attempts += 1
+            try:
+                reply: DemReply = await self.call("dem", Empty(), timeout=self.config.dem_retry_s)
+                self.dem = DEM(reply.heights, reply.size_m)
+            except (BusError, ValueError) as exc:
+                if attempts == 1 or attempts % 10 == 0:
+                    self.log.info(
+                        "waiting for the DEM (attempt %d, %.0f s): %s",
+                        attempts,
+                        time.monotonic() - t0,
+                        exc,
+                    )
+                await asyncio.sleep(self.config.dem_retry_s)
+        self.log.info(
+            "DEM %dx%d over %.0f m received after %.1f s (%d attempts)",
+            self.dem.n,
+            self.dem.n,
+            self.dem.size_m,
+            time.monotonic() - t0,
+            attempts,
+        )
+
+    async def _classify(self, msg: Image) -> Classification:
+        from services.perception.localise import perceive
+
+        cfg = self.config
+        reply = perceive(
+            self.classifier,
+            msg,
+            self.dem,
+            cfg.confidence_threshold,
+            self.params,
+            cfg.max_range_m,
+            cfg.rotation_tolerance,
+        )
+        self.images += 1
+        self.publish(
+            "image_labels",
+            ImageLabel(
+                image_id=msg.image_id,
+                label=reply.label,
+                confidence=reply.confidence,
+                time_s=msg.time_s,
+            ),
+        )
+        if reply.detection is not None:
+            self.detections += 1
+            self.publish("detections", reply.detection)
+            self.log.info(
+                "%s: %s %.2f at %s",
+                msg.image_id,
+                reply.label,
+                reply.confidence,
+                reply.detection.position,
+            )
+        return reply

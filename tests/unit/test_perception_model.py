@@ -1,0 +1,168 @@
+"""The rock CNN: shapes, seeded reproducibility, learning on a tiny set, weights metadata checks."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from services.perception.model import (
+    CLASSES,
+    INPUT_SIZE,
+    WEIGHTS_DIR,
+    Classifier,
+    WeightsMismatchError,
+    build_model,
+    load_classifier,
+    n_parameters,
+    save_weights,
+    to_tensor,
+)
+from services.perception.train import TrainConfig, accuracy, train_model
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    torch.set_num_threads(1)
+
+
+def _toy_images(n_per_class: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Ochre noise, plus a dark speckled blob (igneous) or a light striped blob (sedimentary)."""
+    rng = np.random.default_rng(seed)
+    vv, uu = np.mgrid[0:INPUT_SIZE, 0:INPUT_SIZE]
+    xs, ys = [], []
+    for k in range(3):
+        for _ in range(n_per_class):
+            img = rng.normal([160, 110, 80], 12, (INPUT_SIZE, INPUT_SIZE, 3))
+            if k < 2:
+                cu, cv = rng.uniform(8, 56, 2)
+                r = rng.uniform(6, 14)
+                blob = (uu - cu) ** 2 + (vv - cv) ** 2 < r**2
+                if k == 0:
+                    img[blob] = rng.normal(70, 15, (blob.sum(), 1))
+                else:
+                    stripes = 175 + 30 * np.sign(np.sin(vv[blob] / 2.0))[:, None]
+                    img[blob] = stripes * np.array([1.0, 0.85, 0.65])
+            xs.append(np.clip(img, 0, 255).astype(np.uint8))
+            ys.append(k)
+    return np.stack(xs), np.array(ys, np.int64)
+
+
+def test_model_shapes_and_size():
+    model = build_model(0).eval()
+    assert 20_000 <= n_parameters(model) <= 50_000
+    x = to_tensor(np.zeros((2, INPUT_SIZE, INPUT_SIZE, 3), np.uint8))
+    assert x.shape == (2, 3, INPUT_SIZE, INPUT_SIZE) and x.dtype == torch.float32
+    with torch.inference_mode():
+        logits = model(x)
+        logits_cam, cam = model.forward_cam(x)
+    assert logits.shape == (2, len(CLASSES))
+    assert cam.shape == (2, len(CLASSES), INPUT_SIZE // 8, INPUT_SIZE // 8)
+    torch.testing.assert_close(logits, logits_cam, rtol=1e-5, atol=1e-5)  # CAM mean = logit
+
+
+def test_predict_accepts_a_full_size_capture():
+    clf = Classifier(build_model(0), {"input_size": INPUT_SIZE, "classes": list(CLASSES)})
+    pred = clf.predict(np.full((128, 128, 3), 120, np.uint8))
+    assert pred.probabilities.shape == (3,) and pred.probabilities.sum() == pytest.approx(1.0)
+    assert pred.label in CLASSES and pred.cam.shape == (3, 8, 8) and pred.inference_ms > 0
+
+
+def test_same_seed_same_weights_and_outputs_different_seed_differs():
+    a, b, c = build_model(7), build_model(7), build_model(8)
+    for (name, pa), pb in zip(a.state_dict().items(), b.state_dict().values(), strict=True):
+        assert torch.equal(pa, pb), name
+    assert not torch.equal(a.head.weight, c.head.weight)
+    x, _ = _toy_images(2, seed=1)
+    with torch.inference_mode():
+        assert torch.equal(a.eval()(to_tensor(x)), b.eval()(to_tensor(x)))
+
+
+def test_training_is_reproducible_and_beats_chance():
+    train_x, train_y = _toy_images(64, seed=1)
+    val_x, val_y = _toy_images(24, seed=2)
+    cfg = TrainConfig(seed=3, epochs=4, batch_size=32, lr=5e-3, threads=1)
+    before = accuracy(build_model(cfg.seed), val_x, val_y)
+    model, history = train_model(train_x, train_y, val_x, val_y, cfg)
+    after = accuracy(model, val_x, val_y)
+    assert after > 0.6 and after > before, (before, history)
+    again, _ = train_model(train_x, train_y, val_x, val_y, cfg)
+    for pa, pb in zip(model.state_dict().values(), again.state_dict().values(), strict=True):
+        assert torch.equal(pa, pb)
+
+
+def test_weights_round_trip_and_mismatches_are_refused(tmp_path: Path):
+    model = build_model(0).eval()
+    save_weights(tmp_path, model, {"input_size": INPUT_SIZE, "train_world_seeds": [0, 1]})
+    clf = load_classifier(tmp_path, input_size=INPUT_SIZE)
+    x, _ = _toy_images(1, seed=4)
+    with torch.inference_mode():
+        assert torch.equal(clf.model(to_tensor(x)), model(to_tensor(x)))
+    with pytest.raises(WeightsMismatchError, match="input size"):
+        load_classifier(tmp_path, input_size=96)
+
+    meta_path = tmp_path / "rocknet.json"
+    meta = json.loads(meta_path.read_text())
+    for key, value, match in [
+        ("architecture_hash", "0123456789abcdef", "architecture hash"),
+        ("classes", ["sedimentary", "igneous", "background"], "class order"),
+        ("weights_sha256", "0" * 64, "sha256"),
+    ]:
+        bad = tmp_path / key
+        bad.mkdir()
+        shutil.copy(tmp_path / "rocknet.pt", bad / "rocknet.pt")
+        (bad / "rocknet.json").write_text(json.dumps({**meta, key: value}))
+        with pytest.raises(WeightsMismatchError, match=match):
+            load_classifier(bad)
+    with pytest.raises(FileNotFoundError):
+        load_classifier(tmp_path / "missing")
+
+
+def test_committed_weights_load_and_match_the_model():
+    if not (WEIGHTS_DIR / "rocknet.json").exists():
+        pytest.skip("no committed weights yet")
+    clf = load_classifier(WEIGHTS_DIR, input_size=INPUT_SIZE)
+    meta = clf.metadata
+    assert tuple(meta["classes"]) == CLASSES
+    assert all(s < 1000 for s in meta["train_world_seeds"] + meta["val_world_seeds"])
+    assert not set(meta["train_world_seeds"]) & set(meta["val_world_seeds"])
+    assert (WEIGHTS_DIR / "rocknet.pt").stat().st_size < 5_000_000
+
+
+def test_split_seed_checks():
+    from services.perception.dataset import check_split_seeds, check_texture_disjoint, parse_seeds
+
+    assert parse_seeds("0-3,7, 10-11") == [0, 1, 2, 3, 7, 10, 11]
+    check_split_seeds({"train": [0, 1], "val": [900], "test": [1000, 1001]})
+    with pytest.raises(ValueError, match="reserved"):
+        check_split_seeds({"train": [0, 1000]})
+    with pytest.raises(ValueError, match=">= 1000"):
+        check_split_seeds({"test": [999]})
+    with pytest.raises(ValueError, match="share world seeds"):
+        check_split_seeds({"train": [0, 1], "val": [1, 2]})
+    check_texture_disjoint({"train": [5, 6], "val": [7]})
+    with pytest.raises(ValueError, match="texture seeds"):
+        check_texture_disjoint({"train": [5, 6], "test": [6]})
+
+
+def test_rendered_views_follow_the_labelling_rule(tmp_path: Path):
+    from services.perception import dataset
+    from sim_bridge.labels import MIN_VISIBLE_PIXELS
+
+    cfg = dataset.DatasetConfig(full_views_per_rock=1, edge_views_per_rock=0, background_views=3)
+    views = dataset.load_views([7], tmp_path, size=INPUT_SIZE, cfg=cfg)
+    n = len(views)
+    assert n >= 20 and views.images.shape == (n, INPUT_SIZE, INPUT_SIZE, 3)
+    rock = views.labels != CLASSES.index("background")
+    assert rock.any() and (~rock).any()
+    assert np.all(views.visible[rock] >= MIN_VISIBLE_PIXELS) and np.all(views.rock_id[rock] >= 0)
+    assert np.all(views.max_rock_px[~rock] < MIN_VISIBLE_PIXELS)
+    assert np.all(np.isfinite(views.rock_ground[rock])) and views.texture_seeds.size > 0
+    assert np.all(np.abs(views.yaw) <= np.radians(135))
+    again = dataset.load_views([7], tmp_path, size=INPUT_SIZE, cfg=cfg)  # from the cache
+    assert np.array_equal(again.images, views.images)
+    assert len(list(tmp_path.rglob("*.npz"))) == 1
