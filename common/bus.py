@@ -27,7 +27,6 @@ import collections
 import contextlib
 import json
 import logging
-import threading
 import time
 from collections.abc import AsyncIterator, Awaitable, Callable
 from typing import Any, Literal, TypeVar
@@ -485,7 +484,6 @@ class Router:
             "adminspace": {"enabled": admin},
         }
         self.session = zenoh.open(zenoh.Config.from_json5(json.dumps(conf)))
-        self._lock = threading.Lock()
 
     @property
     def locators(self) -> list[str]:

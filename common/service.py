@@ -85,6 +85,7 @@ class Service:
         self.clock = MissionClock()
         self.log = logging.getLogger(self.name)
         self.stopping = asyncio.Event()
+        self._bg: set[asyncio.Task[Any]] = set()
 
     # hooks -----------------------------------------------------------------------------
     async def start(self) -> None:
@@ -140,12 +141,6 @@ class Service:
         self._bg.add(task)
         task.add_done_callback(self._bg.discard)
         return task
-
-    @property
-    def _bg(self) -> set[asyncio.Task[Any]]:
-        if not hasattr(self, "_bg_tasks"):
-            self._bg_tasks: set[asyncio.Task[Any]] = set()
-        return self._bg_tasks
 
     def state_path(self, *parts: str) -> Path:
         path = Path(self.config.state_dir, self.config.rover_id, self.name, *parts)
