@@ -17,13 +17,14 @@ on background images of "plains, hills, and arches". Here every view is rendered
 Pitch: aimed views are clipped to [-80, 10] deg, background views cover [-90, 30] deg. The
 mission camera is pitched down -10..-60 deg most of the time, but the fixed-camera baseline
 looks at the horizon (0 deg), the random baseline draws -80..20 deg and the fine planner's
-Phi_f spans -90..90 deg; below about -60 deg the rover's own dark wheels enter the image, and a
-model trained on -60..-10 deg only called 51% of -80 deg views a rock (measured on 180 views of
-test worlds). Every view is
-labelled by THE labelling rule, `sim_bridge.labels.label_from_segmentation` on the rendered
-segmentation (ground truth is used for training data only); a view aimed at a rock that the rule
-calls background (too few pixels visible) is a background example. Splits are balanced by
-subsampling every class to the smallest class count.
+Phi_f spans -90..90 deg. Below about -60 deg the rover's own dark wheels enter the image: a model
+trained on -60..-10 deg called 91 of 179 rock-free views at -80 deg a rock (confidence
+>= 0.6, test worlds); trained on these ranges, 0 of 1425 rock-free views from -80 to 20 deg.
+
+Every view is labelled by THE labelling rule, `sim_bridge.labels.label_from_segmentation` on the
+rendered segmentation (ground truth is used for training data only); a view aimed at a rock that
+the rule calls background (too few pixels visible) is a background example. Splits are balanced
+by subsampling every class to the smallest class count.
 
 Held out by construction: train and validation use disjoint world seeds below 1000, test seeds
 start at 1000. Each world seed derives its rocks' texture (and shape) seeds from its own random

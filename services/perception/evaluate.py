@@ -6,6 +6,11 @@ the classes, and prints ONE JSON object:
 
 - ``accuracy``, per-class ``precision`` / ``recall``, ``confusion`` (rows = true class,
   columns = predicted, in ``classes`` order) and accuracy per view kind (full, edge, background);
+- ``accuracy_by_rock_pixels``: accuracy by the visible pixels of the rock that decides the
+  label (for background images: of the most visible sub-threshold rock), and
+  ``accuracy_outside_threshold_band`` without the 100-200 px band around the labelling rule's
+  150 px threshold, where a +-20% error of any pixel-area estimate flips the label;
+- ``accuracy_random_views``: on all (unbalanced) random-pose views, the mission-like mix;
 - ``latency_ms_p50`` / ``latency_ms_p95``: batch-1 inference on one thread
   (``torch.set_num_threads(1)``), preprocessing (resize, scaling) included, after a warm-up;
 - ``localisation_error_m_median`` / ``_p90``: for correctly classified rock images, the distance
@@ -14,8 +19,8 @@ the classes, and prints ONE JSON object:
 
 ``--compare-localisers`` adds the error of each localisation method (CAM peak, CAM blob, colour
 refinement, several row quantiles): the measurement behind the default in `localise`. Tune it on
-validation seeds (below 1000), never on test seeds. Seeds the weights were trained or validated
-on are refused.
+validation seeds (below 1000), never on test seeds; ``held_out`` is true only for test seeds
+(>= 1000). Seeds the weights were trained on are refused.
 """
 
 from __future__ import annotations
@@ -145,9 +150,9 @@ def evaluate(
     torch.set_num_threads(1)
     clf: Classifier = load_classifier(weights)
     meta = clf.metadata
-    seen = set(meta.get("train_world_seeds", [])) | set(meta.get("val_world_seeds", []))
-    if seen & set(seeds):
-        raise ValueError(f"seeds {sorted(seen & set(seeds))[:5]} were used to train/validate")
+    trained = set(meta.get("train_world_seeds", [])) & set(seeds)
+    if trained:
+        raise ValueError(f"seeds {sorted(trained)[:5]} were used to train these weights")
     every = dataset.load_views(seeds, cache, jobs=jobs)
     views = every.balanced(0)
     trained_textures = set(meta.get("train_texture_seeds", []))
