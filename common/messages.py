@@ -126,6 +126,8 @@ class ClockTick(Message):
 class RoverState(Message):
     """Body and mast state; also published as odometry."""
 
+    VERSION: ClassVar[int] = 2  # v2: camera_position
+
     time_s: Finite = Field(description="mission time [s]")
     x: Finite = Field(description="[m]")
     y: Finite = Field(description="[m]")
@@ -137,6 +139,10 @@ class RoverState(Message):
     mast_pitch: Finite = Field(0.0, description="tilt, negative down [rad]")
     odometer_m: Finite = Field(0.0, ge=0.0, description="distance driven so far [m]")
     R_world_body: NDArray = Field(default_factory=lambda: np.eye(3), description="(3,3)")
+    camera_position: NDArray = Field(
+        description="camera optical centre in world (3,) [m]; on the mast's pan and tilt axes, "
+        "so it depends on the body pose only"
+    )
 
 
 class DriveRequest(Message):

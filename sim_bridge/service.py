@@ -59,7 +59,10 @@ class SimBridgeConfig(ServiceConfig):
     )
 
 
-def state_message(s: sim_mod.RoverState) -> RoverState:
+def state_message(s: sim_mod.RoverState, camera_offset: np.ndarray) -> RoverState:
+    """The simulator's state as the contract; ``camera_offset`` is the camera centre in the body
+    frame (3,) [m] (`RoverSpec.camera_offset`)."""
+    R = np.asarray(s.R_world_body, dtype=float)
     return RoverState(
         time_s=s.time_s,
         x=s.x,
@@ -71,7 +74,8 @@ def state_message(s: sim_mod.RoverState) -> RoverState:
         mast_yaw=s.mast_yaw,
         mast_pitch=s.mast_pitch,
         odometer_m=s.odometer_m,
-        R_world_body=np.asarray(s.R_world_body, dtype=float),
+        R_world_body=R,
+        camera_position=np.array([s.x, s.y, s.z]) + R @ camera_offset,
     )
 
 
@@ -135,6 +139,9 @@ class SimBridge(Service):
         self.sim.close()
 
     # helpers -------------------------------------------------------------------------------
+    def _state(self, s: sim_mod.RoverState) -> RoverState:
+        return state_message(s, np.asarray(self.sim.spec.camera_offset, dtype=float))
+
     async def _run(self, fn, *args):
         """Run a simulation call in the worker thread, one at a time."""
         async with self.lock:
@@ -142,7 +149,7 @@ class SimBridge(Service):
 
     def _publish_time(self) -> None:
         self.publish("clock", ClockTick(mission_time_s=self.sim.time_s))
-        self.publish("odometry", state_message(self.sim.pose()))
+        self.publish("odometry", self._state(self.sim.pose()))
 
     async def _heartbeat(self) -> None:
         while True:
@@ -151,7 +158,7 @@ class SimBridge(Service):
                 self.publish("clock", ClockTick(mission_time_s=self.sim.time_s))
 
     def _odometry_from_thread(self, state: sim_mod.RoverState) -> None:
-        msg = state_message(state)
+        msg = self._state(state)
         self.loop.call_soon_threadsafe(self.publish, "odometry", msg)
         self.loop.call_soon_threadsafe(
             self.publish, "clock", ClockTick(mission_time_s=state.time_s)
@@ -164,7 +171,7 @@ class SimBridge(Service):
         if result.flipped:
             self.log.error("rover flipped driving to (%.1f, %.1f)", req.x, req.y)
         return DriveReply(
-            state=state_message(result.final),
+            state=self._state(result.final),
             reached=result.reached,
             distance_m=result.distance_m,
             elapsed_s=result.elapsed_s,
@@ -222,7 +229,7 @@ class SimBridge(Service):
         )
 
     async def _pose(self, _: Empty) -> RoverState:
-        return state_message(await self._run(self.sim.pose))
+        return self._state(await self._run(self.sim.pose))
 
     async def _dem(self, _: Empty) -> DemReply:
         return DemReply(

@@ -217,11 +217,6 @@ class MissionConfig(BaseModel):
         120.0, gt=0.0, description="mission-time budget of one body step [s]"
     )
     retries: int = Field(1, ge=0, le=5, description="retries of a failed operation [-]")
-    camera_offset_m: tuple[float, float, float] = Field(
-        (0.16, 0.0, 0.75),
-        description="camera optical centre in the body frame (x fwd, y left, z up) [m]; "
-        "matches sim_bridge.rover_urdf.RoverSpec.camera_offset",
-    )
     workspace_m: float = Field(100.0, gt=0.0, description="side of the square workspace [m]")
     workspace_margin_m: float = Field(
         0.5, ge=0.0, description="waypoints are clipped this far inside the workspace [m]"
@@ -447,7 +442,14 @@ class Mission:
         elif self.state is None:
             log.warning("no pose yet: planning from the workspace centre")
             c = self.config.workspace_m / 2.0
-            self.state = RoverState(time_s=self.rover.now(), x=c, y=c, z=0.0, heading=0.0)
+            self.state = RoverState(
+                time_s=self.rover.now(),
+                x=c,
+                y=c,
+                z=0.0,
+                heading=0.0,
+                camera_position=np.array([c, c, 0.0]),
+            )
 
     def _set_state(self, state: RoverState) -> None:
         self.state = state
@@ -600,11 +602,9 @@ class Mission:
         return np.radians(np.stack([yaw, pitch], axis=1))
 
     def camera_position(self) -> np.ndarray:
-        """Camera optical centre in the world (3,) [m] for the current body pose."""
+        """Camera optical centre in the world (3,) [m], as the simulator reports it."""
         assert self.state is not None
-        body = np.array([self.state.x, self.state.y, self.state.z])
-        R = np.asarray(self.state.R_world_body, dtype=float)
-        return body + R @ np.asarray(self.config.camera_offset_m)
+        return np.asarray(self.state.camera_position, dtype=float)
 
     async def _sweep_bl_eto(self) -> None:
         """Fine loop of Algorithm 1: plan T camera steps on Phi_f, replan after a detection."""

@@ -107,6 +107,7 @@ async def test_evaluator_scores_a_scripted_mission(bus: Bus, start_service, tmp_
                 z=0.0,
                 heading=0.0,
                 odometer_m=min(3.0 * i, 30.0) + 4.0 * max(0, i - 10),
+                camera_position=np.array([x, y, 1.05]),
             ),
         )
         if t == 50.0:

@@ -69,6 +69,7 @@ class FakeStack:
             heading=0.0,
             mast_yaw=self.yaw,
             mast_pitch=self.pitch,
+            camera_position=np.array([self.x, self.y, 1.05]),
         )
 
     async def pose(self, _: Empty) -> RoverState:

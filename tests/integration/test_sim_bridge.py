@@ -54,6 +54,8 @@ async def test_sim_bridge_serves_the_rover(bus: Bus, start_service) -> None:
     assert image.rgb.shape == (128, 128, 3) and image.rgb.dtype == np.uint8
     assert image.rgb.std() > 1.0  # a real rendering, not a blank
     assert image.pose.position.shape == (3,) and image.intrinsics.width == 128
+    # the camera centre sits on the mast axes: the pose reports where the image was taken from
+    assert np.allclose(pose.camera_position, image.pose.position, atol=1e-6)
     _k, truth = await truths.__anext__()
     assert truth.image_id == image.image_id
 

@@ -90,6 +90,7 @@ class FakeRover:
             heading=self.heading,
             mast_yaw=self.yaw,
             mast_pitch=self.pitch,
+            camera_position=np.array([self.x, self.y, 1.05]),
         )
 
     def now(self) -> float:
