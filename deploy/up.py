@@ -22,6 +22,7 @@ from pathlib import Path
 
 from common.bus import Bus, BusConfig
 from common.keys import RoverKeys
+from common.messages import MissionStatus
 from deploy.launcher import REPO, Deployment, ServiceSpec, Supervisor, python_argv
 
 log = logging.getLogger("up")
@@ -94,10 +95,6 @@ def expand(spec: ServiceSpec, subs: dict[str, str]) -> list[str]:
 
 async def follow_progress(bus: Bus, keys: RoverKeys, minutes: float) -> None:
     """Print mission progress (mission minutes) from the executive's status messages."""
-    try:
-        from common.messages import MissionStatus  # the executive's contract
-    except ImportError:
-        return
     last_minute = -1
     async for _key, status in bus.subscribe(keys.mission_status, MissionStatus):
         minute = int(status.time_s // 60)

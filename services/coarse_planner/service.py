@@ -34,14 +34,13 @@ class CoarsePlannerService(Service):
 
     async def start(self) -> None:
         self.planner = await asyncio.to_thread(CoarsePlanner, self.config.planner)
-        self.lock = asyncio.Lock()  # the planner and its solvers are not thread-safe
         self.serve("coarse_plan", self._on_plan)
 
     async def _on_plan(self, req: CoarsePlanRequest) -> CoarsePlanReply:
-        async with self.lock:
-            plan = await asyncio.to_thread(
-                self.planner.replan, req.phi, np.asarray(req.start, dtype=float), req.steps_executed
-            )
+        # not thread-safe, and needs no lock: the bus answers this key one query at a time
+        plan = await asyncio.to_thread(
+            self.planner.replan, req.phi, np.asarray(req.start, dtype=float), req.steps_executed
+        )
         level = self.log.info if plan.status in ("solved", "acceptable") else self.log.warning
         level(
             "plan from (%.1f, %.1f): E=%.4f %s, %d iterations, %.0f ms%s",

@@ -33,15 +33,14 @@ class FinePlannerService(Service):
 
     async def start(self) -> None:
         self.planner = await asyncio.to_thread(FinePlanner, self.config.planner)
-        self.lock = asyncio.Lock()  # the planner and its solvers are not thread-safe
         self.serve("fine_plan", self._on_plan)
 
     async def _on_plan(self, req: FinePlanRequest) -> FinePlanReply:
         yaw, pitch = req.start
-        async with self.lock:
-            plan = await asyncio.to_thread(
-                self.planner.plan, yaw, pitch, req.phi, req.steps, req.visited
-            )
+        # not thread-safe, and needs no lock: the bus answers this key one query at a time
+        plan = await asyncio.to_thread(
+            self.planner.plan, yaw, pitch, req.phi, req.steps, req.visited
+        )
         self.log.debug(
             "fine plan %d steps: E=%.4f %s %.1f ms",
             req.steps,
