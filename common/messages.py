@@ -309,8 +309,13 @@ class DetectionUpdate(Message):
 
 
 class MapUpdateReply(Message):
+    VERSION: ClassVar[int] = 2  # v2: fine_applied
+
     version: int
-    applied: bool
+    applied: bool = Field(description="the update changed Phi_c (False: clipped)")
+    fine_applied: bool = Field(
+        False, description="a detection changed the current sweep's Phi_f (it was not clipped)"
+    )
     detail: str = ""
 
 
@@ -352,10 +357,17 @@ class MapEvent(Message):
 
 
 class CoarsePlanRequest(Message):
+    VERSION: ClassVar[int] = 2  # v2: visited
+
     phi: NDArray = Field(description="(100, 100) Phi_c, any positive array (normalised inside)")
     start: tuple[Finite, Finite, Finite] = Field(description="(x [m], y [m], heading [rad])")
     steps_executed: int = Field(
         0, ge=0, description="steps of the previous plan executed since (warm start shift)"
+    )
+    visited: NDArray | None = Field(
+        None,
+        description="(n, 2) body positions at the past coarse steps, oldest first [m]; the "
+        "planner keeps its last memory_steps in c_k",
     )
 
 

@@ -36,6 +36,12 @@ Notes where this departs from the paper or the obvious implementation:
   different local minima; `n_starts > 1` solves from several and keeps the best.
 - A start closer to the edge than the margin relaxes the margin to the start's coordinate, so
   that a feasible plan always exists.
+- Memory (``memory_steps > 0``; the paper plans each horizon afresh): the last n body positions
+  v_j the rover occupied stay in c_k, as in receding-horizon ergodic exploration (Mavrommati et
+  al., IEEE T-RO 2018), so a replan goes where the rover has not been. With
+  c_k = (S_k + sum_t F_k(x_t)) / (n + T), S_k = sum_j F_k(v_j), E equals (T / (n + T))^2 times
+  the memoryless E against phi'_k = ((n + T) phi_k - S_k) / T: the NLP is unchanged and phi'_k
+  is its parameter.
 """
 
 from __future__ import annotations
@@ -56,6 +62,7 @@ from common.ergodic import (
     ergodic_metric_casadi,
     map_coefficients,
     solve_status,
+    trajectory_coefficients,
     validate_map,
 )
 
@@ -87,6 +94,12 @@ class CoarsePlannerConfig(BaseModel):
         "never re-images the same spot",
     )
     max_turn_rad: float = Field(1.0, gt=0, description="maximum turn per step [rad/step]")
+    memory_steps: int = Field(
+        0,
+        ge=0,
+        description="past body positions kept in c_k [steps]; 0 plans each horizon afresh "
+        "(the paper)",
+    )
     control_weight: tuple[float, float] = Field(
         (1e-6, 1e-4),
         description="diagonal of R: (speed [1/(m/step)^2], turn [1/(rad/step)^2])",
@@ -140,7 +153,7 @@ class CoarsePlan:
             states[t + 1] = f(states[t], controls[t]). Heading is not wrapped.
         controls: (T, 2) rows (step length [m/step], turn [rad/step])
         ergodic_metric: E of states[1:] against the map (Eq. 3) [-]
-        cost: E plus the control cost (Eq. 4) [-]
+        cost: E plus the control cost (Eq. 4; with memory, E against phi'_k) [-]
         status: "solved", "acceptable", "max_iter" or "failed" (IPOPT outcome of the kept
             solve); on "failed" the plan is the best feasible one available (at worst the
             initial guess, which is always feasible)
@@ -166,6 +179,7 @@ class _Problem:
     """One solve's data in scaled NLP units (private)."""
 
     phi_k: np.ndarray  # map coefficients (K, K)
+    target_k: np.ndarray  # coefficients the plan's c_k aims at: phi'_k (module docstring)
     start: np.ndarray  # start as given (3,) [m, m, rad]
     x_0: np.ndarray  # scaled start (3,)
     lbx: np.ndarray  # variable bounds
@@ -394,7 +408,12 @@ class CoarsePlanner:
 
     # --- public API --------------------------------------------------------------------------
 
-    def plan(self, phi_c: np.ndarray, start: np.ndarray | tuple[float, float, float]) -> CoarsePlan:
+    def plan(
+        self,
+        phi_c: np.ndarray,
+        start: np.ndarray | tuple[float, float, float],
+        visited: np.ndarray | None = None,
+    ) -> CoarsePlan:
         """Cold plan from `start` on the map `phi_c`; replaces any previous plan.
 
         Solves from `config.n_starts` SMC initial guesses and keeps the best feasible result.
@@ -402,13 +421,15 @@ class CoarsePlanner:
         Args:
             phi_c: coarse map, shape `config.map_shape`, non-negative, any scale
             start: (x [m], y [m], heading [rad]) inside the workspace
+            visited: (n, 2) past body positions [m], oldest first; the last
+                `config.memory_steps` of them stay in c_k (none when memory_steps is 0)
 
         Raises:
             ValueError: the map is invalid (see `validate_map`) or the start is outside the
                 workspace or not finite.
         """
         t_begin = time.perf_counter()
-        problem = self._setup(phi_c, start)
+        problem = self._setup(phi_c, start, visited)
         best: _Solution | None = None
         iterations = 0
         for first_turn, fraction in _GUESS_VARIANTS[: self.config.n_starts]:
@@ -425,6 +446,7 @@ class CoarsePlanner:
         phi_c: np.ndarray,
         start: np.ndarray | tuple[float, float, float],
         steps_executed: int = 1,
+        visited: np.ndarray | None = None,
     ) -> CoarsePlan:
         """Re-solve warm-started from the previous plan shifted by `steps_executed`.
 
@@ -438,15 +460,16 @@ class CoarsePlanner:
             phi_c: the (possibly updated) coarse map
             start: the rover's actual state (x [m], y [m], heading [rad])
             steps_executed: steps of the previous plan executed since it was made [-]
+            visited: past body positions, as for `plan`
         """
         if self._last is None or not 0 <= steps_executed < self._T:
-            return self.plan(phi_c, start)
+            return self.plan(phi_c, start, visited)
         t_begin = time.perf_counter()
-        problem = self._setup(phi_c, start)
+        problem = self._setup(phi_c, start, visited)
         guess = self._shifted(self._last, problem, steps_executed)
         sol = self._solve(self._solver_warm, problem, guess)
         if sol.status == "failed" or not sol.feasible:
-            cold = self.plan(phi_c, start)
+            cold = self.plan(phi_c, start, visited)
             ms = (time.perf_counter() - t_begin) * 1e3
             return replace(cold, iterations=cold.iterations + sol.iterations, solve_ms=ms)
         return self._finish(sol, problem, sol.iterations, t_begin, warm=True)
@@ -473,10 +496,21 @@ class CoarsePlanner:
 
     # --- internals ---------------------------------------------------------------------------
 
-    def _setup(self, phi_c: np.ndarray, start: np.ndarray | tuple[float, float, float]) -> _Problem:
+    def _setup(
+        self,
+        phi_c: np.ndarray,
+        start: np.ndarray | tuple[float, float, float],
+        visited: np.ndarray | None = None,
+    ) -> _Problem:
         """Validate the inputs and scale them into the NLP's units."""
         cfg, T = self.config, self._T
         p = validate_map(phi_c, cfg.map_shape)
+        memory = np.zeros((0, 2)) if visited is None else np.asarray(visited, dtype=float)
+        if memory.size == 0:
+            memory = np.zeros((0, 2))
+        if memory.ndim != 2 or memory.shape[1] != 2 or not np.all(np.isfinite(memory)):
+            raise ValueError(f"visited must be finite (n, 2) positions, got shape {memory.shape}")
+        memory = memory[len(memory) - min(len(memory), cfg.memory_steps) :] * self._scale
         start_a = np.asarray(start, dtype=float)
         if start_a.shape != (3,) or not np.all(np.isfinite(start_a)):
             raise ValueError(f"start must be three finite numbers (x, y, heading), got {start}")
@@ -494,8 +528,14 @@ class CoarsePlanner:
         x_lo[:3], x_hi[:3] = -np.inf, np.inf  # x_0 is fixed by its equality constraint
         u_lo = np.tile([cfg.min_step_m * self._scale, -cfg.max_turn_rad], T)
         u_hi = np.tile([cfg.max_step_m * self._scale, cfg.max_turn_rad], T)
+        phi_k = map_coefficients(self.basis, p)
+        target_k = phi_k
+        if len(memory):  # phi'_k = ((n + T) phi_k - S_k) / T, module docstring
+            s_k = trajectory_coefficients(self.basis, memory, weight=1.0)
+            target_k = ((len(memory) + T) * phi_k - s_k) / T
         return _Problem(
-            phi_k=map_coefficients(self.basis, p),
+            phi_k=phi_k,
+            target_k=target_k,
             start=start_a,
             x_0=np.array([start_a[0] * self._scale, start_a[1] * self._scale, start_a[2]]),
             lbx=np.concatenate([x_lo, u_lo]),
@@ -507,7 +547,7 @@ class CoarsePlanner:
     def _guess(self, problem: _Problem, first_turn: float | None, fraction: float) -> _Solution:
         states, controls = smc_guess(
             self.basis,
-            problem.phi_k,
+            problem.target_k,
             problem.x_0,
             self._T,
             self.config.max_step_m * self._scale,
@@ -560,7 +600,7 @@ class CoarsePlanner:
         """One IPOPT solve; an infeasible outcome falls back to a feasible guess."""
         res = solver(
             x0=np.concatenate([guess.x.T.ravel(), guess.u.T.ravel()]),
-            p=np.concatenate([problem.phi_k.ravel(order="F"), problem.x_0]),
+            p=np.concatenate([problem.target_k.ravel(order="F"), problem.x_0]),
             lbx=problem.lbx,
             ubx=problem.ubx,
             lbg=0.0,
@@ -578,7 +618,7 @@ class CoarsePlanner:
             # Report the solver's outcome, but keep the (feasible) guess as the plan.
             return replace(
                 guess,
-                cost=self._cost(guess.x, guess.u, problem.phi_k),
+                cost=self._cost(guess.x, guess.u, problem.target_k),
                 status="max_iter" if status == "max_iter" else "failed",
                 iterations=iterations,
             )
@@ -625,7 +665,7 @@ class CoarsePlanner:
             states=states,
             controls=controls,
             ergodic_metric=ergodic_metric(self.basis, sol.x[:2, 1:].T, problem.phi_k),
-            cost=self._cost(sol.x, sol.u, problem.phi_k),
+            cost=self._cost(sol.x, sol.u, problem.target_k),
             status=sol.status,
             feasible=sol.feasible,
             iterations=iterations,

@@ -39,7 +39,11 @@ class CoarsePlannerService(Service):
     async def _on_plan(self, req: CoarsePlanRequest) -> CoarsePlanReply:
         # not thread-safe, and needs no lock: the bus answers this key one query at a time
         plan = await asyncio.to_thread(
-            self.planner.replan, req.phi, np.asarray(req.start, dtype=float), req.steps_executed
+            self.planner.replan,
+            req.phi,
+            np.asarray(req.start, dtype=float),
+            req.steps_executed,
+            req.visited,
         )
         level = self.log.info if plan.status in ("solved", "acceptable") else self.log.warning
         level(

@@ -12,9 +12,11 @@ Algorithm 1 and Sec. IV-B/C. One coarse step of `Mission.run`:
 until the mission clock reaches ``minutes``. Methods (paper Sec. V-B, Table I), same stack:
 
 - ``bl-eto``: Phi_f for the sweep from the map server, a fine plan of T = ``images_per_sweep``
-  camera poses, one image each (point, capture, classify, map update). After a rock is seen at
-  camera step s (0-based) the sweep's Phi_f is fetched again and the camera replanned for the
-  T - s - 1 steps left, so a sweep always spends T image slots (Sec. IV-C).
+  camera poses, one image each (point, capture, classify, map update). After a rock seen at
+  camera step s (0-based) changed the sweep's Phi_f, Phi_f is fetched again and the camera
+  replanned for the T - s - 1 steps left, so a sweep always spends T image slots (Sec. IV-C).
+  A sighting the map server clipped (Phi_f unchanged) needs no replan: the rest of the plan
+  is already the optimum of the remaining steps on that map.
 - ``fixed``: the camera looks straight ahead (yaw 0, pitch ``fixed_pitch_deg``); one image per
   body step, no fine planning.
 - ``random``: T camera poses drawn uniformly over the non-occluded range (yaw in
@@ -137,7 +139,11 @@ class Rover(Protocol):
     async def phi_c(self) -> PhiCReply: ...
 
     async def coarse_plan(
-        self, phi: np.ndarray, start: tuple[float, float, float], steps_executed: int
+        self,
+        phi: np.ndarray,
+        start: tuple[float, float, float],
+        steps_executed: int,
+        visited: np.ndarray | None = None,
     ) -> CoarsePlanReply: ...
 
     async def phi_f(
@@ -286,6 +292,7 @@ class Mission:
         self.plan: np.ndarray | None = None  # (T+1, 3) x, y, heading of the adopted body plan
         self.next_index = 1  # next waypoint of `plan`
         self.steps_since_planner = 0  # body steps since the planner's last adopted plan
+        self.body_track: list[tuple[float, float]] = []  # position at every coarse step [m]
         self._stalled = 0
 
     # top level -------------------------------------------------------------------------
@@ -333,6 +340,8 @@ class Mission:
     async def _coarse_step(self) -> None:
         """One iteration of the coarse loop: sweep, maybe replan, drive, report."""
         t0, images0, detections0 = self.rover.now(), self.count.images, self.count.detections
+        assert self.state is not None
+        self.body_track.append((self.state.x, self.state.y))
         if self._steps_left() == 0:
             await self._replan("exhausted")
         applied = await self._sweep()
@@ -470,7 +479,8 @@ class Mission:
             steps = self.steps_since_planner if self.count.coarse_plans else 0
 
             async def plan() -> CoarsePlanReply:
-                r = await self.rover.coarse_plan(self.phi_c, start, steps)
+                track = np.array(self.body_track, dtype=float).reshape(-1, 2)
+                r = await self.rover.coarse_plan(self.phi_c, start, steps, track)
                 await self._charge("coarse", r.solve_ms)
                 _check_coarse_plan(r.states)
                 return r
@@ -635,11 +645,11 @@ class Mission:
                 targets, j = self.fan_targets(T_f - s), 0
             yaw, pitch = targets[j]
             j += 1
-            imaged, rock, updated = await self._image_at(float(yaw), float(pitch), sweep_id)
+            imaged, rock, phi_f_changed = await self._image_at(float(yaw), float(pitch), sweep_id)
             if imaged and self.mast is not None:
                 visited.append(self.mast)
             left = T_f - s - 1
-            if not (rock and updated and left > 0):
+            if not (rock and phi_f_changed and left > 0):
                 continue
             log.info(
                 "sweep %s: rock seen at camera step %d, fine replan for %d steps", sweep_id, s, left
@@ -690,8 +700,8 @@ class Mission:
         """Point, capture, classify, update the maps.
 
         Returns:
-            (imaged, rock, updated): an image was captured; it showed a rock; the map server
-            accepted the detection.
+            (imaged, rock, phi_f_changed): an image was captured; it showed a rock; the map
+            server raised the sweep's Phi_f with it.
         """
         yaw = float(np.clip(yaw, -math.radians(YAW_LIMIT_DEG), math.radians(YAW_LIMIT_DEG)))
         pitch = float(np.clip(pitch, math.radians(PITCH_MIN_DEG), math.radians(PITCH_MAX_DEG)))
@@ -748,7 +758,7 @@ class Mission:
             where,
             f"Phi_c v{update.version}" if update.applied else f"clipped ({update.detail})",
         )
-        return True, True, True
+        return True, True, update.fine_applied
 
 
 def _check_coarse_plan(states: np.ndarray) -> None:

@@ -175,9 +175,15 @@ class BusRover:
         return await self._call("phi_c", PhiCRequest())
 
     async def coarse_plan(
-        self, phi: np.ndarray, start: tuple[float, float, float], steps_executed: int
+        self,
+        phi: np.ndarray,
+        start: tuple[float, float, float],
+        steps_executed: int,
+        visited: np.ndarray | None = None,
     ) -> CoarsePlanReply:
-        req = CoarsePlanRequest(phi=phi, start=start, steps_executed=steps_executed)
+        req = CoarsePlanRequest(
+            phi=phi, start=start, steps_executed=steps_executed, visited=visited
+        )
         return await self._call("coarse_plan", req)
 
     async def phi_f(

@@ -114,6 +114,13 @@ class MapConfig(BaseModel):
         ge=0.0,
         description="A fine detection this close to one applied in the sweep is skipped [deg]",
     )
+    fine_clip_known_rocks: bool = Field(
+        True,
+        description=(
+            "A sighting that Phi_c clipped (within clip_radius_m of an applied detection: a "
+            "known rock) does not raise Phi_f either"
+        ),
+    )
     pitch_bands: tuple[PitchBand, ...] = Field(
         (
             PitchBand(lo_deg=-30.0, hi_deg=0.0, factor=500.0),
@@ -123,6 +130,13 @@ class MapConfig(BaseModel):
     )
     fine_max_range_m: float = Field(
         30.0, gt=0.0, description="Range beyond which a Phi_f ray counts as a miss [m]"
+    )
+    fine_projection: Literal["point", "area"] = Field(
+        "point",
+        description=(
+            "How Phi_c is carried into Phi_f: 'point' samples Phi_c at each ray's hit; 'area' "
+            "pushes the density forward, Phi_c(hit) x horizontal ground area per steradian"
+        ),
     )
     fine_floor_ratio: float = Field(
         0.1,
@@ -340,6 +354,27 @@ def pitch_weights(config: MapConfig) -> FloatArray:
     return w
 
 
+def ground_area_per_sr(
+    dem: DEM, cam_pos: FloatArray, pts: FloatArray, dirs: FloatArray, h_m: float = 0.25
+) -> FloatArray:
+    """Horizontal map area per steradian dA_xy/dOmega = R^2 n_z / |d . n| [m^2/sr] at ray hits.
+
+    The Jacobian of gamma^-1: a ray bundle of solid angle dOmega at slant range R covers
+    R^2 dOmega / |d . n| of a surface with unit normal n, whose horizontal projection (what
+    the per-m^2 density Phi_c measures) is n_z times that. Normals come from central
+    differences of the DEM over +-h_m. On flat ground this is R^2 / |d_z| = h^2 / sin^3(-pitch):
+    a ray at -12 deg covers about 30x the ground of one at -40 deg.
+    """
+    x, y = pts[:, 0], pts[:, 1]
+    gx = (dem.height_at(x + h_m, y) - dem.height_at(x - h_m, y)) / (2.0 * h_m)
+    gy = (dem.height_at(x, y + h_m) - dem.height_at(x, y - h_m)) / (2.0 * h_m)
+    n = np.stack([-gx, -gy, np.ones_like(gx)], -1)
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    r2 = np.sum((pts - cam_pos[None, :]) ** 2, axis=-1)
+    grazing = np.maximum(np.abs(np.sum(dirs * n, axis=-1)), 1e-3)  # no blow-up at grazing rays
+    return r2 * n[:, 2] / grazing
+
+
 def _normalise_fine(phi: FloatArray) -> FloatArray:
     return phi / (phi.sum() * FINE_CELL_AREA_RAD2)
 
@@ -354,7 +389,9 @@ def build_fine_map(
     """Phi_f for the current sweep, frozen until the next one (paper Sec. III-C, IV-C).
 
     Each (yaw, pitch) cell-centre ray from the camera is cast onto the terrain (gamma^-1);
-    the cell takes Phi_c at the hit, times the pitch visibility prior (x500 for -30 < pitch < 0,
+    the cell takes Phi_c at the hit (``fine_projection = "area"``: times the horizontal ground
+    area the cell's solid angle covers there, see :func:`ground_area_per_sr`), times the pitch
+    visibility prior (x500 for -30 < pitch < 0,
     x2000 for -50 < pitch < -30 by default). A ray with no hit within ``fine_max_range_m``
     (sky, beyond range, off the map) gets the floor fine_floor_ratio * min(Phi_c), without the
     pitch prior. The paper starts Phi_f uniform and applies the pitch prior only; projecting
@@ -391,6 +428,8 @@ def build_fine_map(
     floor = config.fine_floor_ratio * float(phi_c.min())
     phi_f = np.full(hit.shape, floor)
     phi_f[hit] = sample_grid(phi_c, config.size_m, pts[hit, 0], pts[hit, 1])
+    if config.fine_projection == "area":
+        phi_f[hit] *= ground_area_per_sr(dem, cam_pos, pts[hit], dirs[hit])
     phi_f = phi_f.reshape(FINE_SHAPE)
     hit = hit.reshape(FINE_SHAPE)
     phi_f = np.where(hit, phi_f * pitch_weights(config)[None, :], phi_f)

@@ -162,7 +162,7 @@ class FakeStack:
 
     async def map_update(self, req: DetectionUpdate) -> MapUpdateReply:
         self.calls.append(("map_update", req.sweep_id))
-        return MapUpdateReply(version=1, applied=True)
+        return MapUpdateReply(version=1, applied=True, fine_applied=True)
 
     async def drive(self, req: DriveRequest) -> DriveReply:
         self.calls.append(("drive", req.timeout_s))

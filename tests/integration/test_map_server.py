@@ -116,6 +116,16 @@ async def test_updates_recovery_and_bad_input(bus: Bus, start_service) -> None:
     assert after.detections == before.detections
     assert np.array_equal(after.phi, before.phi)
 
+    # In a sweep: a new rock raises Phi_f; the known rock at (70, 40) is clipped in both maps
+    await bus.request(KEYS.phi_f, sweep.model_copy(update={"sweep_id": "s2"}), PhiFReply)
+    new = DetectionUpdate(detection=_detection(30, 70, "img-2"), sweep_id="s2")
+    far_bearing = _detection(70.5, 40, "img-3").model_copy(update={"bearing_yaw": 1.2})
+    known = DetectionUpdate(detection=far_bearing, sweep_id="s2")  # not clipped by angle
+    r4 = await bus.request(KEYS.map_update, new, MapUpdateReply)
+    r5 = await bus.request(KEYS.map_update, known, MapUpdateReply)
+    assert r4.applied and r4.fine_applied and "phi_f raised" in r4.detail
+    assert not r5.applied and not r5.fine_applied and "phi_f clipped" in r5.detail
+
 
 async def test_uplinked_prior_is_applied(bus: Bus, start_service) -> None:
     await _start(bus, start_service)

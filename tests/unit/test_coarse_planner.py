@@ -219,3 +219,24 @@ def test_minimum_step_keeps_every_step_moving(seed):
     assert plan.feasible and plan.status in ("solved", "acceptable")
     steps = np.hypot(*np.diff(plan.states[:, :2], axis=0).T)
     assert steps.min() >= 3.0 - 1e-3 and steps.max() <= cfg.max_step_m + 1e-3
+
+
+def test_memory_sends_the_plan_where_the_rover_has_not_been():
+    """Past positions stay in c_k: on a uniform map, after a past in the west half, the plan
+    spends its time in the east; memory_steps = 0 (the paper) ignores the past."""
+    rng = np.random.default_rng(3)
+    past = np.column_stack([rng.uniform(0, 50, 150), rng.uniform(0, 100, 150)])
+    start = np.array([50.0, 50.0, 0.0])
+    flat = np.ones((100, 100))
+    plain = CoarsePlanner(CoarsePlannerConfig(min_step_m=3.0)).plan(flat, start, visited=past)
+    memory = CoarsePlanner(CoarsePlannerConfig(min_step_m=3.0, memory_steps=150))
+    plan = memory.plan(flat, start, visited=past)
+    assert_valid(plan, start, memory.config)
+    assert np.mean(plan.states[1:, 0] > 50.0) > 0.8
+    assert np.mean(plan.states[1:, 0] > 50.0) > np.mean(plain.states[1:, 0] > 50.0) + 0.2
+    # Only the last memory_steps positions count: an old past in the east is forgotten.
+    east = np.column_stack([rng.uniform(50, 100, 150), rng.uniform(0, 100, 150)])
+    again = memory.plan(flat, start, visited=np.vstack([east, past]))
+    np.testing.assert_allclose(again.states, plan.states, atol=1e-6)
+    with pytest.raises(ValueError, match="visited"):
+        memory.plan(flat, start, visited=np.ones((3, 3)))

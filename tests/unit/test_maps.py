@@ -23,6 +23,7 @@ from services.map_server.maps import (
     PriorUpdate,
     apply_fine_detection,
     build_fine_map,
+    ground_area_per_sr,
     pitch_weights,
 )
 
@@ -243,6 +244,48 @@ def test_fine_map_reads_phi_c_where_the_ray_lands():
         build_fine_map(st.phi_c, dem, [50.0, 50.0, 1.5], R),
         build_fine_map(st.phi_c, dem, [50.0, 50.0, 1.5], 0.4),
     )
+
+
+def test_ground_area_per_sr_flat_and_sloped_terrain():
+    """dA_xy/dOmega = R^2 n_z / |d . n|: h^2 / sin^3(-pitch) on flat ground."""
+    cam = np.array([50.0, 50.0, 1.05])
+    pitch = np.radians([-80.0, -40.0, -12.0])
+    d = np.stack([np.cos(pitch), np.zeros(3), np.sin(pitch)], -1)
+    flat = DEM.flat(100.0, 101, 0.0)
+    pts = cam + d * (1.05 / -np.sin(pitch))[:, None]
+    np.testing.assert_allclose(
+        ground_area_per_sr(flat, cam, pts, d), 1.05**2 / np.sin(-pitch) ** 3, rtol=1e-9
+    )
+    # A plane z = 0.2 (x - 50) rising away from the camera: the surface meets the ray more
+    # squarely, so a steradian covers less horizontal ground than on the flat.
+    g = np.linspace(0.0, 100.0, 101)
+    X, _ = np.meshgrid(g, g, indexing="ij")
+    ramp = DEM(0.2 * (X - 50.0), 100.0)
+    dirs = d[1:2]
+    r = ramp.ray_intersect(cam[None, :], dirs, 30.0)[0]
+    n = np.array([-0.2, 0.0, 1.0]) / math.hypot(0.2, 1.0)
+    expect = np.sum((r - cam) ** 2) * n[2] / abs(dirs[0] @ n)
+    assert ground_area_per_sr(ramp, cam, r, dirs)[0] == pytest.approx(expect, rel=1e-6)
+    assert expect < ground_area_per_sr(flat, cam, pts[1:2], dirs)[0]
+
+
+def test_area_projection_weights_far_ground_by_its_area():
+    dem = DEM.flat(100.0, 101, 0.0)
+    phi_c = np.ones((100, 100))
+    cam = [50.0, 50.0, 1.05]
+    cfg = MapConfig(fine_projection="area", fine_max_range_m=5.0, pitch_bands=())
+    phi_f = build_fine_map(phi_c, dem, cam, 0.0, cfg)
+    deg = np.degrees(FINE_PITCH)
+    j40, j15 = np.searchsorted(deg, -40.0), np.searchsorted(deg, -15.0)
+    ratio = (np.sin(-FINE_PITCH[j40]) / np.sin(-FINE_PITCH[j15])) ** 3
+    assert phi_f[135, j15] / phi_f[135, j40] == pytest.approx(ratio, rel=1e-6)
+    # Beyond 5 m (pitch above about -11.9 deg) the ray counts as a miss: the floor.
+    floor = phi_f[135, np.searchsorted(deg, 30.0)]
+    assert phi_f[135, np.searchsorted(deg, -10.0)] == floor
+    assert phi_f[135, j15] > 100 * floor
+    # 'point' (the paper) ignores the area: uniform Phi_c gives the same value at both pitches.
+    plain = build_fine_map(phi_c, dem, cam, 0.0, MapConfig(pitch_bands=()))
+    assert plain[135, j15] == pytest.approx(plain[135, j40])
 
 
 def test_fine_map_hilly_terrain_and_edge_of_map():

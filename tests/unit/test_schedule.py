@@ -55,6 +55,7 @@ class FakeRover:
         failing: dict[str, int] | None = None,
         steps: int | None = None,
         applied: bool = True,
+        fine_applied: bool | None = None,
     ) -> None:
         self.t = 0.0
         self.x, self.y, self.heading = 50.0, 50.0, 0.0
@@ -62,7 +63,9 @@ class FakeRover:
         self.rocks = set(rocks)
         self.failing = dict(failing or {})
         self.steps = steps
-        self.applied = applied
+        self.tracks: list[np.ndarray] = []  # `visited` of every coarse_plan call
+        self.applied = applied  # the map server changed Phi_c ...
+        self.fine_applied = applied if fine_applied is None else fine_applied  # ... and Phi_f
         self.calls: list[tuple] = []
         self.call_times: list[float] = []
         self.images = 0
@@ -104,8 +107,9 @@ class FakeRover:
         self._enter("phi_c")
         return PhiCReply(version=0, phi=np.ones((100, 100)))
 
-    async def coarse_plan(self, phi, start, steps_executed) -> CoarsePlanReply:
+    async def coarse_plan(self, phi, start, steps_executed, visited=None) -> CoarsePlanReply:
         self._enter("coarse_plan", start, steps_executed)
+        self.tracks.append(np.asarray(visited))
         x, y, h = start
         k = np.arange(PLAN_STEPS + 1, dtype=float)
         states = np.stack([x + k, np.full_like(k, y), np.full_like(k, h)], axis=1)
@@ -183,7 +187,7 @@ class FakeRover:
 
     async def update(self, detection, sweep_id) -> MapUpdateReply:
         self._enter("update", sweep_id)
-        return MapUpdateReply(version=1, applied=self.applied)
+        return MapUpdateReply(version=1, applied=self.applied, fine_applied=self.fine_applied)
 
     async def drive(self, x, y, timeout_s) -> DriveReply:
         self._enter("drive", x, y, timeout_s)
@@ -276,11 +280,18 @@ async def test_detection_at_last_camera_step_replans_only_the_body() -> None:
     assert images_per_step(rover) == [5]
 
 
-async def test_clipped_detection_replans_camera_but_not_body() -> None:
-    rover = FakeRover(rocks={0}, steps=1, applied=False)
+async def test_detection_clipped_in_phi_c_only_replans_camera_but_not_body() -> None:
+    rover = FakeRover(rocks={0}, steps=1, applied=False, fine_applied=True)
     _, done = await fly(rover)
     assert done.fine_replans == 1 and done.coarse_replans == 0
     assert images_per_step(rover) == [5]
+
+
+async def test_known_rock_clipped_in_both_maps_replans_nothing() -> None:
+    rover = FakeRover(rocks={0}, steps=1, applied=False)
+    _, done = await fly(rover)
+    assert done.fine_replans == 0 and done.coarse_replans == 0
+    assert done.detections == 1 and images_per_step(rover) == [5]
 
 
 async def test_warm_start_counts_steps_of_the_previous_plan() -> None:
@@ -291,6 +302,17 @@ async def test_warm_start_counts_steps_of_the_previous_plan() -> None:
     assert [c[2] for c in plans] == [0, PLAN_STEPS, 2]
     assert [p.reason for p in rover.plans] == ["initial", "exhausted", "detection"]
     assert plans[1][1][0] == pytest.approx(50.0 + PLAN_STEPS)  # replanned from the pose
+
+
+async def test_coarse_plans_get_the_body_track_so_far() -> None:
+    rover = FakeRover(rocks={5 * 6}, steps=8)
+    await fly(rover)
+    # positions at every coarse step so far, the current one included (oldest first); none
+    # before the first step
+    assert [len(t) for t in rover.tracks] == [0, 1 + PLAN_STEPS, 3 + PLAN_STEPS]
+    last = rover.tracks[-1]
+    assert last.shape[1] == 2 and tuple(last[0]) == (50.0, 50.0)
+    np.testing.assert_allclose(np.diff(last[:, 0]), 1.0)  # the fake plan's 1 m steps
 
 
 # --------------------------------------------------------------------------------------------
@@ -384,7 +406,7 @@ async def test_coarse_planner_failure_falls_back_to_straight_step() -> None:
 async def test_coarse_replan_failure_keeps_the_rest_of_the_previous_plan() -> None:
     rover = FakeRover(rocks={0}, steps=2)
 
-    async def planner_dies_after_first(phi, start, steps):
+    async def planner_dies_after_first(phi, start, steps, visited=None):
         if rover.kinds().count("coarse_plan") >= 1:
             rover.calls.append(("coarse_plan", start, steps))
             raise RoverError("coarse_plan", "solver crashed")
@@ -439,7 +461,7 @@ async def test_service_gone_stops_the_mission_with_reason() -> None:
 async def test_degraded_planner_status_still_adopts_the_plan() -> None:
     rover = FakeRover(steps=1)
 
-    async def max_iter(phi, start, steps):
+    async def max_iter(phi, start, steps, visited=None):
         reply = await FakeRover.coarse_plan(rover, phi, start, steps)
         return reply.model_copy(update={"status": "failed"})
 
