@@ -210,6 +210,25 @@ def _deep_merge(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def read_config_file(path: str | Path, _seen: tuple[Path, ...] = ()) -> dict[str, Any]:
+    """A TOML config; ``extends = "base.toml"`` (relative to the file) merges it over a base.
+
+    Tables merge key by key, anything else (lists included) replaces the base's value, so an
+    experiment file holds only what it changes (e.g. ``deploy/paper.toml``).
+    """
+    path = Path(path).resolve()
+    if path in _seen:
+        raise ValueError(f"config {path} extends itself (through {_seen[-1].name})")
+    with open(path, "rb") as fh:
+        doc = tomllib.load(fh)
+    base = doc.pop("extends", None)
+    if base is None:
+        return doc
+    if not isinstance(base, str):
+        raise ValueError(f"config {path}: extends must be a file name, got {base!r}")
+    return _deep_merge(read_config_file(path.parent / base, (*_seen, path)), doc)
+
+
 def load_config(
     config_type: type[C],
     section: str,
@@ -219,8 +238,7 @@ def load_config(
     """``[common]`` + ``[<section>]`` of a TOML file, then ``key=value`` overrides."""
     data: dict[str, Any] = {}
     if path is not None:
-        with open(path, "rb") as fh:
-            doc = tomllib.load(fh)
+        doc = read_config_file(path)
         data = _deep_merge(doc.get("common", {}), doc.get(section, {}))
     for item in overrides or []:
         key, sep, value = item.partition("=")

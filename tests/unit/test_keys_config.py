@@ -36,3 +36,40 @@ def test_config_file_common_section_and_overrides(tmp_path: Path) -> None:
 def test_bad_override_is_rejected() -> None:
     with pytest.raises(ValueError):
         load_config(ServiceConfig, "svc", None, ["no_equals_sign"])
+
+
+def test_config_extends_a_base_file(tmp_path: Path) -> None:
+    (tmp_path / "base.toml").write_text(
+        '[common]\nrover_id = "r1"\nstate_dir = "s"\n[common.bus]\nlease_ms = 500\n'
+        'connect = ["tcp/a:1", "tcp/b:2"]\n'
+    )
+    (tmp_path / "exp.toml").write_text(
+        'extends = "base.toml"\n[common]\nrover_id = "r2"\n[common.bus]\nconnect = ["tcp/c:3"]\n'
+    )
+    cfg = load_config(ServiceConfig, "svc", tmp_path / "exp.toml")
+    assert (cfg.rover_id, cfg.state_dir, cfg.bus.lease_ms) == ("r2", "s", 500)
+    assert cfg.bus.connect == ["tcp/c:3"]  # lists replace, tables merge
+    (tmp_path / "loop.toml").write_text('extends = "loop.toml"\n')
+    with pytest.raises(ValueError, match="extends itself"):
+        load_config(ServiceConfig, "svc", tmp_path / "loop.toml")
+
+
+def test_paper_config_restores_the_papers_settings() -> None:
+    from common.service import read_config_file
+
+    deploy = Path(__file__).resolve().parents[2] / "deploy"
+    mission, paper = (
+        read_config_file(deploy / "mission.toml"),
+        read_config_file(deploy / "paper.toml"),
+    )
+    assert mission["map_server"]["maps"]["fine_projection"] == "area"
+    assert paper["map_server"]["maps"]["fine_projection"] == "point"
+    assert paper["map_server"]["maps"]["pitch_bands"][1] == {
+        "lo_deg": -50.0,
+        "hi_deg": -30.0,
+        "factor": 2000.0,
+    }
+    assert paper["coarse_planner"]["planner"]["memory_steps"] == 0
+    # everything else is the mission's
+    assert paper["executive"] == mission["executive"]
+    assert paper["coarse_planner"]["planner"]["min_step_m"] == 3.0
