@@ -12,7 +12,7 @@ charges, so what the rover spends its 90 minutes on is visible and explainable:
   flight computer).
 
 The paper's path-length gap (BL-ETO 755.7 m vs ~1580 m for the baselines in 90 min) comes from
-this budget: every BL-ETO step spends ~20 s on five images, slews and a fine plan where the
+this budget: every BL-ETO step spends ~17 s on five images, slews and a fine plan where the
 fixed camera spends one image.
 """
 
