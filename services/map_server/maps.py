@@ -509,18 +509,27 @@ class FineSweep:
         config = config or MapConfig()
         return cls(build_fine_map(phi_c, dem, cam_pos, body, config), config)
 
-    def apply_detection(self, yaw: float, pitch: float) -> bool:
-        """Raise Phi_f around (yaw, pitch) [rad] unless clipped; True if Phi_f changed."""
+    def apply_detection(self, yaw: float, pitch: float, known_rock: bool = False) -> bool:
+        """Raise Phi_f around (yaw, pitch) [rad] unless clipped; True if Phi_f changed.
+
+        ``known_rock``: Phi_c clipped this sighting (a rock is already recorded there); with
+        ``fine_clip_known_rocks`` it leaves Phi_f alone too (paper Sec. IV-C: the clip applies
+        to both maps).
+        """
         c = self.config
-        self.phi_f, applied = apply_fine_detection(
-            self.phi_f,
-            yaw,
-            pitch,
-            scale=c.fine_detection_scale,
-            radius_deg=c.fine_detection_radius_deg,
-            applied_at=self.applied_at,
-            clip_radius_deg=c.fine_clip_radius_deg,
-        )
+        if known_rock and c.fine_clip_known_rocks:
+            yaw, pitch = _check_angles(yaw, pitch)
+            applied = False
+        else:
+            self.phi_f, applied = apply_fine_detection(
+                self.phi_f,
+                yaw,
+                pitch,
+                scale=c.fine_detection_scale,
+                radius_deg=c.fine_detection_radius_deg,
+                applied_at=self.applied_at,
+                clip_radius_deg=c.fine_clip_radius_deg,
+            )
         self.sightings.append((float(yaw), float(pitch), applied))
         if applied:
             self.applied_at.append((float(yaw), float(pitch)))

@@ -133,11 +133,10 @@ class MapServer(Service):
         record = {"kind": "detection", "x": x, "y": y, "label": det.label, "stamp_s": det.time_s}
         reply = self._commit(record, "detection", f"{det.label} at ({x:.1f}, {y:.1f}) m")
         if msg.sweep_id is not None and msg.sweep_id == self.sweep_id and self.sweep is not None:
-            # Paper Sec. IV-C: scaling is clipped where a rock was already identified, in both
-            # maps: a sighting that Phi_c clipped (a known rock) leaves Phi_f alone too.
-            if reply.applied or not self.config.maps.fine_clip_known_rocks:
-                yaw, pitch = fine_cell_bearing(det.bearing_yaw, det.bearing_pitch)
-                reply.fine_applied = self.sweep.apply_detection(yaw, pitch)
+            yaw, pitch = fine_cell_bearing(det.bearing_yaw, det.bearing_pitch)
+            reply.fine_applied = self.sweep.apply_detection(
+                yaw, pitch, known_rock=not reply.applied
+            )
             reply.detail += "; phi_f raised" if reply.fine_applied else "; phi_f clipped"
         if reply.applied:
             self.log.info("detection %s -> version %d", reply.detail, reply.version)

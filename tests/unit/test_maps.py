@@ -319,6 +319,16 @@ def test_fine_detection_raises_neighbourhood_and_clips():
     assert not sweep.apply_detection(math.radians(12.0), math.radians(-24.0))
     np.testing.assert_array_equal(sweep.phi_f, snap)
     assert [s[2] for s in sweep.sightings] == [True, False]
+    # A known rock (Phi_c clipped it) far from this sweep's sightings: Phi_f frozen too,
+    # unless fine_clip_known_rocks is off.
+    far = math.radians(-80.0), math.radians(-20.0)
+    assert not sweep.apply_detection(*far, known_rock=True)
+    np.testing.assert_array_equal(sweep.phi_f, snap)
+    assert sweep.sightings[-1][2] is False
+    loose = FineSweep(before, MapConfig(fine_clip_known_rocks=False))
+    assert loose.apply_detection(*far, known_rock=True)
+    with pytest.raises(MapUpdateError):
+        sweep.apply_detection(math.radians(140.0), 0.0, known_rock=True)
     # The pure function does not modify its input.
     out, applied = apply_fine_detection(snap, -1.0, -0.2)
     assert applied and not np.shares_memory(out, snap)
