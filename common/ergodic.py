@@ -161,6 +161,20 @@ def validate_map(arr: object, shape: tuple[int, int]) -> np.ndarray:
     return a / total
 
 
+def validate_points(points: object, what: str = "visited") -> np.ndarray:
+    """Points held fixed in c_k (a planner's ``visited``): None or empty -> (0, 2).
+
+    Raises:
+        ValueError: not a finite (n, 2) array; the message starts with ``what``.
+    """
+    a = np.zeros((0, 2)) if points is None else np.asarray(points, dtype=float)
+    if a.size == 0:
+        return np.zeros((0, 2))
+    if a.ndim != 2 or a.shape[1] != 2 or not np.all(np.isfinite(a)):
+        raise ValueError(f"{what} must be finite (n, 2) points, got shape {a.shape}")
+    return a
+
+
 def load_map(path: str, shape: tuple[int, int]) -> np.ndarray:
     """Read a .npy map file (no pickles) and `validate_map` it.
 

@@ -64,6 +64,7 @@ from common.ergodic import (
     solve_status,
     trajectory_coefficients,
     validate_map,
+    validate_points,
 )
 
 #: Feasibility tolerance for dynamics and bounds in the scaled NLP [unit box]; IPOPT's own
@@ -505,11 +506,7 @@ class CoarsePlanner:
         """Validate the inputs and scale them into the NLP's units."""
         cfg, T = self.config, self._T
         p = validate_map(phi_c, cfg.map_shape)
-        memory = np.zeros((0, 2)) if visited is None else np.asarray(visited, dtype=float)
-        if memory.size == 0:
-            memory = np.zeros((0, 2))
-        if memory.ndim != 2 or memory.shape[1] != 2 or not np.all(np.isfinite(memory)):
-            raise ValueError(f"visited must be finite (n, 2) positions, got shape {memory.shape}")
+        memory = validate_points(visited)
         memory = memory[len(memory) - min(len(memory), cfg.memory_steps) :] * self._scale
         start_a = np.asarray(start, dtype=float)
         if start_a.shape != (3,) or not np.all(np.isfinite(start_a)):

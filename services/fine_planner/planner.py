@@ -47,6 +47,7 @@ from common.ergodic import (
     solve_status,
     trajectory_coefficients,
     validate_map,
+    validate_points,
 )
 
 #: Feasibility tolerance for bounds and slew limits [rad].
@@ -182,11 +183,7 @@ class FinePlanner:
             raise ValueError(f"steps must be >= 1, got {steps}")
         p = validate_map(phi_f, self.config.map_shape)
         start = self._check_start(start_yaw, start_pitch)
-        visited_a = np.zeros((0, 2)) if visited is None else np.asarray(visited, float)
-        if visited_a.size == 0:
-            visited_a = np.zeros((0, 2))
-        if visited_a.ndim != 2 or visited_a.shape[1] != 2 or not np.all(np.isfinite(visited_a)):
-            raise ValueError(f"visited must be finite (n, 2) poses, got shape {visited_a.shape}")
+        visited_a = validate_points(visited)
         phi_k = map_coefficients(self.basis, p)
         weight = 1.0 / (len(visited_a) + steps)
         c_offset = (

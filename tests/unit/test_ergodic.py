@@ -19,6 +19,7 @@ from common.ergodic import (
     trajectory_coefficients,
     trajectory_coefficients_casadi,
     validate_map,
+    validate_points,
 )
 
 # Boxes as the planners use them: coarse in metres, fine in radians with an offset origin.
@@ -196,3 +197,12 @@ def test_validate_map_normalises():
     p = validate_map(arr, (4, 5))
     assert p.sum() == pytest.approx(1.0)
     np.testing.assert_allclose(p * arr.sum(), arr)
+
+
+def test_validate_points_accepts_none_and_empty_rejects_bad_shapes() -> None:
+    assert validate_points(None).shape == (0, 2)
+    assert validate_points([]).shape == (0, 2)
+    np.testing.assert_array_equal(validate_points([[1, 2], [3, 4]]), [[1.0, 2.0], [3.0, 4.0]])
+    for bad in (np.ones((3, 3)), np.ones(4), [[0.0, np.nan]]):
+        with pytest.raises(ValueError, match="visited must be finite"):
+            validate_points(bad)
