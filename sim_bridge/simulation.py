@@ -10,7 +10,7 @@ blocking, mission-time-stamped primitives: :meth:`Simulation.drive_to`,
 :meth:`Simulation.point_camera`, :meth:`Simulation.capture`, :meth:`Simulation.advance`, plus
 ground truth and instant placement for dataset generation only.
 
-Time model. Mission time advances with physics while driving (``physics_hz`` steps, 240 Hz by
+Time model. Mission time advances with physics while driving (``physics_hz`` steps, 120 Hz by
 default, run in batches of ``physics_hz / control_hz`` sub-steps per control tick). When the
 rover is parked (after every drive it is braked and settled), nothing moves, so
 :meth:`advance`, mast slews and captures advance the clock without integrating physics: the mast
@@ -103,7 +103,15 @@ class SimConfig(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    physics_hz: int = Field(default=240, ge=60, le=2000, description="Physics rate [Hz].")
+    physics_hz: int = Field(
+        default=120,
+        ge=60,
+        le=2000,
+        description=(
+            "Physics rate [Hz]. 120 Hz moves a wheel 2.5 mm per step at 0.3 m/s; against "
+            "240 Hz it halves a mission's driving wall time (36 vs 68 s on seed 0)."
+        ),
+    )
     control_hz: int = Field(
         default=30,
         ge=1,

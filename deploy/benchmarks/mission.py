@@ -3,7 +3,8 @@
 Every service runs as its own process over the router, as in ``python deploy/up.py``. Reports
 the wall time of the whole run (start-up included) and of the mission proper, the report's
 figures, and where the wall time goes: each service's CPU seconds, from the line every service
-logs when it stops.
+logs when it stops, and the executive's wall seconds per request kind (the schedule is
+sequential, so these are the mission's critical path).
 """
 
 from __future__ import annotations
@@ -19,6 +20,8 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
 STOPPED = re.compile(r"stopped \(([\d.]+) s wall, ([\d.]+) s cpu\)")
+IN_REQUESTS = re.compile(r"wall time in requests ([\d.]+) s: (.*)$", re.MULTILINE)
+REQUEST_PART = re.compile(r"(\w+) ([\d.]+) s/(\d+)")
 
 
 def _free_port() -> int:
@@ -56,6 +59,15 @@ def run(method: str = "bl-eto", seed: int = 0, minutes: float = 90.0) -> dict:
             if match:
                 cpu[log.stem] = float(match[-1][1])
         result["cpu_s_by_service"] = cpu
+        executive_log = out / "logs" / "executive.log"
+        text = executive_log.read_text(errors="replace") if executive_log.exists() else ""
+        spent = IN_REQUESTS.findall(text)
+        if spent:
+            total, parts = spent[-1]
+            result["executive_wall_s_in_requests"] = float(total)
+            result["executive_wall_s_by_request"] = {
+                k: {"s": float(v), "calls": int(n)} for k, v, n in REQUEST_PART.findall(parts)
+            }
         result["cpu_s_total"] = sum(cpu.values())
     result["targets"] = {"run_wall_s": "<= 90 for 90 mission minutes"}
     return result

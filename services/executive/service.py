@@ -12,6 +12,8 @@ and the time stamps of its replies, never from wall time.
 from __future__ import annotations
 
 import asyncio
+import time
+from collections import defaultdict
 from typing import Any, ClassVar
 
 import numpy as np
@@ -122,6 +124,18 @@ class BusRover:
     def __init__(self, service: ExecutiveService) -> None:
         self.svc = service
         self.config: ExecutiveConfig = service.config  # type: ignore[assignment]
+        self.wall_s: defaultdict[str, float] = defaultdict(float)
+        self.calls: defaultdict[str, int] = defaultdict(int)
+
+    def wall_summary(self) -> str:
+        """Where the mission's wall time went: seconds and calls per request kind, largest
+        first. The schedule is sequential, so these add up to nearly all of the mission."""
+        total = sum(self.wall_s.values())
+        parts = [
+            f"{k} {v:.1f} s/{self.calls[k]}"
+            for k, v in sorted(self.wall_s.items(), key=lambda kv: -kv[1])
+        ]
+        return f"wall time in requests {total:.1f} s: " + ", ".join(parts)
 
     def now(self) -> float:
         return self.svc.clock.now
@@ -136,6 +150,7 @@ class BusRover:
         timeout = getattr(self.config.timeouts, key_attr)
         owner = OWNER[key_attr]
         for waited in (False, True):
+            t0 = time.perf_counter()
             try:
                 return await self.svc.call(key_attr, msg, timeout=timeout)
             except RequestTimeout as exc:
@@ -148,6 +163,9 @@ class BusRover:
                 if waited:
                     raise RoverError(key_attr, f"no responder although {owner} is alive") from exc
                 await self._wait_for(owner, key_attr, "no responder", exc)
+            finally:
+                self.wall_s[key_attr] += time.perf_counter() - t0
+                self.calls[key_attr] += 1
         raise AssertionError("unreachable")
 
     async def _wait_for(self, owner: str, key_attr: str, what: str, exc: Exception) -> None:
@@ -311,6 +329,8 @@ class ExecutiveService(Service):
             self.log.info(
                 "method %s, %.1f min, seed %d", config.method, config.minutes, config.seed
             )
-            done = await Mission(BusRover(self), config, config.time_model).run()
+            rover = BusRover(self)
+            done = await Mission(rover, config, config.time_model).run()
+            self.log.info(rover.wall_summary())
         self.publish("mission_done", done)
         await asyncio.sleep(config.linger_s)

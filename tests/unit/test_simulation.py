@@ -202,6 +202,26 @@ def test_drives_10m_up_a_hill_without_flipping(sim, world):
     assert res.max_cross_track_m < 2.0
 
 
+def test_default_physics_rate_drives_like_240_hz(world, cache_dir):
+    """The default rate (120 Hz) is chosen for speed: it must not change how the rover drives.
+    Up the hill from 34 deg off, the end pose, distance and time agree with 240 Hz physics."""
+    assert SimConfig().physics_hz < 240
+    xs, ys, xt, yt = _hill(world)
+    ends = []
+    for hz in (SimConfig().physics_hz, 240):
+        with Simulation(world, SimConfig(cache_dir=cache_dir, physics_hz=hz)) as s:
+            s.place_rover(xs, ys, math.atan2(yt - ys, xt - xs) + 0.6)
+            res = s.drive_to(xt, yt)
+            assert res.reached and not res.flipped
+            f = res.final
+            ends.append((f.x, f.y, f.heading, res.distance_m, res.elapsed_s))
+    (x1, y1, h1, d1, t1), (x2, y2, h2, d2, t2) = ends
+    assert math.hypot(x1 - x2, y1 - y2) < 0.05
+    assert abs(math.remainder(h1 - h2, math.tau)) < math.radians(1.0)
+    assert d1 == pytest.approx(d2, abs=0.05)
+    assert t1 == pytest.approx(t2, abs=0.5)
+
+
 def test_drives_across_the_steepest_slope(sim, world):
     gx, gy = np.gradient(world.heights, world.resolution_m)
     slope = np.hypot(gx, gy)
