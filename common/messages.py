@@ -308,6 +308,17 @@ class DetectionUpdate(Message):
     sweep_id: str | None = None
 
 
+class GroundImaged(Message):
+    """An image was classified: the ground it covers within the identification range has been
+    seen and loses information on Phi_c (sent before the image's detection, if any; paper
+    Sec. IV-C: "the occupancy map is updated based on whether a rock was identified")."""
+
+    image_id: str
+    time_s: Finite
+    pose: CameraPose
+    intrinsics: Intrinsics
+
+
 class MapUpdateReply(Message):
     VERSION: ClassVar[int] = 2  # v2: fine_applied
 
@@ -345,9 +356,14 @@ class PhiFReply(Message):
     phi_c_version: int
 
 
+MapEventKind = Literal["prior", "detection", "clipped", "recovered", "imaged"]
+
+
 class MapEvent(Message):
+    VERSION: ClassVar[int] = 2  # v2: kind "imaged"
+
     version: int
-    kind: Literal["prior", "detection", "clipped", "recovered"]
+    kind: MapEventKind
     detail: str = ""
     time_s: Finite = 0.0
 

@@ -166,6 +166,10 @@ class Rover(Protocol):
 
     async def update(self, detection: Detection, sweep_id: str | None) -> MapUpdateReply: ...
 
+    async def imaged(self, image: Image) -> MapUpdateReply:
+        """Tell the map server which ground ``image`` showed (before its detection)."""
+        ...
+
     async def drive(self, x: float, y: float, timeout_s: float) -> DriveReply: ...
 
     async def advance(self, seconds: float, reason: str) -> AdvanceReply: ...
@@ -265,6 +269,7 @@ class Counters:
     images: int = 0  # images captured
     detections: int = 0  # classifications that carried a rock detection
     detections_applied: int = 0  # ... of which changed Phi_c (not clipped)
+    imaged_applied: int = 0  # images whose ground lowered Phi_c
     coarse_plans: int = 0  # coarse planner replies adopted, the initial one included
     coarse_replans: int = 0  # ... after the initial one (detection or plan used up)
     fine_plans: int = 0  # fine planner replies adopted
@@ -315,13 +320,14 @@ class Mission:
         c = self.count
         log.info(
             "mission over at %.1f min (%s): %d steps, %d images, %d detections (%d applied), "
-            "replans %d coarse / %d fine, %d fallbacks",
+            "%d images lowered Phi_c, replans %d coarse / %d fine, %d fallbacks",
             self.rover.now() / 60.0,
             reason,
             c.coarse_steps,
             c.images,
             c.detections,
             c.detections_applied,
+            c.imaged_applied,
             c.coarse_replans,
             c.fine_replans,
             c.fallbacks,
@@ -733,6 +739,7 @@ class Mission:
         if label is None:
             self.count.unclassified_images += 1
             return True, False, False
+        await self._report_imaged(image)
         if label.detection is None:
             return True, False, False
         self.count.detections += 1
@@ -759,6 +766,12 @@ class Mission:
             f"Phi_c v{update.version}" if update.applied else f"clipped ({update.detail})",
         )
         return True, True, update.fine_applied
+
+    async def _report_imaged(self, image: Image) -> None:
+        """The image's ground has been seen (Phi_c lowers there), before its detection."""
+        reply = await self._attempt(f"imaged {image.image_id}", lambda: self.rover.imaged(image))
+        if reply is not None and reply.applied:
+            self.count.imaged_applied += 1
 
 
 def _check_coarse_plan(states: np.ndarray) -> None:

@@ -35,6 +35,7 @@ from common.messages import (
     Empty,
     FinePlanReply,
     FinePlanRequest,
+    GroundImaged,
     Image,
     MapUpdateReply,
     Message,
@@ -241,6 +242,15 @@ class BusRover:
             "map_update", DetectionUpdate(detection=detection, sweep_id=sweep_id)
         )
 
+    async def imaged(self, image: Image) -> MapUpdateReply:
+        msg = GroundImaged(
+            image_id=image.image_id,
+            time_s=image.time_s,
+            pose=image.pose,
+            intrinsics=image.intrinsics,
+        )
+        return await self._call("map_update", msg)
+
     async def drive(self, x: float, y: float, timeout_s: float) -> DriveReply:
         reply: DriveReply = await self._call("drive", DriveRequest(x=x, y=y, timeout_s=timeout_s))
         self._stamp(reply.state.time_s)
@@ -276,7 +286,7 @@ class ExecutiveService(Service):
         Port("call", "classify", Image, Classification),
         Port("call", "phi_c", PhiCRequest, PhiCReply),
         Port("call", "phi_f", SweepRequest, PhiFReply),
-        Port("call", "map_update", DetectionUpdate, MapUpdateReply),
+        Port("call", "map_update", (DetectionUpdate, GroundImaged), MapUpdateReply),
         Port("call", "coarse_plan", CoarsePlanRequest, CoarsePlanReply),
         Port("call", "fine_plan", FinePlanRequest, FinePlanReply),
         Port("pub", "mission_status", MissionStatus),

@@ -31,7 +31,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, field_validator, model_validator
 
-from common.geometry import DEM, rotation_z
+from common.geometry import DEM, PinholeIntrinsics, pixel_rays, rotation_z
 
 log = logging.getLogger(__name__)
 
@@ -100,6 +100,27 @@ class MapConfig(BaseModel):
         3.0,
         ge=0.0,
         description="A detection closer than this to an applied one is not applied again [m]",
+    )
+    miss_factor: float = Field(
+        1.0,
+        gt=0.0,
+        le=1.0,
+        description=(
+            "Phi_c multiplier of the ground an image shows within miss_range_m, before its "
+            "detection is applied (information collected; 1 = off, the Phi_c of Sec. IV-B) [-]"
+        ),
+    )
+    miss_range_m: float = Field(
+        5.0, gt=0.0, description="Range out to which an image counts its ground as seen [m]"
+    )
+    miss_stride_px: int = Field(
+        8, ge=1, description="Pixel spacing of the rays that find the imaged ground [px]"
+    )
+    miss_floor_ratio: float = Field(
+        0.05,
+        gt=0.0,
+        le=1.0,
+        description="Imaging never takes a cell below this fraction of the uniform density [-]",
     )
     fine_detection_scale: float = Field(
         500.0, ge=1.0, description="Phi_f multiplier around a fine detection [-] (paper: 500)"
@@ -195,15 +216,24 @@ class DetectionUpdate(BaseModel):
     stamp_s: float = Field(0.0, description="Time of the image [s]; carried, not used")
 
 
-MapUpdate = Annotated[PriorUpdate | DetectionUpdate, Field(discriminator="kind")]
-_UPDATE_ADAPTER: TypeAdapter[PriorUpdate | DetectionUpdate] = TypeAdapter(MapUpdate)
+class ImagedUpdate(BaseModel):
+    """Phi_c cells (ix, iy) whose ground an image showed (see `imaged_cells`)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+    kind: Literal["imaged"] = "imaged"
+    cells: tuple[tuple[int, int], ...] = Field(description="Phi_c cell indices [-]")
+    stamp_s: float = Field(0.0, description="Time of the image [s]; carried, not used")
 
 
-def parse_update(
-    record: PriorUpdate | DetectionUpdate | dict[str, Any],
-) -> PriorUpdate | DetectionUpdate:
+AnyUpdate = PriorUpdate | DetectionUpdate | ImagedUpdate
+MapUpdate = Annotated[AnyUpdate, Field(discriminator="kind")]
+_UPDATE_ADAPTER: TypeAdapter[AnyUpdate] = TypeAdapter(MapUpdate)
+
+
+def parse_update(record: AnyUpdate | dict[str, Any]) -> AnyUpdate:
     """Typed update from a model or a plain dict (e.g. a journal record); MapUpdateError if bad."""
-    if isinstance(record, PriorUpdate | DetectionUpdate):
+    if isinstance(record, AnyUpdate):
         return record
     try:
         return _UPDATE_ADAPTER.validate_python(record)
@@ -321,6 +351,36 @@ class CoarseMap:
         self.detections.append(Detection(x, y, label, True, float(stamp_s)))
         return True
 
+    def apply_imaged(self, cells: Sequence[tuple[int, int]]) -> bool:
+        """Lower Phi_c on ground an image showed: its information has been collected.
+
+        phi <- max(f phi, min(phi, floor)) on the cells, f = miss_factor, floor =
+        miss_floor_ratio / S^2 (a fraction of the uniform density), then renormalised, so the
+        information moves to ground not yet imaged (an occupancy grid's update on a miss).
+        Applied to every image before its detection, if any: a new rock's bump is raised on
+        top, and each later look at a known rock lowers it again, so the camera does not keep
+        returning to what it has found.
+
+        Returns:
+            True if Phi_c changed.
+
+        Raises:
+            MapUpdateError: a cell index outside the grid.
+        """
+        n = self.config.n_cells
+        idx = np.asarray(cells, dtype=np.intp).reshape(-1, 2)
+        if idx.size and (idx.min() < 0 or idx.max() >= n):
+            raise MapUpdateError(f"imaged cell index outside [0, {n})")
+        f = self.config.miss_factor
+        if f >= 1.0 or not idx.size:
+            return False
+        ix, iy = idx[:, 0], idx[:, 1]
+        floor = self.config.miss_floor_ratio / self.config.size_m**2
+        phi = self.phi_c.copy()
+        phi[ix, iy] = np.maximum(f * phi[ix, iy], np.minimum(phi[ix, iy], floor))
+        self.phi_c = self._normalise(phi)
+        return True
+
     def value_at(self, x: ArrayLike, y: ArrayLike) -> FloatArray:
         """Phi_c [1/m^2] of the cells containing (x, y) [m]; vectorised, clamped to the grid."""
         return sample_grid(self.phi_c, self.config.size_m, x, y)
@@ -343,6 +403,30 @@ def sample_grid(phi_c: FloatArray, size_m: float, x: ArrayLike, y: ArrayLike) ->
 _Y, _P = np.meshgrid(FINE_YAW, FINE_PITCH, indexing="ij")
 _FINE_DIRS_BODY = np.stack([np.cos(_P) * np.cos(_Y), np.cos(_P) * np.sin(_Y), np.sin(_P)], -1)
 del _Y, _P
+
+
+def imaged_cells(
+    dem: DEM,
+    cam_pos: ArrayLike,
+    R_world_cam: ArrayLike,
+    intr: PinholeIntrinsics,
+    config: MapConfig | None = None,
+) -> tuple[tuple[int, int], ...]:
+    """The Phi_c cells whose ground an image shows within ``miss_range_m`` (gamma^-1 of the
+    whole frame): rays through pixel centres every ``miss_stride_px`` cast onto the terrain.
+
+    Returns:
+        Sorted unique (ix, iy) cell indices.
+    """
+    config = config or MapConfig()
+    stride = config.miss_stride_px
+    v, u = np.mgrid[stride / 2 : intr.height : stride, stride / 2 : intr.width : stride]
+    dirs = pixel_rays(intr, R_world_cam, np.stack([u.ravel(), v.ravel()], -1))
+    origin = np.asarray(cam_pos, dtype=float).reshape(1, 3)
+    pts, hit = dem.ray_intersect(origin, dirs, config.miss_range_m, n_refine=2)
+    n, S = config.n_cells, config.size_m
+    ij = np.clip((pts[hit, :2] * (n / S)).astype(np.intp), 0, n - 1)
+    return tuple((int(i), int(j)) for i, j in np.unique(ij, axis=0))
 
 
 def pitch_weights(config: MapConfig) -> FloatArray:
@@ -562,9 +646,7 @@ class MapState:
     def detections(self) -> list[Detection]:
         return self.coarse.detections
 
-    def validate(
-        self, update: PriorUpdate | DetectionUpdate | dict[str, Any]
-    ) -> PriorUpdate | DetectionUpdate:
+    def validate(self, update: AnyUpdate | dict[str, Any]) -> AnyUpdate:
         """Parse and check an update against this map without applying it (for write-ahead).
 
         Raises:
@@ -574,11 +656,13 @@ class MapState:
         probe = CoarseMap(self.config)  # cheap: checks need geometry only, not the values
         if isinstance(u, PriorUpdate):
             probe.apply_prior(u.regions, u.scale)
+        elif isinstance(u, ImagedUpdate):
+            probe.apply_imaged(u.cells)
         else:
             probe.apply_detection(u.x, u.y, u.label, u.stamp_s)
         return u
 
-    def apply(self, update: PriorUpdate | DetectionUpdate | dict[str, Any]) -> bool:
+    def apply(self, update: AnyUpdate | dict[str, Any]) -> bool:
         """Apply a typed update; True if Phi_c changed (and the version was bumped).
 
         Raises:
@@ -588,6 +672,8 @@ class MapState:
         if isinstance(u, PriorUpdate):
             self.coarse.apply_prior(u.regions, u.scale)
             applied = True
+        elif isinstance(u, ImagedUpdate):
+            applied = self.coarse.apply_imaged(u.cells)
         else:
             applied = self.coarse.apply_detection(u.x, u.y, u.label, u.stamp_s)
         if applied:

@@ -13,15 +13,18 @@ import logging
 import math
 from typing import ClassVar
 
+import numpy as np
 from pydantic import Field
 
 from common.bus import BusError, Subscription
-from common.geometry import DEM
+from common.geometry import DEM, PinholeIntrinsics
 from common.messages import (
     DemReply,
     DetectionUpdate,
     Empty,
+    GroundImaged,
     MapEvent,
+    MapEventKind,
     MapUpdateReply,
     PhiCReply,
     PhiCRequest,
@@ -39,6 +42,7 @@ from services.map_server.maps import (
     FineSweep,
     MapConfig,
     MapState,
+    imaged_cells,
 )
 
 log = logging.getLogger("map_server")
@@ -68,7 +72,7 @@ class MapServer(Service):
     name = "map_server"
     config_type = MapServerConfig
     ports: ClassVar = (
-        Port("serve", "map_update", (PriorUpdate, DetectionUpdate), MapUpdateReply),
+        Port("serve", "map_update", (PriorUpdate, DetectionUpdate, GroundImaged), MapUpdateReply),
         Port("serve", "phi_c", PhiCRequest, PhiCReply),
         Port("serve", "phi_f", SweepRequest, PhiFReply),
         Port("pub", "map_events", MapEvent),
@@ -109,7 +113,7 @@ class MapServer(Service):
         self.journal.close()
 
     # updates -------------------------------------------------------------------------------
-    def _commit(self, record: dict, kind: str, detail: str) -> MapUpdateReply:
+    def _commit(self, record: dict, kind: MapEventKind, detail: str) -> MapUpdateReply:
         """Validate, journal, then apply: the write-ahead rule."""
         update = self.state.validate(record)  # MapUpdateError is a ValueError -> error reply
         self.journal.append(update.model_dump(mode="python"))
@@ -123,9 +127,13 @@ class MapServer(Service):
         )
         return MapUpdateReply(version=self.state.version, applied=applied, detail=detail)
 
-    async def _on_update(self, msg: PriorUpdate | DetectionUpdate) -> MapUpdateReply:
+    async def _on_update(
+        self, msg: PriorUpdate | DetectionUpdate | GroundImaged
+    ) -> MapUpdateReply:
         if isinstance(msg, PriorUpdate):
             return self._apply_prior(msg)
+        if isinstance(msg, GroundImaged):
+            return await self._apply_imaged(msg)
         det = msg.detection
         if det.position is None:
             raise ValueError("detection has no world position (its ray missed the terrain)")
@@ -141,6 +149,25 @@ class MapServer(Service):
         if reply.applied:
             self.log.info("detection %s -> version %d", reply.detail, reply.version)
         return reply
+
+    async def _apply_imaged(self, msg: GroundImaged) -> MapUpdateReply:
+        """A classified image: lower Phi_c on the ground it shows (journaled like any update)."""
+        maps = self.config.maps
+        if maps.miss_factor >= 1.0:
+            return MapUpdateReply(version=self.state.version, applied=False, detail="misses off")
+        pos, rot = msg.pose.position, msg.pose.R_world_cam
+        if pos.shape != (3,) or rot.shape != (3, 3):
+            raise ValueError("pose.position must be (3,) and pose.R_world_cam (3, 3)")
+        if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(rot))):
+            raise ValueError("camera pose must be finite")
+        intr = PinholeIntrinsics.from_dict(msg.intrinsics.model_dump())
+        cells = imaged_cells(await self._dem_model(), pos, rot, intr, maps)
+        if not cells:
+            return MapUpdateReply(
+                version=self.state.version, applied=False, detail="no ground in range"
+            )
+        record = {"kind": "imaged", "cells": cells, "stamp_s": msg.time_s}
+        return self._commit(record, "imaged", f"{msg.image_id}: {len(cells)} cells")
 
     def _apply_prior(self, msg: PriorUpdate) -> MapUpdateReply:
         regions = [(r.x_min, r.x_max, r.y_min, r.y_max) for r in msg.regions]

@@ -24,6 +24,7 @@ from common.messages import (
     Empty,
     FinePlanReply,
     FinePlanRequest,
+    GroundImaged,
     Image,
     Intrinsics,
     MapUpdateReply,
@@ -160,7 +161,10 @@ class FakeStack:
             detection=det,
         )
 
-    async def map_update(self, req: DetectionUpdate) -> MapUpdateReply:
+    async def map_update(self, req: DetectionUpdate | GroundImaged) -> MapUpdateReply:
+        if isinstance(req, GroundImaged):
+            self.calls.append(("imaged", req.image_id))
+            return MapUpdateReply(version=1, applied=True)
         self.calls.append(("map_update", req.sweep_id))
         return MapUpdateReply(version=1, applied=True, fine_applied=True)
 
@@ -188,7 +192,7 @@ class FakeStack:
             (k.fine_plan, self.fine_plan, FinePlanRequest),
             (k.point_camera, self.point, PointCameraRequest),
             (k.capture, self.capture, Empty),
-            (k.map_update, self.map_update, DetectionUpdate),
+            (k.map_update, self.map_update, (DetectionUpdate, GroundImaged)),
             (k.drive, self.drive, DriveRequest),
             (k.advance, self.advance, AdvanceRequest),
         ]:
@@ -248,9 +252,9 @@ async def test_executive_runs_the_nested_schedule_and_exits(bus: Bus, start_serv
     assert done.detections == 1 and done.fine_replans == 1 and done.coarse_replans == 1
 
     # Algorithm 1: body plan (charged), then Phi_f, fine plan (charged), per image point /
-    # capture / classify; the rock at image 2 -> map update, Phi_f again, fine replan for
-    # T - s - 1 = 2 steps; after the sweep a body replan; then the drive.
-    image = ["point_camera", "capture", "classify"]
+    # capture / classify / imaged ground; the rock at image 2 -> map update, Phi_f again, fine
+    # replan for T - s - 1 = 2 steps; after the sweep a body replan; then the drive.
+    image = ["point_camera", "capture", "classify", "imaged"]
     expected = [
         "pose",
         "phi_c",

@@ -10,6 +10,7 @@ import pytest
 
 from common.bus import Bus, RemoteError
 from common.codec import pack
+from common.geometry import PinholeIntrinsics, camera_rotation, rotation_z
 from common.keys import RoverKeys
 from common.messages import (
     CameraPose,
@@ -18,6 +19,8 @@ from common.messages import (
     DetectionUpdate,
     Empty,
     ErrorReply,
+    GroundImaged,
+    Intrinsics,
     MapUpdateReply,
     PhiCReply,
     PhiCRequest,
@@ -53,8 +56,8 @@ def _detection(x: float, y: float, image: str = "img-1") -> Detection:
     )
 
 
-async def _start(bus: Bus, start_service):
-    proc = start_service("services.map_server", rover_id=RID)
+async def _start(bus: Bus, start_service, *args: str):
+    proc = start_service("services.map_server", *args, rover_id=RID)
     assert not await bus.wait_alive([KEYS.alive("map_server")], timeout=30), proc.log()
     return proc
 
@@ -138,3 +141,42 @@ async def test_uplinked_prior_is_applied(bus: Bus, start_service) -> None:
 
         await asyncio.sleep(0.1)
     assert reply.version == 1 and reply.phi[5, 5] > reply.phi[50, 50]
+
+
+async def test_imaged_ground_loses_information_and_survives_a_restart(
+    bus: Bus, start_service
+) -> None:
+    async def dem(_: Empty) -> DemReply:
+        return DemReply(heights=np.zeros((129, 129)), size_m=100.0)
+
+    bus.serve(KEYS.dem, dem, Empty)
+    proc = await _start(bus, start_service, "--set", "maps.miss_factor=0.5")
+    intr = PinholeIntrinsics.from_fov(128, 128, 45.0)
+    pose = CameraPose(
+        position=np.array([50.0, 50.0, 1.05]),
+        R_world_cam=camera_rotation(rotation_z(0.0), 0.0, -0.5),
+        yaw=0.0,
+        pitch=-0.5,
+        body_heading=0.0,
+    )
+    msg = GroundImaged(
+        image_id="img-7", time_s=3.0, pose=pose, intrinsics=Intrinsics(**intr.as_dict())
+    )
+    reply = await bus.request(KEYS.map_update, msg, MapUpdateReply)
+    assert reply.applied and reply.version == 1 and "img-7" in reply.detail
+    phi = (await bus.request(KEYS.phi_c, PhiCRequest(), PhiCReply)).phi
+    # the axis lands 1.9 m ahead: that cell lost half its share, ground behind did not
+    assert phi[51, 50] == pytest.approx(0.5 * phi[20, 20])
+    assert phi[48, 50] == pytest.approx(phi[20, 20])
+
+    # a bad pose is an error reply; nothing changes
+    bad = msg.model_copy(update={"pose": pose.model_copy(update={"R_world_cam": np.eye(2)})})
+    with pytest.raises(RemoteError, match="R_world_cam"):
+        await bus.request(KEYS.map_update, bad, MapUpdateReply)
+
+    # journaled: a restarted map server has the same map
+    proc.signal(signal.SIGKILL)
+    proc.wait(timeout=10)
+    await _start(bus, start_service, "--set", "maps.miss_factor=0.5")
+    after = await bus.request(KEYS.phi_c, PhiCRequest(), PhiCReply)
+    assert after.version == 1 and np.array_equal(after.phi, phi)

@@ -8,7 +8,7 @@ import msgpack
 import numpy as np
 import pytest
 
-from common.geometry import DEM
+from common.geometry import DEM, PinholeIntrinsics, camera_rotation, rotation_z
 from services.map_server.maps import (
     FINE_CELL_AREA_RAD2,
     FINE_PITCH,
@@ -17,6 +17,7 @@ from services.map_server.maps import (
     CoarseMap,
     DetectionUpdate,
     FineSweep,
+    ImagedUpdate,
     MapConfig,
     MapState,
     MapUpdateError,
@@ -24,6 +25,7 @@ from services.map_server.maps import (
     apply_fine_detection,
     build_fine_map,
     ground_area_per_sr,
+    imaged_cells,
     pitch_weights,
 )
 
@@ -144,6 +146,88 @@ def test_bad_prior_raises_and_changes_nothing(regions):
 
 
 # ---- MapState ---------------------------------------------------------------------------------
+
+
+def _footprint(pitch_deg: float, cfg: MapConfig, yaw_deg: float = 0.0, h: float = 1.05):
+    """Imaged cells of a 128 x 128, 45 deg camera at (50, 50, h) over flat ground."""
+    intr = PinholeIntrinsics.from_fov(128, 128, 45.0)
+    R = camera_rotation(rotation_z(0.0), math.radians(yaw_deg), math.radians(pitch_deg))
+    return imaged_cells(DEM.flat(), np.array([50.0, 50.0, h]), R, intr, cfg)
+
+
+def test_imaged_cells_are_the_ground_in_view_within_range():
+    cfg = MapConfig(miss_range_m=5.0)
+    cells = np.array(_footprint(-30.0, cfg))
+    centres = (cells + 0.5) - 50.0  # cell centres relative to the camera [m]
+    # ahead (+x), within range (a cell's centre at most half a diagonal beyond it)
+    assert np.all(centres[:, 0] > 0.0)
+    assert np.all(np.hypot(centres[:, 0], centres[:, 1]) < 5.0 + 0.75)
+    # the optical axis lands at h / tan(30 deg) = 1.8 m ahead: that cell is in
+    assert (51, 50) in set(map(tuple, cells))
+    # 45 deg field of view: at 4 m ahead the frame is about +-1.7 m wide
+    assert centres[:, 1].min() < -1.0 and centres[:, 1].max() > 1.0
+    # the horizon view sees from 2.5 m (the image's lower edge) to the range limit
+    level = np.array(_footprint(0.0, cfg))
+    near = np.min(level[:, 0] + 0.5 - 50.0)
+    assert 1.5 < near < 3.5
+    # looking up sees no ground; a longer range sees more of it
+    assert _footprint(40.0, cfg) == ()
+    assert len(_footprint(0.0, MapConfig(miss_range_m=8.0))) > len(level)
+    # turning the mast turns the footprint
+    left = np.array(_footprint(-30.0, cfg, yaw_deg=90.0))
+    assert np.all(left[:, 1] + 0.5 - 50.0 > 0.0)
+
+
+def test_imaged_ground_loses_information_to_the_rest():
+    cfg = MapConfig(miss_factor=0.5)
+    m = CoarseMap(cfg)
+    m.apply_prior(PRIOR)
+    before = m.phi_c.copy()
+    cells = [(30, 70), (31, 70), (5, 5)]
+    assert m.apply_imaged(cells)
+    ix, iy = np.array(cells).T
+    # the seen cells lost half their share; the rest gained uniformly (renormalisation)
+    ratio = m.phi_c / before
+    assert np.allclose(ratio[ix, iy], 0.5 * ratio[50, 50])
+    mask = np.ones_like(before, dtype=bool)
+    mask[ix, iy] = False
+    assert np.allclose(ratio[mask], ratio[50, 50]) and ratio[50, 50] > 1.0
+    assert _integral(m.phi_c) == pytest.approx(1.0)
+    # seen again and again: it stops at the floor, never reaches zero, never rises
+    for _ in range(60):
+        m.apply_imaged(cells)
+    floor = cfg.miss_floor_ratio / cfg.size_m**2  # 5 % of the uniform density
+    assert np.all(m.phi_c > 0.0)
+    assert m.phi_c[5, 5] == pytest.approx(floor, rel=0.01)
+    # a new rock in the seen ground raises it again (the detection comes after the image)
+    assert m.apply_detection(30.5, 70.5, "igneous")
+    assert m.phi_c[30, 70] > m.phi_c[50, 50]
+
+
+def test_imaged_update_off_out_of_grid_and_replay():
+    off = CoarseMap(MapConfig())  # miss_factor 1: the paper's Phi_c
+    before = off.phi_c.copy()
+    assert not off.apply_imaged([(1, 2)]) and np.array_equal(off.phi_c, before)
+    on = CoarseMap(MapConfig(miss_factor=0.3))
+    before = on.phi_c.copy()
+    for bad in ([(100, 2)], [(-1, 0)]):
+        with pytest.raises(MapUpdateError, match="outside"):
+            on.apply_imaged(bad)
+        assert np.array_equal(on.phi_c, before)
+    assert not on.apply_imaged([])
+    # journaled as an ImagedUpdate: replay is bit-identical and bumps the version
+    cfg = MapConfig(miss_factor=0.3)
+    records = [
+        PriorUpdate(regions=PRIOR).model_dump(),
+        ImagedUpdate(cells=((20, 60), (21, 60))).model_dump(),
+        DetectionUpdate(x=20.5, y=60.5, label="igneous").model_dump(),
+        ImagedUpdate(cells=((20, 60),)).model_dump(),
+    ]
+    a = MapState.from_records(records, cfg)
+    b = MapState.from_records(msgpack.unpackb(msgpack.packb(records)), cfg)
+    assert a.version == b.version == 4 and np.array_equal(a.phi_c, b.phi_c)
+    with pytest.raises(MapUpdateError):
+        a.validate({"kind": "imaged", "cells": [[100, 0]]})
 
 
 def test_map_state_version_counts_applied_updates_and_snapshot_round_trips():

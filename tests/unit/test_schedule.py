@@ -189,6 +189,10 @@ class FakeRover:
         self._enter("update", sweep_id)
         return MapUpdateReply(version=1, applied=self.applied, fine_applied=self.fine_applied)
 
+    async def imaged(self, image) -> MapUpdateReply:
+        self._enter("imaged", image.image_id)
+        return MapUpdateReply(version=1, applied=True)
+
     async def drive(self, x, y, timeout_s) -> DriveReply:
         self._enter("drive", x, y, timeout_s)
         self.drives += 1
@@ -240,11 +244,12 @@ async def test_sweeps_without_detections_take_five_images_and_one_fine_plan() ->
     assert [c[1:] for c in rover.calls if c[0] == "fine_plan"] == [(5, None)] * 3
     assert done.fine_replans == 0 and done.coarse_replans == 0
     assert done.images == 15 and done.coarse_steps == 3
-    # Algorithm 1 order: plan the body, then per step: Phi_f, fine plan, 5 x image, drive
+    # Algorithm 1 order: plan the body, then per step: Phi_f, fine plan, 5 x image, drive;
+    # every classified image is reported to the map server as imaged ground
     kinds = [k for k in rover.kinds() if k != "advance"]
-    one_image = ["point", "capture", "classify"]
+    one_image = ["point", "capture", "classify", "imaged"]
     assert kinds[:3] == ["pose", "phi_c", "coarse_plan"]
-    assert kinds[3 : 3 + 18] == ["phi_f", "fine_plan", *one_image * 5, "drive"]
+    assert kinds[3 : 3 + 23] == ["phi_f", "fine_plan", *one_image * 5, "drive"]
     # each sweep has its own id
     assert len({c[1] for c in rover.calls if c[0] == "phi_f"}) == 3
 
@@ -252,6 +257,10 @@ async def test_sweeps_without_detections_take_five_images_and_one_fine_plan() ->
 async def test_detection_replans_camera_for_remaining_steps_then_body() -> None:
     rover = FakeRover(rocks={2}, steps=2)
     _, done = await fly(rover)
+    # the image with the rock is reported as imaged ground too, before its detection update
+    kinds = rover.kinds()
+    k = kinds.index("update")
+    assert kinds[k - 2 : k] == ["classify", "imaged"]
     fine = [c[1:] for c in rover.calls if c[0] == "fine_plan"]
     # T=5; rock at camera step s=2 -> T - s - 1 = 2 steps left, 3 poses visited so far
     assert fine[:2] == [(5, None), (2, 3)]
