@@ -3,8 +3,9 @@
 Paper: "Bi-Level Image-Guided Ergodic Exploration with Applications to Planetary Rovers",
 Sec. III-B (Phi from detections through gamma^-1, Phi > 0, integral 1), Sec. III-C (bi-level
 split, "freeze" of the camera's map during a sweep), Sec. IV-B (Phi_c: uniform 100x100 grid,
-two prior regions x50, detections x10, clipped) and Sec. IV-C (Phi_f: 270x180 yaw-pitch grid,
-visibility prior x500 / x2000 in pitch bands, detections x500).
+two prior regions x50, detections x10, clipped; here also imaged ground lowered, design.md)
+and Sec. IV-C (Phi_f: 270x180 yaw-pitch grid, visibility prior x500 / x2000 in pitch bands,
+detections x500).
 
 Grids follow docs/conventions.md: ``phi_c[ix, iy]`` covers x in [ix dx, (ix+1) dx),
 y in [iy dy, (iy+1) dy); ``phi_f[i, j]`` covers yaw in [-135 + i, -134 + i) deg and pitch in
@@ -260,9 +261,10 @@ class Detection:
 class CoarseMap:
     """Phi_c: occupancy-style information density over the workspace (paper Sec. IV-B).
 
-    Uniform at start; :meth:`apply_prior` multiplies the prior regions by ``prior_scale`` and
+    Uniform at start; :meth:`apply_prior` multiplies the prior regions by ``prior_scale``,
     :meth:`apply_detection` multiplies a Gaussian neighbourhood of a detection by up to
-    ``detection_scale``. Renormalised after every update so sum(phi_c) * dx * dy = 1 [1/m^2].
+    ``detection_scale`` and :meth:`apply_imaged` lowers the ground an image showed by
+    ``miss_factor``. Renormalised after every update so sum(phi_c) * dx * dy = 1 [1/m^2].
     """
 
     def __init__(self, config: MapConfig | None = None) -> None:
