@@ -26,7 +26,10 @@ until the mission clock reaches ``minutes``. Methods (paper Sec. V-B, Table I), 
   set; independent uniform points are the simplest reading of "the set of potential
   coordinates chosen". The simulator charges the (longer) slews, as for every method.
 
-Body replanning after detections applies to all three methods (same ETO body planner).
+Body replanning after detections applies to all three methods (same ETO body planner), and
+so does the imaged-ground report: every classified image of every method is sent to the map
+server (`Rover.imaged`) before its detection, which lowers Phi_c on the ground it showed
+(``miss_factor``, docs/design.md).
 
 Time: mission time comes from `Rover.now` (the simulator's clock, never wall time). Driving,
 slews and imaging are charged by the simulator itself; each coarse or fine plan is charged here
@@ -42,7 +45,7 @@ not retryable is not retried), then the step is skipped or falls back:
 - Phi_f or fine planner: a fan of camera poses over +-``fallback_fan_deg`` at the fixed pitch
   (after a detection: the rest of the current camera plan);
 - point or capture: the camera step is skipped (no image); classify: the image counts, no label;
-- map update: the detection is counted, the maps are unchanged;
+- map update: the detection is counted, the maps are unchanged (imaged ground: the same);
 - drive: the waypoint is skipped.
 
 A `ServiceGone` (a required service stayed away past the shell's wait bound) stops the mission

@@ -447,6 +447,16 @@ async def test_classify_failure_counts_the_image_and_moves_on() -> None:
     assert mission.count.unclassified_images == 5
 
 
+async def test_imaged_report_failure_leaves_the_detection_and_moves_on() -> None:
+    rover = FakeRover(rocks={1}, failing={"imaged": -1}, steps=2)
+    mission, done = await fly(rover)
+    assert done.images == 10 and done.detections == 1
+    assert mission.count.imaged_applied == 0 and rover.kinds().count("update") == 1
+    ok = FakeRover(rocks={1}, steps=2)
+    mission, _ = await fly(ok)
+    assert mission.count.imaged_applied == 10
+
+
 async def test_fine_planner_failure_images_a_fan() -> None:
     rover = FakeRover(failing={"fine_plan": -1}, steps=1)
     mission, done = await fly(rover)
