@@ -52,6 +52,8 @@ def test_short_mission_end_to_end(reports: tuple[dict, dict, Path]) -> None:
     assert report["path_length_m"] > 0.0
     assert 0.0 <= report["image_label_accuracy"] <= 1.0
     assert report["map_events"].get("prior", 0) == 1  # the uplinked prior changed Phi_c
+    # the default config lowers Phi_c on the imaged ground of every image that shows ground
+    assert 0 < report["map_events"].get("imaged", 0) <= report["images"]
     assert (out / "fig_final.png").stat().st_size > 10_000
 
 
