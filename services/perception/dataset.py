@@ -61,7 +61,7 @@ from services.perception.model import CLASSES, resize_image
 
 log = logging.getLogger("perception.dataset")
 
-DATASET_VERSION = 2
+DATASET_VERSION = 3
 ROCK_MAP = 16
 """Side of the stored rock-fraction map (share of rock pixels per image cell) [cells]."""
 REPO = Path(__file__).resolve().parents[2]
@@ -235,6 +235,7 @@ def render_world(seed: int, cfg: DatasetConfig) -> dict[str, NDArray]:
             "heading",
             "max_rock_px",
             "rock_map",
+            "segmentation",
         )
     }
 
@@ -263,6 +264,7 @@ def render_world(seed: int, cfg: DatasetConfig) -> dict[str, NDArray]:
             rock = (seg >= 0).reshape(ROCK_MAP, h // ROCK_MAP, ROCK_MAP, w // ROCK_MAP)
             out["rock_map"].append(np.rint(255.0 * rock.mean(axis=(1, 3))).astype(np.uint8))
             out["max_rock_px"].append(max(visible_pixels(seg).values(), default=0))
+            out["segmentation"].append(seg.astype(np.int16))
             out["rgb"].append(cap.rgb)
             out["label"].append(CLASSES.index(label))
             out["rock_id"].append(-1 if rock_id is None else int(rock_id))
@@ -387,6 +389,8 @@ class Views:
             too [px] (0: no rock pixel at all).
         rock_map: (N, ROCK_MAP, ROCK_MAP) uint8 share of rock pixels per image cell x 255
             (training target of the auxiliary head, from the segmentation).
+        segmentation: (N, H, W) int16 rock id per pixel at capture size, -1 elsewhere (the
+            per-pixel training target of the segmentation model), or None when not loaded.
         intrinsics: (6,) width, height, fx, fy, cx, cy of the captures.
         texture_seeds: texture seeds of the rocks visible in any image.
     """
@@ -408,6 +412,7 @@ class Views:
     rock_map: NDArray[np.uint8]
     intrinsics: NDArray[np.float64]
     texture_seeds: NDArray[np.int64]
+    segmentation: NDArray[np.int16] | None = None
 
     def __len__(self) -> int:
         return len(self.labels)
@@ -416,9 +421,15 @@ class Views:
         per_image = {
             k: getattr(self, k)[idx]
             for k in self.__dataclass_fields__
-            if k not in ("intrinsics", "texture_seeds")
+            if k not in ("intrinsics", "texture_seeds", "segmentation")
         }
-        return Views(**per_image, intrinsics=self.intrinsics, texture_seeds=self.texture_seeds)
+        seg = None if self.segmentation is None else self.segmentation[idx]
+        return Views(
+            **per_image,
+            intrinsics=self.intrinsics,
+            texture_seeds=self.texture_seeds,
+            segmentation=seg,
+        )
 
     def balanced(self, seed: int) -> Views:
         """Every class subsampled (seeded) to the smallest class count; order shuffled."""
@@ -443,12 +454,18 @@ def load_views(
     size: int | None = None,
     cfg: DatasetConfig | None = None,
     jobs: int = 1,
+    segmentation: bool = False,
 ) -> Views:
-    """Views of ``seeds`` (rendered if not cached), images resized to ``size`` if given."""
-    return load_shards(ensure_rendered(seeds, cache, cfg, jobs), size)
+    """Views of ``seeds`` (rendered if not cached), images resized to ``size`` if given.
+
+    ``segmentation`` also loads the full-resolution segmentation masks (2 bytes per pixel).
+    """
+    return load_shards(ensure_rendered(seeds, cache, cfg, jobs), size, segmentation)
 
 
-def load_shards(paths: Sequence[Path], size: int | None = None) -> Views:
+def load_shards(
+    paths: Sequence[Path], size: int | None = None, segmentation: bool = False
+) -> Views:
     """Concatenate cache shards (npz files of `render_world`), resizing images to ``size``."""
     parts: dict[str, list] = {}
     textures: list[NDArray] = []
@@ -482,6 +499,8 @@ def load_shards(paths: Sequence[Path], size: int | None = None) -> Views:
                 "max_rock_px": z["max_rock_px"].astype(np.int64),
                 "rock_map": z["rock_map"],
             }
+            if segmentation:
+                fields["segmentation"] = z["segmentation"]
         for k, v in fields.items():
             parts.setdefault(k, []).append(v)
     return Views(
@@ -497,6 +516,9 @@ def load_split(
     size: int | None = None,
     balance_seed: int = 0,
     jobs: int = 1,
+    segmentation: bool = False,
 ) -> Views:
     """Balanced views of ``seeds`` with images at ``size`` (the training/validation input)."""
-    return load_views(seeds, cache, size, jobs=jobs).balanced(balance_seed)
+    return load_views(seeds, cache, size, jobs=jobs, segmentation=segmentation).balanced(
+        balance_seed
+    )

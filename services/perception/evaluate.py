@@ -9,7 +9,8 @@ the classes, and prints ONE JSON object:
 - ``accuracy_by_rock_pixels``: accuracy by the visible pixels of the rock that decides the
   label (for background images: of the most visible sub-threshold rock), and
   ``accuracy_outside_threshold_band`` without the 100-200 px band around the labelling rule's
-  150 px threshold, where a +-20% error of any pixel-area estimate flips the label;
+  150 px threshold, where a +-20% error of any pixel-area estimate flips the label
+  (``accuracy_in_threshold_band``: inside it);
 - ``accuracy_random_views``: on all (unbalanced) random-pose views, the mission-like mix;
 - ``latency_ms_p50`` / ``latency_ms_p95``: batch-1 inference on one thread
   (``torch.set_num_threads(1)``), preprocessing (resize, scaling) included, after a warm-up;
@@ -46,7 +47,7 @@ from services.perception.model import (
     CLASSES,
     METADATA_FILE,
     WEIGHTS_DIR,
-    Classifier,
+    AnyClassifier,
     Prediction,
     load_classifier,
     resize_image,
@@ -148,7 +149,7 @@ def evaluate(
 
     params = params or LocaliseParams()
     torch.set_num_threads(1)
-    clf: Classifier = load_classifier(weights)
+    clf: AnyClassifier = load_classifier(weights)
     meta = clf.metadata
     trained = set(meta.get("train_world_seeds", [])) & set(seeds)
     if trained:
@@ -188,6 +189,7 @@ def evaluate(
         },
         "share_in_threshold_band": round(float(band.mean()), 4),
         "accuracy_outside_threshold_band": _mean(correct[~band]),
+        "accuracy_in_threshold_band": _mean(correct[band]),
         "accuracy_random_views": _mean(random_pred == every.labels[random]),
         "n_random_views": int(random.sum()),
         "latency_ms_p50": round(float(np.median(latency)), 3),
@@ -238,6 +240,7 @@ def record(weights: str | Path, result: dict[str, Any]) -> None:
         "n_images",
         "accuracy",
         "accuracy_outside_threshold_band",
+        "accuracy_in_threshold_band",
         "accuracy_random_views",
         "latency_ms_p50",
         "latency_ms_p95",

@@ -12,6 +12,10 @@ Input: the 128x128 RGB capture downsampled to ``input_size`` x ``input_size`` wi
 ``cv2.INTER_AREA`` (training data is cached already downsampled the same way), scaled to
 [-0.5, 0.5].
 
+The committed weights are of the segmentation model in `seg` (it measures the labelling rule's
+pixel count instead of guessing it); `load_classifier` loads either model, picked by the
+architecture name in the metadata.
+
 Weights are committed with a metadata JSON; `load_classifier` refuses weights whose
 architecture hash, class order or input size differ from this module's model
 (`WeightsMismatchError`), so a stale weights file fails loudly instead of misclassifying.
@@ -24,7 +28,7 @@ import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, TypeAlias
 
 import cv2
 import numpy as np
@@ -33,6 +37,9 @@ from numpy.typing import NDArray
 from torch import nn
 
 from common.messages import LABELS
+
+if TYPE_CHECKING:
+    from services.perception.seg import SegClassifier
 
 CLASSES: tuple[str, ...] = LABELS
 """Class order of the network's outputs: igneous, sedimentary, background."""
@@ -69,6 +76,17 @@ def architecture(input_size: int = INPUT_SIZE) -> dict[str, Any]:
         "aux_head": "1x1 conv rock-share map on the last grid (trained on segmentation)",
         "classes": list(CLASSES),
     }
+
+
+def architecture_by_name(name: str, input_size: int = INPUT_SIZE) -> dict[str, Any]:
+    """The architecture description of model ``name`` ("rocknet" or "rockseg")."""
+    if name == "rockseg":
+        from services.perception.seg import seg_architecture
+
+        return seg_architecture()
+    if name == "rocknet":
+        return architecture(input_size)
+    raise WeightsMismatchError(f"unknown model {name!r} (known: rocknet, rockseg)")
 
 
 def architecture_hash(arch: dict[str, Any]) -> str:
@@ -223,6 +241,10 @@ class Classifier:
         return np.concatenate(out) if out else np.zeros((0, len(self.classes)))
 
 
+AnyClassifier: TypeAlias = "Classifier | SegClassifier"
+"""Either trained model behind the same `predict` / `predict_batch` interface."""
+
+
 # --------------------------------------------------------------------------------------------
 # Weights and metadata
 
@@ -235,7 +257,7 @@ def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def save_weights(directory: str | Path, model: RockNet, metadata: dict[str, Any]) -> Path:
+def save_weights(directory: str | Path, model: nn.Module, metadata: dict[str, Any]) -> Path:
     """Write ``rocknet.pt`` (state dict) and ``rocknet.json`` (metadata) into ``directory``.
 
     The metadata gets the architecture, its hash, class order, input size, parameter count and
@@ -247,7 +269,7 @@ def save_weights(directory: str | Path, model: RockNet, metadata: dict[str, Any]
     weights = d / WEIGHTS_FILE
     state = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
     torch.save(state, weights)
-    arch = architecture(int(metadata.get("input_size", INPUT_SIZE)))
+    arch = getattr(model, "arch", None) or architecture(int(metadata.get("input_size", INPUT_SIZE)))
     meta = {
         **metadata,
         "architecture": arch,
@@ -268,7 +290,8 @@ def check_metadata(metadata: dict[str, Any], input_size: int | None = None) -> N
     """Raise `WeightsMismatchError` naming every way ``metadata`` differs from this model."""
     problems = []
     size = int(input_size if input_size is not None else metadata.get("input_size", INPUT_SIZE))
-    expected = architecture_hash(architecture(size))
+    name = str((metadata.get("architecture") or {}).get("name", "rocknet"))
+    expected = architecture_hash(architecture_by_name(name, size))
     if metadata.get("architecture_hash") != expected:
         problems.append(
             f"architecture hash {metadata.get('architecture_hash')!r} != {expected!r} "
@@ -287,8 +310,12 @@ def check_metadata(metadata: dict[str, Any], input_size: int | None = None) -> N
 
 def load_classifier(
     directory: str | Path = WEIGHTS_DIR, input_size: int | None = None
-) -> Classifier:
-    """Load and check committed weights; raises `WeightsMismatchError` or `FileNotFoundError`."""
+) -> AnyClassifier:
+    """Load and check committed weights; raises `WeightsMismatchError` or `FileNotFoundError`.
+
+    The metadata's architecture name picks the model: "rocknet" (`RockNet`, `Classifier`) or
+    "rockseg" (`seg.RockSeg`, `seg.SegClassifier`).
+    """
     d = Path(directory)
     meta_path = d / METADATA_FILE
     if not meta_path.is_file():
@@ -303,8 +330,17 @@ def load_classifier(
         raise FileNotFoundError(f"no weights file {weights}")
     if metadata.get("weights_sha256") != _sha256(weights):
         raise WeightsMismatchError(f"{weights}: sha256 differs from the one in {meta_path.name}")
-    model = RockNet(architecture(int(metadata["input_size"])))
     state = torch.load(weights, map_location="cpu", weights_only=True)
+    if (metadata.get("architecture") or {}).get("name") == "rockseg":
+        from services.perception.seg import RockSeg, SegClassifier, seg_architecture
+
+        seg_model = RockSeg(seg_architecture())
+        try:
+            seg_model.load_state_dict(state)
+        except RuntimeError as exc:
+            raise WeightsMismatchError(f"{weights}: {exc}") from exc
+        return SegClassifier(seg_model, metadata)
+    model = RockNet(architecture(int(metadata["input_size"])))
     try:
         model.load_state_dict(state)
     except RuntimeError as exc:

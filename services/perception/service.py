@@ -28,7 +28,7 @@ from common.bus import BusError
 from common.geometry import DEM
 from common.messages import Classification, DemReply, Detection, Empty, Image, ImageLabel
 from common.service import Port, Service, ServiceConfig
-from services.perception.model import INPUT_SIZE, WEIGHTS_DIR
+from services.perception.model import WEIGHTS_DIR
 
 
 class PerceptionConfig(ServiceConfig):
@@ -40,10 +40,12 @@ class PerceptionConfig(ServiceConfig):
     confidence_threshold: float = Field(
         0.6, ge=0.0, le=1.0, description="smallest rock probability that yields a detection [-]"
     )
-    input_size: int = Field(INPUT_SIZE, gt=0, description="network input side; must match [px]")
+    input_size: int | None = Field(
+        None, gt=0, description="network input side the weights must have; None: any [px]"
+    )
     torch_threads: int = Field(1, ge=1, description="torch intra-op threads [-]")
     localise_method: Literal["peak", "cam", "colour"] = Field(
-        "colour", description="how the rock pixel is found (see localise.py)"
+        "cam", description="how the rock pixel is found (see localise.py)"
     )
     v_quantile: float = Field(
         0.85, ge=0.0, le=1.0, description="row quantile of the rock mask used as its pixel [-]"

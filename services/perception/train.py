@@ -1,11 +1,17 @@
 """Train the rock classifier on simulator-rendered views and write weights + metadata.
 
 ``python -m services.perception.train --out DIR`` renders (or reuses from the cache) the
-training and validation views of `dataset`, trains `model.RockNet` with a fixed seed and
+training and validation views of `dataset`, trains the default model with a fixed seed and
 deterministic algorithms, and writes ``rocknet.pt`` + ``rocknet.json`` into DIR (default: the
 committed ``services/perception/weights/``). The metadata records the world seeds of each
 split, data sizes per class, validation accuracy, training time, date and the architecture
 hash the service checks on load.
+
+Default model (``--model rockseg``, `seg`): the segmentation network that measures the
+labelling rule's pixel count, trained per pixel on every training view (cross-entropy + soft
+Dice on the simulator's rock mask, cross-entropy of the rock class), 10 epochs, peak lr 2e-3;
+the count thresholds are then calibrated on the validation worlds. ``--model rocknet`` trains
+the earlier CNN classifier (`model.RockNet`) as follows.
 
 Training: AdamW with a one-cycle learning-rate schedule, cross-entropy with light label
 smoothing, batches of 64 (partial last batches dropped: BatchNorm on a 2-image batch wrecked a
@@ -43,6 +49,12 @@ from services.perception.model import (
 )
 
 log = logging.getLogger("perception.train")
+DEFAULT_MODEL = "rockseg"
+"""Model `main` trains unless --model says otherwise."""
+SEG_EPOCHS = 10
+"""Epochs of the rockseg recipe (about 15-25 min on one thread of the shared 2-core machine)."""
+SEG_LR = 2e-3
+"""Peak learning rate of the rockseg recipe (4e-3 made runs settle on all-background masks)."""
 
 
 @dataclass(frozen=True)
@@ -227,10 +239,24 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--cache", default=str(dataset.DEFAULT_CACHE), help="view cache dir")
     parser.add_argument("--train-seeds", default=dataset.TRAIN_SEEDS, help="world seeds, < 1000")
     parser.add_argument("--val-seeds", default=dataset.VAL_SEEDS, help="world seeds, < 1000")
-    parser.add_argument("--epochs", type=int, default=TrainConfig.epochs)
+    parser.add_argument(
+        "--epochs", type=int, default=None, help="default 20 (rocknet), 10 (rockseg)"
+    )
     parser.add_argument("--seed", type=int, default=TrainConfig.seed)
     parser.add_argument("--threads", type=int, default=TrainConfig.threads)
+    parser.add_argument(
+        "--lr", type=float, default=None, help="peak lr (default 4e-3 rocknet, 2e-3 rockseg)"
+    )
     parser.add_argument("--jobs", type=int, default=2, help="rendering processes")
+    parser.add_argument(
+        "--model",
+        default=DEFAULT_MODEL,
+        choices=["rocknet", "rockseg"],
+        help="rocknet: CNN classifier (model.py); rockseg: segmentation + pixel count (seg.py)",
+    )
+    parser.add_argument(
+        "--count-weight", type=float, default=0.0, help="rockseg: weight of the count loss"
+    )
     parser.add_argument("--log-level", default="INFO")
     args = parser.parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s: %(message)s")
@@ -244,7 +270,14 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"train: {exc}", file=sys.stderr)
         return 2
-    cfg = TrainConfig(seed=args.seed, epochs=args.epochs, threads=args.threads)
+    if args.model == "rockseg":
+        return _main_seg(args, train_seeds, val_seeds)
+    cfg = TrainConfig(
+        seed=args.seed,
+        epochs=args.epochs or TrainConfig.epochs,
+        threads=args.threads,
+        lr=args.lr or TrainConfig.lr,
+    )
     t0 = time.perf_counter()
     train = dataset.load_split(train_seeds, args.cache, INPUT_SIZE, args.seed, args.jobs)
     val = dataset.load_split(val_seeds, args.cache, INPUT_SIZE, args.seed + 1, args.jobs)
@@ -291,6 +324,113 @@ def main(argv: list[str] | None = None) -> int:
                 "parameters": n_parameters(model),
                 "train_accuracy": meta["train_accuracy"],
                 "val_accuracy": meta["val_accuracy"],
+                "train_seconds": meta["train_seconds"],
+                "data_seconds": meta["data_seconds"],
+            }
+        )
+    )
+    return 0
+
+
+def seg_metadata(
+    model: Any,
+    history: list[dict[str, float]],
+    train: dataset.Views,
+    val: dataset.Views,
+    cfg: TrainConfig,
+    count_weight: float,
+) -> dict[str, Any]:
+    """Metadata of trained `seg.RockSeg` weights; calibrates the count threshold on ``val``.
+
+    The count thresholds (one per predicted rock class, on validation worlds, in 100-200 px)
+    and the logistic scale of p(rock) are stored for `seg.SegClassifier`.
+    """
+    from services.perception import seg
+
+    probe = seg.SegClassifier(model, {"input_size": seg.SEG_INPUT_SIZE, "classes": CLASSES})
+    val_counts, val_logits = probe.counts(val.images)
+    threshold = seg.calibrate_class_thresholds(val_counts, val_logits, val.labels)
+    train_counts, train_logits = probe.counts(train.images)
+    return {
+        "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+        "model": "rockseg",
+        "train_world_seeds": sorted({int(s) for s in train.seed}),
+        "val_world_seeds": sorted({int(s) for s in val.seed}),
+        "reserved_test_seeds": f">= {dataset.TEST_MIN_SEED}",
+        "train_texture_seeds": sorted(int(t) for t in train.texture_seeds),
+        "val_texture_seeds": sorted(int(t) for t in val.texture_seeds),
+        "train_size": _class_counts(train.labels),
+        "val_size": _class_counts(val.labels),
+        "count_threshold": list(threshold),
+        "count_scale": seg.fit_count_scale(val_counts, val.labels, threshold, val_logits),
+        "train_accuracy": seg.rule_accuracy(train_counts, train_logits, train.labels, threshold),
+        "val_accuracy_nominal_threshold": seg.rule_accuracy(
+            val_counts, val_logits, val.labels, 150.0
+        ),
+        "val_accuracy": seg.rule_accuracy(val_counts, val_logits, val.labels, threshold),
+        "train_config": {**asdict(cfg), "count_weight": count_weight},
+        "dataset_config": dataset.DatasetConfig().model_dump(),
+        "dataset_key": dataset.dataset_key(dataset.DatasetConfig()),
+        "history": history,
+        "input_size": seg.SEG_INPUT_SIZE,
+    }
+
+
+def _main_seg(args: argparse.Namespace, train_seeds: list[int], val_seeds: list[int]) -> int:
+    """``--model rockseg``: train `seg.RockSeg` on every training view, calibrate on val."""
+    from services.perception import seg
+
+    cfg = TrainConfig(
+        seed=args.seed,
+        epochs=args.epochs or SEG_EPOCHS,
+        threads=args.threads,
+        input_size=seg.SEG_INPUT_SIZE,
+        lr=args.lr or SEG_LR,
+    )
+    t0 = time.perf_counter()
+    train = dataset.load_views(train_seeds, args.cache, jobs=args.jobs, segmentation=True)
+    val = dataset.load_split(val_seeds, args.cache, None, args.seed + 1, args.jobs, True)
+    try:
+        dataset.check_texture_disjoint({"train": train.texture_seeds, "val": val.texture_seeds})
+    except ValueError as exc:
+        print(f"train: {exc}", file=sys.stderr)
+        return 2
+    assert train.segmentation is not None
+    t_data = time.perf_counter() - t0
+    print(
+        f"data: train {_class_counts(train.labels)}, val {_class_counts(val.labels)} "
+        f"({t_data:.0f} s)",
+        file=sys.stderr,
+    )
+    t1 = time.perf_counter()
+    model, history = seg.train_seg_model(
+        train.images,
+        train.segmentation >= 0,
+        train.labels,
+        val.images,
+        val.labels,
+        cfg,
+        count_weight=args.count_weight,
+    )
+    t_train = time.perf_counter() - t1
+    meta = seg_metadata(model, history, train, val, cfg, args.count_weight)
+    meta.update(
+        {
+            "train_world_seeds": train_seeds,
+            "val_world_seeds": val_seeds,
+            "data_seconds": round(t_data, 1),
+            "train_seconds": round(t_train, 1),
+        }
+    )
+    path = save_weights(args.out, model, meta)
+    print(
+        json.dumps(
+            {
+                "weights": str(path.parent),
+                "parameters": n_parameters(model),
+                "train_accuracy": meta["train_accuracy"],
+                "val_accuracy": meta["val_accuracy"],
+                "count_threshold": meta["count_threshold"],
                 "train_seconds": meta["train_seconds"],
                 "data_seconds": meta["data_seconds"],
             }

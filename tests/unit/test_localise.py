@@ -152,3 +152,15 @@ def test_localise_keeps_the_sky_out_of_the_rock_mask():
     assert abs(uv[0] - 60.5) < 2 and horizon < uv[1] < horizon + 6
     assert point is not None and point[0] > cam_pos[0] and point[2] == pytest.approx(0.0)
     np.testing.assert_allclose(d, pixel_rays(INTR, R, np.array([uv]))[0])
+
+
+def test_locate_rock_uses_a_full_resolution_mask_as_is():
+    """The segmentation model hands `locate_rock` its 128x128 rock probability (zero outside
+    the counted blob): method "cam" then returns that mask's mean column and row quantile."""
+    img = np.full((128, 128, 3), 150, np.uint8)
+    prob = np.zeros((128, 128), np.float32)
+    prob[30:50, 70:90] = 0.9  # rows 30-49, columns 70-89
+    u, v = locate_rock(img, prob, LocaliseParams(method="cam", v_quantile=0.5))
+    assert u == pytest.approx(80.0) and v == pytest.approx(40.0, abs=0.6)
+    _, v_low = locate_rock(img, prob, LocaliseParams(method="cam", v_quantile=1.0))
+    assert v_low == pytest.approx(49.5)

@@ -125,8 +125,9 @@ def test_weights_round_trip_and_mismatches_are_refused(tmp_path: Path):
 def test_committed_weights_load_and_match_the_model():
     if not (WEIGHTS_DIR / "rocknet.json").exists():
         pytest.skip("no committed weights yet")
-    clf = load_classifier(WEIGHTS_DIR, input_size=INPUT_SIZE)
+    clf = load_classifier(WEIGHTS_DIR)
     meta = clf.metadata
+    assert meta["architecture"]["name"] == "rockseg" and clf.input_size == 128
     assert tuple(meta["classes"]) == CLASSES
     assert all(s < 1000 for s in meta["train_world_seeds"] + meta["val_world_seeds"])
     assert not set(meta["train_world_seeds"]) & set(meta["val_world_seeds"])
@@ -166,3 +167,100 @@ def test_rendered_views_follow_the_labelling_rule(tmp_path: Path):
     again = dataset.load_views([7], tmp_path, size=INPUT_SIZE, cfg=cfg)  # from the cache
     assert np.array_equal(again.images, views.images)
     assert len(list(tmp_path.rglob("*.npz"))) == 1
+
+
+# --------------------------------------------------------------------------------------------
+# The segmentation model (seg.py): mask, blob count, the rule's decision
+
+
+def _toy_seg(n: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """128x128 ochre noise with a dark disc of random size (rock when >= 150 px) and its mask."""
+    rng = np.random.default_rng(seed)
+    vv, uu = np.mgrid[0:128, 0:128]
+    xs, ms, ys = [], [], []
+    for i in range(n):
+        img = rng.normal([160, 110, 80], 10, (128, 128, 3))
+        r = rng.uniform(3.0, 14.0)
+        cu, cv = rng.uniform(20, 108, 2)
+        mask = (uu + 0.5 - cu) ** 2 + (vv + 0.5 - cv) ** 2 < r**2
+        img[mask] = rng.normal(70, 12, (mask.sum(), 1)) if i % 2 else (190, 175, 140)
+        xs.append(np.clip(img, 0, 255).astype(np.uint8))
+        ms.append(mask)
+        ys.append(i % 2 if mask.sum() >= 150 else CLASSES.index("background"))
+    return np.stack(xs), np.stack(ms), np.array(ys, np.int64)
+
+
+def test_seg_model_shapes_size_and_fused_inference():
+    from services.perception.seg import SegClassifier, build_seg_model
+
+    model = build_seg_model(0).eval()
+    assert 50_000 <= n_parameters(model) <= 200_000
+    x = to_tensor(np.zeros((2, 128, 128, 3), np.uint8))
+    with torch.inference_mode():
+        mask, cls = model(x)
+    assert mask.shape == (2, 1, 128, 128) and cls.shape == (2, 2)
+    clf = SegClassifier(model, {"input_size": 128, "classes": list(CLASSES)})
+    with torch.inference_mode():
+        fused_mask, fused_cls = clf.net(x)
+    torch.testing.assert_close(fused_mask, mask, rtol=1e-4, atol=1e-4)  # BN folded
+    torch.testing.assert_close(fused_cls, cls, rtol=1e-4, atol=1e-4)
+    pred = clf.predict(np.full((128, 128, 3), 120, np.uint8))
+    assert pred.probabilities.sum() == pytest.approx(1.0) and pred.label in CLASSES
+    assert pred.cam.shape == (3, 128, 128) and pred.inference_ms > 0
+
+
+def test_blob_count_takes_the_largest_blob_and_decide_applies_the_rule():
+    from services.perception.seg import blob_count, calibrate_threshold, decide
+
+    prob = np.zeros((128, 128), np.float32)
+    prob[10:20, 10:20] = 0.9  # 100 px at 0.9: the larger blob, soft count 90
+    prob[60:65, 60:70] = 0.8  # 50 px, separate
+    count, blob = blob_count(prob)
+    assert count == pytest.approx(90.0, abs=1e-3) and blob[15, 15] and not blob[62, 65]
+    assert blob_count(np.zeros((128, 128)))[0] == 0.0
+    bg = CLASSES.index("background")
+    p = decide(200.0, np.array([2.0, 0.0]), 150.0, 10.0)
+    assert p.sum() == pytest.approx(1.0) and int(np.argmax(p)) == CLASSES.index("igneous")
+    assert int(np.argmax(decide(120.0, np.array([2.0, 0.0]), 150.0, 10.0))) == bg
+    counts = np.array([50.0, 120.0, 160.0, 300.0])
+    labels = np.array([bg, bg, 0, 1])
+    t = calibrate_threshold(counts, labels)
+    assert 120.0 < t <= 160.0
+
+
+def test_seg_training_is_reproducible_and_learns_the_count():
+    from services.perception.seg import SegClassifier, rule_accuracy, train_seg_model
+
+    x, m, y = _toy_seg(96, seed=1)
+    vx, _, vy = _toy_seg(32, seed=2)
+    cfg = TrainConfig(seed=3, epochs=10, batch_size=16, lr=4e-3, threads=1, input_size=128)
+    model, history = train_seg_model(x, m, y, vx, vy, cfg)
+    clf = SegClassifier(model, {"input_size": 128, "classes": list(CLASSES)})
+    counts, logits = clf.counts(vx)
+    assert rule_accuracy(counts, logits, vy, 150.0) > 0.6, history
+    again, _ = train_seg_model(x, m, y, vx, vy, cfg)
+    for pa, pb in zip(model.state_dict().values(), again.state_dict().values(), strict=True):
+        assert torch.equal(pa, pb)
+
+
+def test_seg_weights_round_trip_and_mismatch_is_refused(tmp_path: Path):
+    from services.perception.seg import SegClassifier, build_seg_model
+
+    model = build_seg_model(0).eval()
+    save_weights(tmp_path, model, {"input_size": 128, "count_threshold": 148.0})
+    clf = load_classifier(tmp_path)
+    assert isinstance(clf, SegClassifier) and clf.threshold == 148.0
+    x = to_tensor(_toy_seg(1, seed=4)[0])
+    with torch.inference_mode():
+        assert torch.equal(clf.model(x)[0], model(x)[0])
+    meta = json.loads((tmp_path / "rocknet.json").read_text())
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    shutil.copy(tmp_path / "rocknet.pt", bad / "rocknet.pt")
+    (bad / "rocknet.json").write_text(json.dumps({**meta, "architecture_hash": "0" * 16}))
+    with pytest.raises(WeightsMismatchError, match="architecture hash"):
+        load_classifier(bad)
+    rocknet = {**meta, "architecture": {"name": "rocknet"}}  # seg weights, CNN metadata
+    (bad / "rocknet.json").write_text(json.dumps(rocknet))
+    with pytest.raises(WeightsMismatchError):
+        load_classifier(bad)

@@ -1,0 +1,413 @@
+"""Rock classification by measuring the labelling rule's pixel count (paper Sec. III-B, IV-A).
+
+The label of an image is a pixel count: a rock is in view when >= 150 of its silhouette pixels
+are visible in the 128 x 128 image (`sim_bridge.labels`). A classifier that has to *guess* that
+count from pooled features gets most of its errors at the threshold (the CNN in `model` errs on
+rocks with 125-175 visible pixels). This model *measures* it instead: a small fully
+convolutional encoder-decoder (U-Net-like, Ronneberger et al. 2015; stride-2 encoder to 8 x 8,
+decoder with skips back to 32 x 32, then a learned 4 x 4 sub-pixel upsample, Shi et al. 2016)
+predicts per pixel of the full-resolution capture whether it shows rock, trained on the
+simulator's segmentation. Rock vs background is then the rule itself applied to the prediction:
+the soft pixel count (sum of probabilities) of the largest connected predicted blob against a
+count threshold chosen on validation worlds (nominally 150 px; one per predicted rock class,
+because the masks undercount the regolith-coloured sedimentary rocks: 147 and 119 px for the
+committed weights). The rock's class comes from a
+linear layer on the deepest features pooled under the predicted mask, and the mask's blob is
+what `localise` projects onto the terrain (gamma^-1).
+
+The model's output follows `model.Prediction`: probabilities with p(rock) a logistic function
+of (count - threshold) / scale, and "CAMs" that are the predicted rock-probability map at full
+resolution (the same map for both rock classes).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+import torch.nn.functional as F
+from numpy.typing import NDArray
+from torch import nn
+
+from services.perception.model import CLASSES, Prediction, to_tensor
+
+log = logging.getLogger("perception.seg")
+
+SEG_INPUT_SIZE = 128
+"""Input side of the segmentation model: the capture itself, no resize [px]."""
+ROCK_CLASSES = (CLASSES.index("igneous"), CLASSES.index("sedimentary"))
+BACKGROUND = CLASSES.index("background")
+
+
+def seg_architecture() -> dict[str, Any]:
+    """The description of the segmentation network that its weights must match."""
+    return {
+        "name": "rockseg",
+        "version": 2,
+        "input_size": SEG_INPUT_SIZE,
+        "in_channels": 3,
+        "resize": "none",
+        "scale": "x/255-0.5",
+        "stem": "4x4 stride-4 conv (patch embedding, 128x128 -> 32x32)",
+        "encoder": [[32, 4], [16, 1], [48, 2], [48, 1], [64, 2], [64, 1]],
+        "decoder": [32, 16],
+        "upsample": "1x1 conv to 16 + pixel shuffle x4 (32x32 -> 128x128 logits)",
+        "norm": "BatchNorm2d",
+        "count": "soft sum of the largest 8-connected blob of p>0.5 (dilated 1 px)",
+        "class_head": "linear on deepest features pooled under the predicted mask",
+        "classes": list(CLASSES),
+    }
+
+
+def _cbr(c_in: int, c_out: int, k: int = 3, stride: int = 1) -> nn.Sequential:
+    return nn.Sequential(
+        nn.Conv2d(c_in, c_out, k, stride=stride, padding=k // 2, bias=False),
+        nn.BatchNorm2d(c_out),
+        nn.ReLU(inplace=True),
+    )
+
+
+class RockSeg(nn.Module):
+    """Encoder (stride-2 convs to 8 x 8) - decoder (skips at 16 and 32) - x4 sub-pixel head.
+
+    Decoder steps: 1x1 conv of the coarse map, nearest x2 upsample, add a 1x1 projection of the
+    encoder's map at that scale (the skip), 3x3 conv-BN-ReLU.
+    """
+
+    def __init__(self, arch: dict[str, Any] | None = None) -> None:
+        super().__init__()
+        arch = arch or seg_architecture()
+        self.arch = arch
+        enc: list[nn.Module] = []
+        c_in = arch["in_channels"]
+        for c_out, stride in arch["encoder"]:
+            if stride == 4:  # patch embedding: non-overlapping 4x4 patches
+                enc.append(
+                    nn.Sequential(
+                        nn.Conv2d(c_in, c_out, 4, stride=4, bias=False),
+                        nn.BatchNorm2d(c_out),
+                        nn.ReLU(inplace=True),
+                    )
+                )
+            else:
+                enc.append(_cbr(c_in, c_out, 3, stride))
+            c_in = c_out
+        self.enc = nn.ModuleList(enc)
+        # skips: the 32x32 map (layer 1) and the 16x16 map (layer 3); the 8x8 map is layer 5
+        c32, c16, c8 = arch["encoder"][1][0], arch["encoder"][3][0], arch["encoder"][5][0]
+        d16, d32 = arch["decoder"]
+        self.top16 = nn.Conv2d(c8, d16, 1, bias=False)
+        self.skip16 = nn.Conv2d(c16, d16, 1, bias=False)
+        self.dec16 = _cbr(d16, d16, 3)
+        self.top32 = nn.Conv2d(d16, d32, 1, bias=False)
+        self.skip32 = nn.Conv2d(c32, d32, 1, bias=False)
+        self.dec32 = _cbr(d32, d32, 3)
+        self.up = nn.Conv2d(d32, 16, 1)
+        nn.init.constant_(self.up.bias, -3.0)  # prior: ~5% of pixels are rock
+        self.shuffle = nn.PixelShuffle(4)
+        self.cls = nn.Linear(c8, len(ROCK_CLASSES))
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, 3, 128, 128) -> mask logits (B, 1, 128, 128), rock-class logits (B, 2)."""
+        feats = []
+        h = x
+        for layer in self.enc:
+            h = layer(h)
+            feats.append(h)
+        f32, f16, f8 = feats[1], feats[3], feats[5]
+        u = F.interpolate(self.top16(f8), scale_factor=2.0, mode="nearest") + self.skip16(f16)
+        u = self.dec16(u)
+        u = F.interpolate(self.top32(u), scale_factor=2.0, mode="nearest") + self.skip32(f32)
+        sub = self.up(self.dec32(u))
+        # class pooling weights: mean sub-pixel rock probability per 32x32 cell -> 8x8 grid
+        w = F.avg_pool2d(torch.sigmoid(sub.detach()).mean(1, keepdim=True), 4)
+        pooled = (f8 * w).sum((2, 3)) / (w.sum((2, 3)) + 1e-3)
+        return self.shuffle(sub), self.cls(pooled)
+
+
+def build_seg_model(seed: int) -> RockSeg:
+    """A freshly initialised `RockSeg`; the same seed gives the same weights, bit for bit."""
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        return RockSeg(seg_architecture())
+
+
+# --------------------------------------------------------------------------------------------
+# From a predicted mask to the rule's count
+
+
+def blob_count(prob: NDArray[np.floating]) -> tuple[float, NDArray[np.bool_]]:
+    """Soft pixel count [px] and mask of the largest blob of a (H, W) rock-probability map.
+
+    The blob is the largest 8-connected component of ``prob > 0.5`` (by soft count), dilated
+    by one pixel so the soft boundary pixels count; the labelling rule counts the most visible
+    single rock, so two separate rocks are not summed.
+    """
+    hard = (prob > 0.5).astype(np.uint8)
+    n, lab = cv2.connectedComponents(hard, connectivity=8)
+    if n <= 1:
+        return 0.0, np.zeros(prob.shape, bool)
+    sums = np.bincount(lab.ravel(), weights=prob.ravel(), minlength=n)
+    sums[0] = -1.0
+    k = int(np.argmax(sums))
+    blob = cv2.dilate((lab == k).astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    return float(prob[blob].sum()), blob
+
+
+def decide(
+    count: float,
+    class_logits: NDArray[np.floating],
+    threshold: float | tuple[float, float],
+    scale: float,
+) -> NDArray[np.float64]:
+    """(K,) probabilities: p(rock) = logistic((count - threshold) / scale), split by class.
+
+    ``threshold`` may be one per rock class (igneous, sedimentary): the one of the more
+    probable class applies.
+    """
+    z = np.asarray(class_logits, np.float64)
+    t = threshold if np.isscalar(threshold) else threshold[int(np.argmax(z))]  # type: ignore[index]
+    p_rock = 1.0 / (1.0 + np.exp(-(count - float(t)) / scale))
+    q = np.exp(z - z.max())
+    q /= q.sum()
+    probs = np.zeros(len(CLASSES))
+    probs[list(ROCK_CLASSES)] = p_rock * q
+    probs[BACKGROUND] = 1.0 - p_rock
+    return probs
+
+
+def _fused(model: RockSeg) -> nn.Module:
+    """An inference copy of ``model`` with every BatchNorm folded into its convolution."""
+    from torch.fx.experimental.optimization import fuse
+
+    return fuse(model.eval())
+
+
+class SegClassifier:
+    """A trained `RockSeg` with its metadata; the same interface as `model.Classifier`."""
+
+    def __init__(self, model: RockSeg, metadata: dict[str, Any]) -> None:
+        self.model = model.eval()
+        self.metadata = metadata
+        self.input_size = int(metadata["input_size"])
+        self.classes: tuple[str, ...] = tuple(metadata["classes"])
+        t = metadata.get("count_threshold", 150.0)
+        self.threshold: float | tuple[float, float] = (
+            float(t) if np.isscalar(t) else (float(t[0]), float(t[1]))
+        )
+        self.scale = float(metadata.get("count_scale", 15.0))
+        self.net = _fused(self.model)
+
+    def _outputs(self, images: NDArray[np.uint8]) -> tuple[NDArray[np.float32], NDArray]:
+        with torch.inference_mode():
+            mask, cls = self.net(to_tensor(images))
+            return torch.sigmoid(mask[:, 0]).numpy(), cls.numpy()
+
+    def predict(self, rgb: NDArray[np.uint8]) -> Prediction:
+        """Classify one (128, 128, 3) uint8 capture."""
+        t0 = time.perf_counter()
+        if rgb.shape[:2] != (self.input_size, self.input_size):
+            rgb = cv2.resize(rgb, (self.input_size, self.input_size), interpolation=cv2.INTER_AREA)
+        prob, cls = self._outputs(rgb)
+        count, blob = blob_count(prob[0])
+        probs = decide(count, cls[0], self.threshold, self.scale)
+        ms = (time.perf_counter() - t0) * 1e3
+        k = int(np.argmax(probs))
+        rock_map = np.where(blob, prob[0], 0.0).astype(np.float32)
+        cam = np.stack([rock_map, rock_map, 1.0 - prob[0]]).astype(np.float32)
+        return Prediction(probs, self.classes[k], float(probs[k]), cam, prob[0], ms)
+
+    def counts(
+        self, images: NDArray[np.uint8], batch: int = 128
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """(N,) blob soft counts [px] and (N, 2) rock-class logits of 128x128 images."""
+        counts, logits = [], []
+        for i in range(0, len(images), batch):
+            prob, cls = self._outputs(images[i : i + batch])
+            counts += [blob_count(p)[0] for p in prob]
+            logits.append(cls)
+        cat = np.concatenate(logits) if logits else np.zeros((0, len(ROCK_CLASSES)))
+        return np.asarray(counts), cat.astype(np.float64)
+
+    def predict_batch(self, images: NDArray[np.uint8], batch: int = 128) -> NDArray[np.float64]:
+        """(N, 128, 128, 3) uint8 images -> (N, K) probabilities."""
+        counts, logits = self.counts(images, batch)
+        if len(counts) == 0:
+            return np.zeros((0, len(self.classes)))
+        return np.stack(
+            [decide(c, z, self.threshold, self.scale) for c, z in zip(counts, logits, strict=True)]
+        )
+
+
+# --------------------------------------------------------------------------------------------
+# Training
+
+
+def rule_accuracy(
+    counts: NDArray[np.floating],
+    logits: NDArray[np.floating],
+    labels: NDArray[np.int64],
+    threshold: float | tuple[float, float],
+) -> float:
+    """Share of images whose (count >= threshold, class argmax) decision matches ``labels``.
+
+    ``threshold``: one count threshold, or one per rock class (of the predicted class).
+    """
+    if len(labels) == 0:
+        return float("nan")
+    k = np.argmax(logits, 1)
+    t = np.full(len(counts), threshold) if np.isscalar(threshold) else np.asarray(threshold)[k]
+    pred = np.where(counts >= t, np.asarray(ROCK_CLASSES)[k], BACKGROUND)
+    return float((pred == labels).mean())
+
+
+def calibrate_threshold(
+    counts: NDArray[np.floating], labels: NDArray[np.int64], lo: float = 100.0, hi: float = 200.0
+) -> float:
+    """The count threshold in [lo, hi] that best separates rock from background images.
+
+    Ties are broken towards the nominal 150 px (the middle of the best-scoring run).
+    """
+    grid = np.arange(lo, hi + 0.5, 1.0)
+    is_rock = labels != BACKGROUND
+    acc = np.array([((counts >= t) == is_rock).mean() for t in grid])
+    best = np.flatnonzero(acc >= acc.max() - 1e-12)
+    return float(grid[best[np.argmin(np.abs(grid[best] - 150.0))]])
+
+
+def calibrate_class_thresholds(
+    counts: NDArray[np.floating], logits: NDArray[np.floating], labels: NDArray[np.int64]
+) -> tuple[float, float]:
+    """One count threshold per predicted rock class, each by `calibrate_threshold`.
+
+    The predicted masks undercount the lighter, regolith-like sedimentary rocks more than the
+    dark igneous ones (median predicted/true count 0.96 vs 1.02 on validation worlds), so one
+    threshold for both would be biased for each.
+    """
+    k = np.argmax(logits, 1)
+    out = []
+    for j in range(len(ROCK_CLASSES)):
+        sel = k == j
+        out.append(calibrate_threshold(counts[sel], labels[sel]) if sel.any() else 150.0)
+    return out[0], out[1]
+
+
+def fit_count_scale(
+    counts: NDArray[np.floating],
+    labels: NDArray[np.int64],
+    threshold: float | tuple[float, float],
+    logits: NDArray[np.floating] | None = None,
+) -> float:
+    """Scale [px] of p(rock) = logistic((count - threshold) / scale), max likelihood on a grid.
+
+    Per-class thresholds need the class ``logits`` (the predicted class's threshold applies).
+    """
+    is_rock = labels != BACKGROUND
+    if np.isscalar(threshold):
+        t = np.full(len(counts), float(threshold))  # type: ignore[arg-type]
+    else:
+        t = np.asarray(threshold, float)[np.argmax(np.asarray(logits), 1)]
+    best, best_nll = 15.0, np.inf
+    for scale in np.geomspace(2.0, 100.0, 60):
+        z = (np.asarray(counts, float) - t) / scale
+        nll = float(np.mean(np.logaddexp(0.0, np.where(is_rock, -z, z))))
+        if nll < best_nll:
+            best, best_nll = float(scale), nll
+    return round(best, 3)
+
+
+def train_seg_model(
+    images: NDArray[np.uint8],
+    masks: NDArray[np.bool_],
+    labels: NDArray[np.int64],
+    val_images: NDArray[np.uint8] | None,
+    val_labels: NDArray[np.int64] | None,
+    cfg: Any,
+    count_weight: float = 0.0,
+    class_weight: float = 0.5,
+    dice_weight: float = 1.0,
+) -> tuple[RockSeg, list[dict[str, float]]]:
+    """Train a fresh `RockSeg` (seeded, deterministic); returns it and per-epoch history.
+
+    Args:
+        images: (N, 128, 128, 3) uint8 captures.
+        masks: (N, 128, 128) bool rock pixels of the simulator's segmentation.
+        labels: (N,) class indices (the rule's labels; rock images train the class head).
+        val_images, val_labels: validation views; the epoch with the best rule accuracy at the
+            nominal 150 px threshold is kept.
+        cfg: a `train.TrainConfig` (seed, epochs, batch size, lr, weight decay, jitter,
+            threads, bn_images).
+        count_weight: weight of |soft count - true count| / (true count + 50) per image [-].
+        class_weight: weight of the rock-class cross-entropy [-].
+        dice_weight: weight of the batch soft-Dice loss of the mask [-] (rock pixels are ~2%
+            of all pixels; per-pixel cross-entropy alone can settle on "no rock anywhere").
+    """
+    from services.perception.train import _augment, recalibrate_batchnorm
+
+    torch.use_deterministic_algorithms(True)
+    torch.set_num_threads(cfg.threads)
+    n = len(images)
+    model = build_seg_model(cfg.seed)
+    gen = torch.Generator().manual_seed(cfg.seed + 1)
+    steps = n // cfg.batch_size
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    sched = torch.optim.lr_scheduler.OneCycleLR(
+        opt, max_lr=cfg.lr, total_steps=cfg.epochs * steps, pct_start=0.25
+    )
+    x_all = torch.from_numpy(np.ascontiguousarray(images))
+    m_all = torch.from_numpy(np.ascontiguousarray(masks))
+    y_all = torch.from_numpy(np.asarray(labels, np.int64))
+    rock_index = torch.full((len(CLASSES),), -1, dtype=torch.long)
+    for j, k in enumerate(ROCK_CLASSES):
+        rock_index[k] = j
+    history: list[dict[str, float]] = []
+    best: tuple[float, dict[str, torch.Tensor]] | None = None
+    for epoch in range(cfg.epochs):
+        model.train()
+        t0 = time.perf_counter()
+        order = torch.randperm(n, generator=gen)
+        total = 0.0
+        for s in range(steps):
+            idx = order[s * cfg.batch_size : (s + 1) * cfg.batch_size]
+            xb, mb = _augment(to_tensor(x_all[idx].numpy()), m_all[idx][:, None].float(), gen, cfg)
+            logits, cls = model(xb)
+            loss = F.binary_cross_entropy_with_logits(logits, mb)
+            if dice_weight > 0:
+                pm = torch.sigmoid(logits)
+                dice = 2.0 * (pm * mb).sum() / (pm.sum() + mb.sum() + 1.0)
+                loss = loss + dice_weight * (1.0 - dice)
+            if count_weight > 0:
+                true = mb.sum((1, 2, 3))
+                soft = torch.sigmoid(logits).sum((1, 2, 3))
+                loss = loss + count_weight * ((soft - true).abs() / (true + 50.0)).mean()
+            target = rock_index[y_all[idx]]
+            has = target >= 0
+            if class_weight > 0 and bool(has.any()):
+                loss = loss + class_weight * F.cross_entropy(cls[has], target[has])
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            sched.step()
+            total += float(loss.detach())
+        recalibrate_batchnorm(model, to_tensor(x_all[order[: cfg.bn_images]].numpy()))  # type: ignore[arg-type]
+        row: dict[str, float] = {
+            "epoch": epoch + 1,
+            "loss": total / steps,
+            "s": time.perf_counter() - t0,
+        }
+        if val_images is not None and val_labels is not None and len(val_images):
+            clf = SegClassifier(model, {"input_size": SEG_INPUT_SIZE, "classes": list(CLASSES)})
+            counts, logits_v = clf.counts(val_images)
+            row["val_accuracy"] = rule_accuracy(counts, logits_v, val_labels, 150.0)
+            row["val_mean_count"] = float(np.mean(counts))
+            if best is None or row["val_accuracy"] >= best[0]:
+                best = (row["val_accuracy"], {k: v.clone() for k, v in model.state_dict().items()})
+        log.info("epoch %s", " ".join(f"{k}={v:.4g}" for k, v in row.items()))
+        history.append(row)
+    if best is not None:
+        model.load_state_dict(best[1])
+    return model.eval(), history
