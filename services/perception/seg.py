@@ -22,6 +22,7 @@ resolution (the same map for both rock classes).
 
 from __future__ import annotations
 
+import copy
 import logging
 import time
 from typing import Any
@@ -32,6 +33,7 @@ import torch
 import torch.nn.functional as F
 from numpy.typing import NDArray
 from torch import nn
+from torch.nn.utils.fusion import fuse_conv_bn_eval
 
 from services.perception.model import CLASSES, Prediction, to_tensor
 
@@ -181,10 +183,21 @@ def decide(
 
 
 def _fused(model: RockSeg) -> nn.Module:
-    """An inference copy of ``model`` with every BatchNorm folded into its convolution."""
-    from torch.fx.experimental.optimization import fuse
+    """An inference copy of ``model`` with every BatchNorm folded into its convolution.
 
-    return fuse(model.eval())
+    (Not torch.fx's ``fuse``: importing it pulls in deprecated torch.jit modules.)
+    """
+    net = copy.deepcopy(model).eval()
+    for m in net.modules():
+        if (
+            isinstance(m, nn.Sequential)
+            and len(m) >= 2
+            and isinstance(m[0], nn.Conv2d)
+            and isinstance(m[1], nn.BatchNorm2d)
+        ):
+            m[0] = fuse_conv_bn_eval(m[0], m[1])
+            m[1] = nn.Identity()
+    return net
 
 
 class SegClassifier:
