@@ -359,7 +359,7 @@ def train_seg_model(
         dice_weight: weight of the batch soft-Dice loss of the mask [-] (rock pixels are ~2%
             of all pixels; per-pixel cross-entropy alone can settle on "no rock anywhere").
     """
-    from services.perception.train import _augment, recalibrate_batchnorm
+    from services.perception.train import _augment, one_cycle, recalibrate_batchnorm
 
     torch.use_deterministic_algorithms(True)
     torch.set_num_threads(cfg.threads)
@@ -367,10 +367,7 @@ def train_seg_model(
     model = build_seg_model(cfg.seed)
     gen = torch.Generator().manual_seed(cfg.seed + 1)
     steps = n // cfg.batch_size
-    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    sched = torch.optim.lr_scheduler.OneCycleLR(
-        opt, max_lr=cfg.lr, total_steps=cfg.epochs * steps, pct_start=0.25
-    )
+    opt, sched = one_cycle(model, cfg, steps)
     x_all = torch.from_numpy(np.ascontiguousarray(images))
     m_all = torch.from_numpy(np.ascontiguousarray(masks))
     y_all = torch.from_numpy(np.asarray(labels, np.int64))

@@ -151,6 +151,25 @@ def accuracy(model: RockNet, images: NDArray[np.uint8], labels: NDArray[np.int64
     return correct / len(images)
 
 
+def one_cycle(
+    model: nn.Module, cfg: TrainConfig, steps_per_epoch: int
+) -> tuple[torch.optim.AdamW, torch.optim.lr_scheduler.OneCycleLR]:
+    """AdamW with a one-cycle schedule peaking at ``cfg.lr`` a quarter of the way through."""
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    sched = torch.optim.lr_scheduler.OneCycleLR(
+        opt, max_lr=cfg.lr, total_steps=cfg.epochs * steps_per_epoch, pct_start=0.25
+    )
+    return opt, sched
+
+
+def _print_summary(path: Any, model: nn.Module, meta: dict[str, Any], *keys: str) -> None:
+    """One JSON line on stdout: where the weights went and how they scored."""
+    summary = {"weights": str(path.parent), "parameters": n_parameters(model)}
+    summary.update({k: meta[k] for k in ("train_accuracy", "val_accuracy", *keys)})
+    summary.update({k: meta[k] for k in ("train_seconds", "data_seconds")})
+    print(json.dumps(summary))
+
+
 def train_model(
     train_x: NDArray[np.uint8],
     train_y: NDArray[np.int64],
@@ -178,10 +197,7 @@ def train_model(
     model = build_model(cfg.seed, cfg.input_size)
     gen = torch.Generator().manual_seed(cfg.seed + 1)
     steps_per_epoch = n // cfg.batch_size
-    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    sched = torch.optim.lr_scheduler.OneCycleLR(
-        opt, max_lr=cfg.lr, total_steps=cfg.epochs * steps_per_epoch, pct_start=0.25
-    )
+    opt, sched = one_cycle(model, cfg, steps_per_epoch)
     loss_fn = nn.CrossEntropyLoss(label_smoothing=cfg.label_smoothing)
     aux_fn = nn.BCEWithLogitsLoss()
     grid = model.grid
@@ -317,18 +333,7 @@ def main(argv: list[str] | None = None) -> int:
         "input_size": INPUT_SIZE,
     }
     path = save_weights(args.out, model, meta)
-    print(
-        json.dumps(
-            {
-                "weights": str(path.parent),
-                "parameters": n_parameters(model),
-                "train_accuracy": meta["train_accuracy"],
-                "val_accuracy": meta["val_accuracy"],
-                "train_seconds": meta["train_seconds"],
-                "data_seconds": meta["data_seconds"],
-            }
-        )
-    )
+    _print_summary(path, model, meta)
     return 0
 
 
@@ -423,19 +428,7 @@ def _main_seg(args: argparse.Namespace, train_seeds: list[int], val_seeds: list[
         }
     )
     path = save_weights(args.out, model, meta)
-    print(
-        json.dumps(
-            {
-                "weights": str(path.parent),
-                "parameters": n_parameters(model),
-                "train_accuracy": meta["train_accuracy"],
-                "val_accuracy": meta["val_accuracy"],
-                "count_threshold": meta["count_threshold"],
-                "train_seconds": meta["train_seconds"],
-                "data_seconds": meta["data_seconds"],
-            }
-        )
-    )
+    _print_summary(path, model, meta, "count_threshold")
     return 0
 
 
