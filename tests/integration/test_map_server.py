@@ -62,6 +62,19 @@ async def _start(bus: Bus, start_service, *args: str):
     return proc
 
 
+async def _kill_and_restart(bus: Bus, proc, start_service, *args: str):
+    """kill -9, wait until the router has dropped the dead process's token, start again."""
+    proc.signal(signal.SIGKILL)
+    proc.wait(timeout=10)
+    for _ in range(100):
+        if not await bus.alive(KEYS.alive("map_server")):
+            break
+        await asyncio.sleep(0.1)
+    else:
+        raise AssertionError("the killed map server's liveliness token stayed")
+    return await _start(bus, start_service, *args)
+
+
 async def test_updates_recovery_and_bad_input(bus: Bus, start_service) -> None:
     async def dem(_: Empty) -> DemReply:
         return DemReply(heights=np.zeros((129, 129)), size_m=100.0)
@@ -109,11 +122,7 @@ async def test_updates_recovery_and_bad_input(bus: Bus, start_service) -> None:
     assert phi_f[:, 90 - 40].mean() > phi_f[:, 90 + 20].mean()
 
     # kill -9 and restart: same version, same detections, same map
-    proc.signal(signal.SIGKILL)
-    proc.wait(timeout=10)
-    watch_gone = await bus.wait_alive([KEYS.alive("map_server")], timeout=0.1)
-    assert watch_gone == [] or watch_gone == [KEYS.alive("map_server")]
-    await _start(bus, start_service)
+    await _kill_and_restart(bus, proc, start_service)
     after = await bus.request(KEYS.phi_c, PhiCRequest(), PhiCReply)
     assert after.version == before.version
     assert after.detections == before.detections
@@ -175,8 +184,6 @@ async def test_imaged_ground_loses_information_and_survives_a_restart(
         await bus.request(KEYS.map_update, bad, MapUpdateReply)
 
     # journaled: a restarted map server has the same map
-    proc.signal(signal.SIGKILL)
-    proc.wait(timeout=10)
-    await _start(bus, start_service, "--set", "maps.miss_factor=0.5")
+    await _kill_and_restart(bus, proc, start_service, "--set", "maps.miss_factor=0.5")
     after = await bus.request(KEYS.phi_c, PhiCRequest(), PhiCReply)
     assert after.version == 1 and np.array_equal(after.phi, phi)
