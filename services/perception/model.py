@@ -39,7 +39,7 @@ from torch import nn
 from common.messages import LABELS
 
 if TYPE_CHECKING:
-    from services.perception.seg import SegClassifier
+    from services.perception.seg import RockSeg, SegClassifier
 
 CLASSES: tuple[str, ...] = LABELS
 """Class order of the network's outputs: igneous, sedimentary, background."""
@@ -257,7 +257,9 @@ def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def save_weights(directory: str | Path, model: nn.Module, metadata: dict[str, Any]) -> Path:
+def save_weights(
+    directory: str | Path, model: RockNet | RockSeg, metadata: dict[str, Any]
+) -> Path:
     """Write ``rocknet.pt`` (state dict) and ``rocknet.json`` (metadata) into ``directory``.
 
     The metadata gets the architecture, its hash, class order, input size, parameter count and
@@ -269,7 +271,7 @@ def save_weights(directory: str | Path, model: nn.Module, metadata: dict[str, An
     weights = d / WEIGHTS_FILE
     state = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
     torch.save(state, weights)
-    arch = getattr(model, "arch", None) or architecture(int(metadata.get("input_size", INPUT_SIZE)))
+    arch = model.arch
     meta = {
         **metadata,
         "architecture": arch,
@@ -286,12 +288,16 @@ def save_weights(directory: str | Path, model: nn.Module, metadata: dict[str, An
     return path
 
 
+def _model_name(metadata: dict[str, Any]) -> str:
+    """The model the weights are of: the metadata's architecture name (older files: rocknet)."""
+    return str((metadata.get("architecture") or {}).get("name", "rocknet"))
+
+
 def check_metadata(metadata: dict[str, Any], input_size: int | None = None) -> None:
     """Raise `WeightsMismatchError` naming every way ``metadata`` differs from this model."""
     problems = []
     size = int(input_size if input_size is not None else metadata.get("input_size", INPUT_SIZE))
-    name = str((metadata.get("architecture") or {}).get("name", "rocknet"))
-    expected = architecture_hash(architecture_by_name(name, size))
+    expected = architecture_hash(architecture_by_name(_model_name(metadata), size))
     if metadata.get("architecture_hash") != expected:
         problems.append(
             f"architecture hash {metadata.get('architecture_hash')!r} != {expected!r} "
@@ -331,18 +337,18 @@ def load_classifier(
     if metadata.get("weights_sha256") != _sha256(weights):
         raise WeightsMismatchError(f"{weights}: sha256 differs from the one in {meta_path.name}")
     state = torch.load(weights, map_location="cpu", weights_only=True)
-    if (metadata.get("architecture") or {}).get("name") == "rockseg":
-        from services.perception.seg import RockSeg, SegClassifier, seg_architecture
+    name = _model_name(metadata)
+    arch = architecture_by_name(name, int(metadata["input_size"]))
+    if name == "rockseg":
+        from services.perception.seg import RockSeg, SegClassifier
 
-        seg_model = RockSeg(seg_architecture())
-        try:
-            seg_model.load_state_dict(state)
-        except RuntimeError as exc:
-            raise WeightsMismatchError(f"{weights}: {exc}") from exc
-        return SegClassifier(seg_model, metadata)
-    model = RockNet(architecture(int(metadata["input_size"])))
+        model: RockNet | RockSeg = RockSeg(arch)
+    else:
+        model = RockNet(arch)
     try:
         model.load_state_dict(state)
     except RuntimeError as exc:
         raise WeightsMismatchError(f"{weights}: {exc}") from exc
-    return Classifier(model, metadata)
+    if isinstance(model, RockNet):
+        return Classifier(model, metadata)
+    return SegClassifier(model, metadata)
