@@ -25,6 +25,7 @@ from __future__ import annotations
 import copy
 import logging
 import time
+from dataclasses import dataclass
 from typing import Any
 
 import cv2
@@ -185,7 +186,9 @@ def decide(
 def _fused(model: RockSeg) -> nn.Module:
     """An inference copy of ``model`` with every BatchNorm folded into its convolution.
 
-    (Not torch.fx's ``fuse``: importing it pulls in deprecated torch.jit modules.)
+    (Not torch.fx's ``fuse``: importing it pulls in deprecated torch.jit modules.) Weights are
+    channels-last, so batch-1 convolutions run on oneDNN instead of the im2col fallback
+    (1.25 -> 0.94 ms per forward pass on one thread).
     """
     net = copy.deepcopy(model).eval()
     for m in net.modules():
@@ -197,7 +200,7 @@ def _fused(model: RockSeg) -> nn.Module:
         ):
             m[0] = fuse_conv_bn_eval(m[0], m[1])
             m[1] = nn.Identity()
-    return net
+    return net.to(memory_format=torch.channels_last)
 
 
 class SegClassifier:
@@ -217,7 +220,8 @@ class SegClassifier:
 
     def _outputs(self, images: NDArray[np.uint8]) -> tuple[NDArray[np.float32], NDArray]:
         with torch.inference_mode():
-            mask, cls = self.net(to_tensor(images))
+            x = to_tensor(images).contiguous(memory_format=torch.channels_last)
+            mask, cls = self.net(x)
             return torch.sigmoid(mask[:, 0]).numpy(), cls.numpy()
 
     def predict(self, rgb: NDArray[np.uint8]) -> Prediction:
@@ -333,6 +337,25 @@ def fit_count_scale(
     return round(best, 3)
 
 
+@dataclass(frozen=True)
+class SegLoss:
+    """Weights of the terms of `train_seg_model`'s loss (the per-pixel cross-entropy has 1).
+
+    Attributes:
+        dice: batch soft-Dice loss of the mask [-] (rock pixels are ~2% of all pixels;
+            per-pixel cross-entropy alone can settle on "no rock anywhere").
+        count: |soft count - true count| / (true count + 50) per image [-].
+        rock_class: cross-entropy of the rock class on rock images [-].
+        sedimentary_pixels: cross-entropy weight of the rock pixels of images labelled
+            sedimentary [-] (their regolith-coloured rocks are the ones the masks undercount).
+    """
+
+    dice: float = 1.0
+    count: float = 0.0
+    rock_class: float = 0.5
+    sedimentary_pixels: float = 1.0
+
+
 def train_seg_model(
     images: NDArray[np.uint8],
     masks: NDArray[np.bool_],
@@ -340,9 +363,7 @@ def train_seg_model(
     val_images: NDArray[np.uint8] | None,
     val_labels: NDArray[np.int64] | None,
     cfg: Any,
-    count_weight: float = 0.0,
-    class_weight: float = 0.5,
-    dice_weight: float = 1.0,
+    loss_weights: SegLoss = SegLoss(),
 ) -> tuple[RockSeg, list[dict[str, float]]]:
     """Train a fresh `RockSeg` (seeded, deterministic); returns it and per-epoch history.
 
@@ -354,17 +375,15 @@ def train_seg_model(
             nominal 150 px threshold is kept.
         cfg: a `train.TrainConfig` (seed, epochs, batch size, lr, weight decay, jitter,
             threads, bn_images).
-        count_weight: weight of |soft count - true count| / (true count + 50) per image [-].
-        class_weight: weight of the rock-class cross-entropy [-].
-        dice_weight: weight of the batch soft-Dice loss of the mask [-] (rock pixels are ~2%
-            of all pixels; per-pixel cross-entropy alone can settle on "no rock anywhere").
+        loss_weights: weights of the loss terms.
     """
     from services.perception.train import _augment, one_cycle, recalibrate_batchnorm
 
+    w = loss_weights
     torch.use_deterministic_algorithms(True)
     torch.set_num_threads(cfg.threads)
     n = len(images)
-    model = build_seg_model(cfg.seed)
+    model = build_seg_model(cfg.seed).to(memory_format=torch.channels_last)
     gen = torch.Generator().manual_seed(cfg.seed + 1)
     steps = n // cfg.batch_size
     opt, sched = one_cycle(model, cfg, steps)
@@ -384,20 +403,25 @@ def train_seg_model(
         for s in range(steps):
             idx = order[s * cfg.batch_size : (s + 1) * cfg.batch_size]
             xb, mb = _augment(to_tensor(x_all[idx].numpy()), m_all[idx][:, None].float(), gen, cfg)
-            logits, cls = model(xb)
-            loss = F.binary_cross_entropy_with_logits(logits, mb)
-            if dice_weight > 0:
+            logits, cls = model(xb.contiguous(memory_format=torch.channels_last))
+            yb = y_all[idx]
+            pixel_w = None
+            if w.sedimentary_pixels != 1.0:
+                sed = (yb == CLASSES.index("sedimentary")).float()[:, None, None, None]
+                pixel_w = 1.0 + (w.sedimentary_pixels - 1.0) * sed * mb
+            loss = F.binary_cross_entropy_with_logits(logits, mb, weight=pixel_w)
+            if w.dice > 0:
                 pm = torch.sigmoid(logits)
                 dice = 2.0 * (pm * mb).sum() / (pm.sum() + mb.sum() + 1.0)
-                loss = loss + dice_weight * (1.0 - dice)
-            if count_weight > 0:
+                loss = loss + w.dice * (1.0 - dice)
+            if w.count > 0:
                 true = mb.sum((1, 2, 3))
                 soft = torch.sigmoid(logits).sum((1, 2, 3))
-                loss = loss + count_weight * ((soft - true).abs() / (true + 50.0)).mean()
-            target = rock_index[y_all[idx]]
+                loss = loss + w.count * ((soft - true).abs() / (true + 50.0)).mean()
+            target = rock_index[yb]
             has = target >= 0
-            if class_weight > 0 and bool(has.any()):
-                loss = loss + class_weight * F.cross_entropy(cls[has], target[has])
+            if w.rock_class > 0 and bool(has.any()):
+                loss = loss + w.rock_class * F.cross_entropy(cls[has], target[has])
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()

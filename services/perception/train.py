@@ -271,7 +271,13 @@ def main(argv: list[str] | None = None) -> int:
         help="rocknet: CNN classifier (model.py); rockseg: segmentation + pixel count (seg.py)",
     )
     parser.add_argument(
-        "--count-weight", type=float, default=0.0, help="rockseg: weight of the count loss"
+        "--count-weight", type=float, default=None, help="rockseg: weight of the count loss"
+    )
+    parser.add_argument(
+        "--sed-pixel-weight",
+        type=float,
+        default=None,
+        help="rockseg: cross-entropy weight of sedimentary rock pixels",
     )
     parser.add_argument("--log-level", default="INFO")
     args = parser.parse_args(argv)
@@ -343,7 +349,7 @@ def seg_metadata(
     train: dataset.Views,
     val: dataset.Views,
     cfg: TrainConfig,
-    count_weight: float,
+    loss_weights: Any,
 ) -> dict[str, Any]:
     """Metadata of trained `seg.RockSeg` weights; calibrates the count threshold on ``val``.
 
@@ -373,7 +379,7 @@ def seg_metadata(
             val_counts, val_logits, val.labels, 150.0
         ),
         "val_accuracy": seg.rule_accuracy(val_counts, val_logits, val.labels, threshold),
-        "train_config": {**asdict(cfg), "count_weight": count_weight},
+        "train_config": {**asdict(cfg), "loss_weights": asdict(loss_weights)},
         "dataset_config": dataset.DatasetConfig().model_dump(),
         "dataset_key": dataset.dataset_key(dataset.DatasetConfig()),
         "history": history,
@@ -391,6 +397,13 @@ def _main_seg(args: argparse.Namespace, train_seeds: list[int], val_seeds: list[
         threads=args.threads,
         input_size=seg.SEG_INPUT_SIZE,
         lr=args.lr or SEG_LR,
+    )
+    defaults = seg.SegLoss()
+    loss_weights = seg.SegLoss(
+        count=defaults.count if args.count_weight is None else args.count_weight,
+        sedimentary_pixels=(
+            defaults.sedimentary_pixels if args.sed_pixel_weight is None else args.sed_pixel_weight
+        ),
     )
     t0 = time.perf_counter()
     train = dataset.load_views(train_seeds, args.cache, jobs=args.jobs, segmentation=True)
@@ -415,10 +428,10 @@ def _main_seg(args: argparse.Namespace, train_seeds: list[int], val_seeds: list[
         val.images,
         val.labels,
         cfg,
-        count_weight=args.count_weight,
+        loss_weights,
     )
     t_train = time.perf_counter() - t1
-    meta = seg_metadata(model, history, train, val, cfg, args.count_weight)
+    meta = seg_metadata(model, history, train, val, cfg, loss_weights)
     meta.update(
         {
             "train_world_seeds": train_seeds,

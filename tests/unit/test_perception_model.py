@@ -243,6 +243,25 @@ def test_seg_training_is_reproducible_and_learns_the_count():
         assert torch.equal(pa, pb)
 
 
+def test_seg_sedimentary_pixel_weight_acts_on_sedimentary_images_only():
+    from services.perception.seg import SegLoss, train_seg_model
+
+    x, m, y = _toy_seg(32, seed=4)
+    cfg = TrainConfig(seed=1, epochs=1, batch_size=16, threads=1, input_size=128, bn_images=32)
+
+    def trained(labels: np.ndarray, weight: float) -> list[torch.Tensor]:
+        loss = SegLoss(sedimentary_pixels=weight)
+        model, _ = train_seg_model(x, m, labels, None, None, cfg, loss)
+        return list(model.state_dict().values())
+
+    no_sed = np.where(y == CLASSES.index("sedimentary"), CLASSES.index("igneous"), y)
+    same = zip(trained(no_sed, 1.0), trained(no_sed, 3.0), strict=True)
+    assert all(torch.equal(a, b) for a, b in same)
+    assert (y == CLASSES.index("sedimentary")).any()
+    changed = zip(trained(y, 1.0), trained(y, 3.0), strict=True)
+    assert not all(torch.equal(a, b) for a, b in changed)
+
+
 def test_seg_weights_round_trip_and_mismatch_is_refused(tmp_path: Path):
     from services.perception.seg import SegClassifier, build_seg_model
 
