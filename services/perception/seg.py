@@ -10,10 +10,14 @@ predicts per pixel of the full-resolution capture whether it shows rock, trained
 simulator's segmentation. Rock vs background is then the rule itself applied to the prediction:
 the soft pixel count (sum of probabilities) of the largest connected predicted blob against a
 count threshold chosen on validation worlds (nominally 150 px; one per predicted rock class,
-because the masks undercount the regolith-coloured sedimentary rocks: 147 and 119 px for the
-committed weights). The rock's class comes from a
-linear layer on the deepest features pooled under the predicted mask, and the mask's blob is
-what `localise` projects onto the terrain (gamma^-1).
+because the masks undercount the regolith-coloured sedimentary rocks: 149 and 139 px for the
+committed weights). The rock's class comes from a linear layer on the deepest features pooled
+under the predicted mask, and the mask's blob is what `localise` projects onto the terrain
+(gamma^-1).
+
+Width: the 4 x 4 patch stem has 48 channels and the 32 x 32 layer 32. With 32 and 16 the
+masks of the faintest sedimentary rocks broke up (validation worlds 912-951, 20 epochs each:
+0.975 vs 0.981); the wider net still runs a batch-1 forward pass in ~1 ms on one thread.
 
 The model's output follows `model.Prediction`: probabilities with p(rock) a logistic function
 of (count - threshold) / scale, and "CAMs" that are the predicted rock-probability map at full
@@ -56,7 +60,7 @@ def seg_architecture() -> dict[str, Any]:
         "resize": "none",
         "scale": "x/255-0.5",
         "stem": "4x4 stride-4 conv (patch embedding, 128x128 -> 32x32)",
-        "encoder": [[32, 4], [16, 1], [48, 2], [48, 1], [64, 2], [64, 1]],
+        "encoder": [[48, 4], [32, 1], [48, 2], [48, 1], [64, 2], [64, 1]],
         "decoder": [32, 16],
         "upsample": "1x1 conv to 16 + pixel shuffle x4 (32x32 -> 128x128 logits)",
         "norm": "BatchNorm2d",

@@ -9,7 +9,7 @@ hash the service checks on load.
 
 Default model (``--model rockseg``, `seg`): the segmentation network that measures the
 labelling rule's pixel count, trained per pixel on every training view (cross-entropy + soft
-Dice on the simulator's rock mask, cross-entropy of the rock class), 20 epochs, peak lr 2e-3;
+Dice on the simulator's rock mask, cross-entropy of the rock class), 30 epochs, peak lr 2e-3;
 the count thresholds are then calibrated on the validation worlds. ``--model rocknet`` trains
 the earlier CNN classifier (`model.RockNet`) as follows.
 
@@ -51,8 +51,9 @@ from services.perception.model import (
 log = logging.getLogger("perception.train")
 DEFAULT_MODEL = "rockseg"
 """Model `main` trains unless --model says otherwise."""
-SEG_EPOCHS = 20
-"""Epochs of the rockseg recipe (~15 min on one thread; 10 epochs: held-out 0.965 vs 0.975)."""
+SEG_EPOCHS = 30
+"""Epochs of the rockseg recipe (~16 min on two threads; validation worlds 912-951: 0.985,
+20 epochs 0.981)."""
 SEG_LR = 2e-3
 """Peak learning rate of the rockseg recipe (4e-3 made runs settle on all-background masks)."""
 
@@ -256,7 +257,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--train-seeds", default=dataset.TRAIN_SEEDS, help="world seeds, < 1000")
     parser.add_argument("--val-seeds", default=dataset.VAL_SEEDS, help="world seeds, < 1000")
     parser.add_argument(
-        "--epochs", type=int, default=None, help="default 20 (both models)"
+        "--epochs", type=int, default=None, help="default 30 rockseg, 20 rocknet"
     )
     parser.add_argument("--seed", type=int, default=TrainConfig.seed)
     parser.add_argument("--threads", type=int, default=TrainConfig.threads)
