@@ -352,6 +352,9 @@ class SegLoss:
         rock_class: cross-entropy of the rock class on rock images [-].
         sedimentary_pixels: cross-entropy weight of the rock pixels of images labelled
             sedimentary [-] (their regolith-coloured rocks are the ones the masks undercount).
+
+    Measured, 20 epochs, validation worlds 912-951: ``SegLoss(count=0.5,
+    sedimentary_pixels=3)`` 0.973 vs 0.981 with the defaults, so both stay off.
     """
 
     dice: float = 1.0
