@@ -52,7 +52,7 @@ log = logging.getLogger("perception.train")
 DEFAULT_MODEL = "rockseg"
 """Model `main` trains unless --model says otherwise."""
 SEG_EPOCHS = 30
-"""Epochs of the rockseg recipe (~16 min on two threads; validation worlds 912-951: 0.985,
+"""Epochs of the rockseg recipe (~18 min on two threads; validation worlds 912-951: 0.985,
 20 epochs 0.981)."""
 SEG_LR = 2e-3
 """Peak learning rate of the rockseg recipe (4e-3 made runs settle on all-background masks)."""
