@@ -384,71 +384,49 @@ def train_seg_model(
             threads, bn_images).
         loss_weights: weights of the loss terms.
     """
-    from services.perception.train import _augment, one_cycle, recalibrate_batchnorm
+    from services.perception.train import _augment, fit
 
     w = loss_weights
-    torch.use_deterministic_algorithms(True)
-    torch.set_num_threads(cfg.threads)
-    n = len(images)
     model = build_seg_model(cfg.seed).to(memory_format=torch.channels_last)
-    gen = torch.Generator().manual_seed(cfg.seed + 1)
-    steps = n // cfg.batch_size
-    opt, sched = one_cycle(model, cfg, steps)
     x_all = torch.from_numpy(np.ascontiguousarray(images))
     m_all = torch.from_numpy(np.ascontiguousarray(masks))
     y_all = torch.from_numpy(np.asarray(labels, np.int64))
     rock_index = torch.full((len(CLASSES),), -1, dtype=torch.long)
     for j, k in enumerate(ROCK_CLASSES):
         rock_index[k] = j
-    history: list[dict[str, float]] = []
-    best: tuple[float, dict[str, torch.Tensor]] | None = None
-    for epoch in range(cfg.epochs):
-        model.train()
-        t0 = time.perf_counter()
-        order = torch.randperm(n, generator=gen)
-        total = 0.0
-        for s in range(steps):
-            idx = order[s * cfg.batch_size : (s + 1) * cfg.batch_size]
-            xb, mb = _augment(to_tensor(x_all[idx].numpy()), m_all[idx][:, None].float(), gen, cfg)
-            logits, cls = model(xb.contiguous(memory_format=torch.channels_last))
-            yb = y_all[idx]
-            pixel_w = None
-            if w.sedimentary_pixels != 1.0:
-                sed = (yb == CLASSES.index("sedimentary")).float()[:, None, None, None]
-                pixel_w = 1.0 + (w.sedimentary_pixels - 1.0) * sed * mb
-            loss = F.binary_cross_entropy_with_logits(logits, mb, weight=pixel_w)
-            if w.dice > 0:
-                pm = torch.sigmoid(logits)
-                dice = 2.0 * (pm * mb).sum() / (pm.sum() + mb.sum() + 1.0)
-                loss = loss + w.dice * (1.0 - dice)
-            if w.count > 0:
-                true = mb.sum((1, 2, 3))
-                soft = torch.sigmoid(logits).sum((1, 2, 3))
-                loss = loss + w.count * ((soft - true).abs() / (true + 50.0)).mean()
-            target = rock_index[yb]
-            has = target >= 0
-            if w.rock_class > 0 and bool(has.any()):
-                loss = loss + w.rock_class * F.cross_entropy(cls[has], target[has])
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            sched.step()
-            total += float(loss.detach())
-        recalibrate_batchnorm(model, to_tensor(x_all[order[: cfg.bn_images]].numpy()))  # type: ignore[arg-type]
-        row: dict[str, float] = {
-            "epoch": epoch + 1,
-            "loss": total / steps,
-            "s": time.perf_counter() - t0,
+
+    def batch_loss(idx: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
+        xb, mb = _augment(to_tensor(x_all[idx].numpy()), m_all[idx][:, None].float(), gen, cfg)
+        logits, cls = model(xb.contiguous(memory_format=torch.channels_last))
+        yb = y_all[idx]
+        pixel_w = None
+        if w.sedimentary_pixels != 1.0:
+            sed = (yb == CLASSES.index("sedimentary")).float()[:, None, None, None]
+            pixel_w = 1.0 + (w.sedimentary_pixels - 1.0) * sed * mb
+        loss = F.binary_cross_entropy_with_logits(logits, mb, weight=pixel_w)
+        if w.dice > 0:
+            pm = torch.sigmoid(logits)
+            dice = 2.0 * (pm * mb).sum() / (pm.sum() + mb.sum() + 1.0)
+            loss = loss + w.dice * (1.0 - dice)
+        if w.count > 0:
+            true = mb.sum((1, 2, 3))
+            soft = torch.sigmoid(logits).sum((1, 2, 3))
+            loss = loss + w.count * ((soft - true).abs() / (true + 50.0)).mean()
+        target = rock_index[yb]
+        has = target >= 0
+        if w.rock_class > 0 and bool(has.any()):
+            loss = loss + w.rock_class * F.cross_entropy(cls[has], target[has])
+        return loss
+
+    def validate() -> dict[str, float]:
+        assert val_images is not None and val_labels is not None
+        clf = SegClassifier(model, {"input_size": SEG_INPUT_SIZE, "classes": list(CLASSES)})
+        counts, logits_v = clf.counts(val_images)
+        return {
+            "val_accuracy": rule_accuracy(counts, logits_v, val_labels, 150.0),
+            "val_mean_count": float(np.mean(counts)),
         }
-        if val_images is not None and val_labels is not None and len(val_images):
-            clf = SegClassifier(model, {"input_size": SEG_INPUT_SIZE, "classes": list(CLASSES)})
-            counts, logits_v = clf.counts(val_images)
-            row["val_accuracy"] = rule_accuracy(counts, logits_v, val_labels, 150.0)
-            row["val_mean_count"] = float(np.mean(counts))
-            if best is None or row["val_accuracy"] >= best[0]:
-                best = (row["val_accuracy"], {k: v.clone() for k, v in model.state_dict().items()})
-        log.info("epoch %s", " ".join(f"{k}={v:.4g}" for k, v in row.items()))
-        history.append(row)
-    if best is not None:
-        model.load_state_dict(best[1])
-    return model.eval(), history
+
+    has_val = val_images is not None and val_labels is not None and len(val_images) > 0
+    _, history = fit(model, x_all, cfg, batch_loss, validate if has_val else None)
+    return model, history

@@ -28,6 +28,7 @@ import json
 import logging
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -118,7 +119,7 @@ def _map_targets(rock_map: NDArray[np.uint8] | None, n: int, grid: int) -> torch
     return torch.nn.functional.adaptive_avg_pool2d(m, grid)
 
 
-def recalibrate_batchnorm(model: RockNet, x: torch.Tensor, batch: int = 256) -> None:
+def recalibrate_batchnorm(model: nn.Module, x: torch.Tensor, batch: int = 256) -> None:
     """Set BatchNorm running statistics to their exact average over ``x`` (un-augmented).
 
     With few optimiser steps the exponential running averages lag the weights and eval-mode
@@ -139,7 +140,7 @@ def recalibrate_batchnorm(model: RockNet, x: torch.Tensor, batch: int = 256) -> 
     model.eval()
 
 
-def accuracy(model: RockNet, images: NDArray[np.uint8], labels: NDArray[np.int64]) -> float:
+def accuracy(model: nn.Module, images: NDArray[np.uint8], labels: NDArray[np.int64]) -> float:
     """Share of ``images`` (N, S, S, 3) classified as ``labels`` (N,) [-]."""
     if len(images) == 0:
         return float("nan")
@@ -171,6 +172,60 @@ def _print_summary(path: Any, model: nn.Module, meta: dict[str, Any], *keys: str
     print(json.dumps(summary))
 
 
+def fit(
+    model: nn.Module,
+    images: torch.Tensor,
+    cfg: TrainConfig,
+    batch_loss: Callable[[torch.Tensor, torch.Generator], torch.Tensor],
+    validate: Callable[[], dict[str, float]] | None = None,
+) -> tuple[nn.Module, list[dict[str, float]]]:
+    """The epoch loop both models train with (seeded, deterministic).
+
+    Per epoch: shuffle, one AdamW/one-cycle step per full batch (partial batches dropped), then
+    `recalibrate_batchnorm` on the first ``cfg.bn_images`` shuffled images and ``validate``.
+
+    Args:
+        model: a fresh model.
+        images: (N, S, S, 3) uint8 training images (for BatchNorm recalibration).
+        batch_loss: loss of the batch of image indices ``idx``; augments with ``gen``.
+        validate: scores the model after an epoch; its ``val_accuracy`` picks the epoch whose
+            weights are returned (the last of equals), its other entries go to the history.
+    """
+    torch.use_deterministic_algorithms(True)
+    torch.set_num_threads(cfg.threads)
+    n = len(images)
+    if n < cfg.batch_size:
+        raise ValueError(f"need at least one full batch of {cfg.batch_size} images, got {n}")
+    gen = torch.Generator().manual_seed(cfg.seed + 1)
+    steps = n // cfg.batch_size
+    opt, sched = one_cycle(model, cfg, steps)
+    history: list[dict[str, float]] = []
+    best: tuple[float, dict[str, torch.Tensor]] | None = None
+    for epoch in range(cfg.epochs):
+        model.train()
+        t0 = time.perf_counter()
+        order = torch.randperm(n, generator=gen)
+        total = 0.0
+        for s in range(steps):
+            loss = batch_loss(order[s * cfg.batch_size : (s + 1) * cfg.batch_size], gen)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            sched.step()
+            total += float(loss.detach())
+        recalibrate_batchnorm(model, to_tensor(images[order[: cfg.bn_images]].numpy()))
+        row = {"epoch": epoch + 1, "loss": total / steps, "s": time.perf_counter() - t0}
+        if validate is not None:
+            row.update(validate())
+            if best is None or row["val_accuracy"] >= best[0]:
+                best = (row["val_accuracy"], {k: v.clone() for k, v in model.state_dict().items()})
+        log.info("epoch %s", " ".join(f"{k}={v:.4g}" for k, v in row.items()))
+        history.append(row)
+    if best is not None:
+        model.load_state_dict(best[1])
+    return model.eval(), history
+
+
 def train_model(
     train_x: NDArray[np.uint8],
     train_y: NDArray[np.int64],
@@ -190,52 +245,29 @@ def train_model(
 
     With validation data the weights of the best validation epoch are returned.
     """
-    torch.use_deterministic_algorithms(True)
-    torch.set_num_threads(cfg.threads)
-    n = len(train_x)
-    if n < cfg.batch_size:
-        raise ValueError(f"need at least one full batch of {cfg.batch_size} images, got {n}")
     model = build_model(cfg.seed, cfg.input_size)
-    gen = torch.Generator().manual_seed(cfg.seed + 1)
-    steps_per_epoch = n // cfg.batch_size
-    opt, sched = one_cycle(model, cfg, steps_per_epoch)
     loss_fn = nn.CrossEntropyLoss(label_smoothing=cfg.label_smoothing)
     aux_fn = nn.BCEWithLogitsLoss()
-    grid = model.grid
     aux_weight = cfg.aux_weight if train_maps is not None else 0.0
-    maps_all = _map_targets(train_maps, n, grid)
+    maps_all = _map_targets(train_maps, len(train_x), model.grid)
     x_all = torch.from_numpy(np.ascontiguousarray(train_x))  # uint8, scaled per batch
     y_all = torch.from_numpy(np.asarray(train_y, np.int64))
-    history: list[dict[str, float]] = []
-    best: tuple[float, dict[str, torch.Tensor]] | None = None
-    for epoch in range(cfg.epochs):
-        model.train()
-        t0 = time.perf_counter()
-        order = torch.randperm(n, generator=gen)
-        total = 0.0
-        for s in range(steps_per_epoch):
-            idx = order[s * cfg.batch_size : (s + 1) * cfg.batch_size]
-            xb, mb = _augment(to_tensor(x_all[idx].numpy()), maps_all[idx], gen, cfg)
-            logits, _, aux = model.forward_maps(xb)
-            loss = loss_fn(logits, y_all[idx])
-            if aux_weight > 0:
-                loss = loss + aux_weight * aux_fn(aux, mb)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            sched.step()
-            total += float(loss.detach())
-        recalibrate_batchnorm(model, to_tensor(x_all[order[: cfg.bn_images]].numpy()))
-        row = {"epoch": epoch + 1, "loss": total / steps_per_epoch, "s": time.perf_counter() - t0}
-        if val_x is not None and val_y is not None and len(val_x):
-            row["val_accuracy"] = accuracy(model, val_x, val_y)
-            if best is None or row["val_accuracy"] >= best[0]:
-                best = (row["val_accuracy"], {k: v.clone() for k, v in model.state_dict().items()})
-        log.info("epoch %s", " ".join(f"{k}={v:.4g}" for k, v in row.items()))
-        history.append(row)
-    if best is not None:
-        model.load_state_dict(best[1])
-    return model.eval(), history
+
+    def batch_loss(idx: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
+        xb, mb = _augment(to_tensor(x_all[idx].numpy()), maps_all[idx], gen, cfg)
+        logits, _, aux = model.forward_maps(xb)
+        loss = loss_fn(logits, y_all[idx])
+        if aux_weight > 0:
+            loss = loss + aux_weight * aux_fn(aux, mb)
+        return loss
+
+    def validate() -> dict[str, float]:
+        assert val_x is not None and val_y is not None
+        return {"val_accuracy": accuracy(model, val_x, val_y)}
+
+    has_val = val_x is not None and val_y is not None and len(val_x) > 0
+    _, history = fit(model, x_all, cfg, batch_loss, validate if has_val else None)
+    return model, history
 
 
 # --------------------------------------------------------------------------------------------
