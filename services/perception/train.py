@@ -431,13 +431,8 @@ def _main_seg(args: argparse.Namespace, train_seeds: list[int], val_seeds: list[
         input_size=seg.SEG_INPUT_SIZE,
         lr=args.lr or SEG_LR,
     )
-    defaults = seg.SegLoss()
-    loss_weights = seg.SegLoss(
-        count=defaults.count if args.count_weight is None else args.count_weight,
-        sedimentary_pixels=(
-            defaults.sedimentary_pixels if args.sed_pixel_weight is None else args.sed_pixel_weight
-        ),
-    )
+    given = {"count": args.count_weight, "sedimentary_pixels": args.sed_pixel_weight}
+    loss_weights = seg.SegLoss(**{k: v for k, v in given.items() if v is not None})
     t0 = time.perf_counter()
     train = dataset.load_views(train_seeds, args.cache, jobs=args.jobs, segmentation=True)
     val = dataset.load_split(val_seeds, args.cache, None, args.seed + 1, args.jobs, True)
