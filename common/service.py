@@ -17,6 +17,8 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import copy
+import json
 import logging
 import os
 import signal
@@ -214,19 +216,31 @@ def read_config_file(path: str | Path, _seen: tuple[Path, ...] = ()) -> dict[str
     """A TOML config; ``extends = "base.toml"`` (relative to the file) merges it over a base.
 
     Tables merge key by key, anything else (lists included) replaces the base's value, so an
-    experiment file holds only what it changes (e.g. ``deploy/paper.toml``).
+    experiment file holds only what it changes (e.g. ``deploy/paper.toml``). A ``.json`` file
+    is read the same way (``deploy/up.py`` writes the resolved configuration of a run as JSON).
     """
     path = Path(path).resolve()
     if path in _seen:
         raise ValueError(f"config {path} extends itself (through {_seen[-1].name})")
     with open(path, "rb") as fh:
-        doc = tomllib.load(fh)
+        doc = json.load(fh) if path.suffix == ".json" else tomllib.load(fh)
     base = doc.pop("extends", None)
     if base is None:
         return doc
     if not isinstance(base, str):
         raise ValueError(f"config {path}: extends must be a file name, got {base!r}")
     return _deep_merge(read_config_file(path.parent / base, (*_seen, path)), doc)
+
+
+def apply_overrides(doc: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
+    """``["a.b=1", 'c="x"']`` applied to a copy of ``doc`` (dotted keys, TOML literal values)."""
+    out = copy.deepcopy(doc)
+    for item in overrides:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ValueError(f"override {item!r} is not key=value")
+        _set_dotted(out, key.strip(), _parse_value(value.strip()))
+    return out
 
 
 def load_config(
@@ -240,12 +254,7 @@ def load_config(
     if path is not None:
         doc = read_config_file(path)
         data = _deep_merge(doc.get("common", {}), doc.get(section, {}))
-    for item in overrides or []:
-        key, sep, value = item.partition("=")
-        if not sep:
-            raise ValueError(f"override {item!r} is not key=value")
-        _set_dotted(data, key.strip(), _parse_value(value.strip()))
-    return config_type.model_validate(data)
+    return config_type.model_validate(apply_overrides(data, overrides or []))
 
 
 class _Formatter(logging.Formatter):

@@ -18,11 +18,13 @@ import logging
 import signal
 import sys
 import time
+import tomllib
 from pathlib import Path
 
 from common.bus import Bus, BusConfig
 from common.keys import RoverKeys
 from common.messages import MissionStatus
+from common.service import apply_overrides, read_config_file
 from deploy.launcher import REPO, Deployment, ServiceSpec, Supervisor, python_argv
 
 log = logging.getLogger("up")
@@ -70,13 +72,43 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument(
         "--only", nargs="+", metavar="SERVICE", help="start only these services (plus the router)"
     )
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="override a configuration value for this run (repeatable): the section is a "
+        "service or 'common', values are TOML literals, e.g. --set coarse_planner.planner."
+        "horizon=24 --set 'common.time_model.charge=\"measured\"'",
+    )
     parser.add_argument("--quiet", action="store_true", help="do not stream service logs")
     return parser.parse_args(argv)
 
 
-def substitutions(args: argparse.Namespace, out: Path, endpoint: str) -> dict[str, str]:
+def resolve_config(
+    path: Path, overrides: list[str], sections: set[str], out: Path
+) -> Path:
+    """The run's whole configuration (``extends`` resolved, ``--set`` applied), written to
+    ``<out>/config.json``: every service reads that file, so the run records what it ran."""
+    for item in overrides:
+        section = item.partition("=")[0].strip().split(".", 1)[0]
+        if section not in sections | {"common"}:
+            known = ", ".join(sorted(sections | {"common"}))
+            raise ValueError(f"--set {item}: unknown section {section!r} (one of {known})")
+        if "." not in item.partition("=")[0]:
+            raise ValueError(f"--set {item}: expected SECTION.KEY=VALUE")
+    doc = apply_overrides(read_config_file(path), overrides)
+    resolved = out / "config.json"
+    resolved.write_text(json.dumps(doc, indent=1, sort_keys=True))
+    return resolved
+
+
+def substitutions(
+    args: argparse.Namespace, out: Path, endpoint: str, config: Path
+) -> dict[str, str]:
     return {
-        "config": str(args.config.resolve()),
+        "config": str(config.resolve()),
         "connect": endpoint,
         "rover_id": args.rover_id,
         "out": str(out.resolve()),
@@ -112,7 +144,14 @@ async def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     endpoint = f"tcp/127.0.0.1:{args.port}"
     keys = RoverKeys(args.rover_id)
-    subs = substitutions(args, out, endpoint)
+    try:
+        config = resolve_config(
+            args.config, args.overrides, {s.name for s in deployment.services}, out
+        )
+    except (ValueError, OSError, tomllib.TOMLDecodeError) as exc:
+        log.error("configuration: %s", exc)
+        return 2
+    subs = substitutions(args, out, endpoint, config)
     specs = [s for s in deployment.services if not args.only or s.name in args.only]
     unknown = set(args.only or []) - {s.name for s in deployment.services}
     if unknown:

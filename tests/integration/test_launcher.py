@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import socket
 import subprocess
 import sys
@@ -89,3 +90,25 @@ ready_timeout_s = 3
     )
     assert result.returncode == 1
     assert "not up after" in result.stderr and "silent" in result.stderr
+
+
+def test_up_set_overrides_reach_the_resolved_config(tmp_path: Path) -> None:
+    result = _up(
+        tmp_path,
+        ECHO.replace('"{rover_id}",', '"{rover_id}", "--config", "{config}",'),
+        "--set",
+        'echo.greeting="hi"',
+        "--set",
+        "common.log_level='DEBUG'",
+    )
+    assert result.returncode == 0, result.stderr
+    resolved = json.loads((tmp_path / "out" / "config.json").read_text())
+    assert resolved["echo"]["greeting"] == "hi"
+    assert resolved["common"]["log_level"] == "DEBUG"
+    assert resolved["coarse_planner"]["planner"]["horizon"] == 48  # the rest of mission.toml
+
+
+def test_up_refuses_an_override_of_an_unknown_section(tmp_path: Path) -> None:
+    result = _up(tmp_path, ECHO, "--set", "nosuch.key=1")
+    assert result.returncode == 2
+    assert "unknown section 'nosuch'" in result.stderr
