@@ -138,13 +138,22 @@ class _Inbox:
 class Subscription(AsyncIterator[tuple[str, M]]):
     """Async iterator over ``(key, message)``; close it (or the bus) to end the iteration."""
 
-    def __init__(self, bus: Bus, key: str, msg_type: type[M] | None) -> None:
+    def __init__(
+        self, bus: Bus, key: str, msg_type: type[M] | None, max_bytes: int | None = None
+    ) -> None:
         self.key = key
         self._type = msg_type
         self._inbox = _Inbox(bus.loop)
-        self._sub = bus.session.declare_subscriber(
-            key, lambda s: self._inbox.put((str(s.key_expr), s.payload.to_bytes()))
-        )
+        self.max_bytes = max_bytes
+        self.dropped_too_large = 0
+
+        def on_sample(sample: Any) -> None:  # zenoh thread: size check before any copy
+            if max_bytes is not None and len(sample.payload) > max_bytes:
+                self.dropped_too_large += 1
+                return
+            self._inbox.put((str(sample.key_expr), sample.payload.to_bytes()))
+
+        self._sub = bus.session.declare_subscriber(key, on_sample)
         self._gen = self._iterate()
         bus._closables.append(self)
 
@@ -231,8 +240,11 @@ class Bus:
             self._publishers[key] = pub
         pub.put(payload)
 
-    def subscribe(self, key: str, msg_type: type[M] | None = None) -> Subscription[M]:
-        return Subscription(self, key, msg_type)
+    def subscribe(
+        self, key: str, msg_type: type[M] | None = None, max_bytes: int | None = None
+    ) -> Subscription[M]:
+        """Messages on ``key``; payloads over ``max_bytes`` are dropped before decoding."""
+        return Subscription(self, key, msg_type, max_bytes)
 
     # queries ---------------------------------------------------------------------------
     def serve(

@@ -12,7 +12,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 
-from common.bus import Bus
+from common.bus import Bus, Subscription
 from common.keys import RoverKeys
 from common.messages import ClockTick
 
@@ -43,10 +43,9 @@ class MissionClock:
             await self._changed.wait()
         return self._now
 
-    def follow(self, bus: Bus, keys: RoverKeys) -> None:
-        """Track the simulator bridge's clock ticks in the background."""
-
-        ticks = bus.subscribe(keys.clock, ClockTick)  # declared now, before any token
+    def follow(self, ticks: Subscription[ClockTick]) -> None:
+        """Track the simulator bridge's clock ticks (a subscription declared now, before any
+        liveliness token) in the background."""
 
         async def _run() -> None:
             async for _key, tick in ticks:

@@ -47,6 +47,9 @@ class Message(BaseModel):
 
     SCHEMA: ClassVar[str] = ""
     VERSION: ClassVar[int] = 1
+    #: Largest encoded payload [bytes] a receiver accepts before decoding (the bus refuses a
+    #: bigger one with ``too_large`` at constant cost); sized from the fields' own bounds.
+    MAX_BYTES: ClassVar[int] = 64 * 1024
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
@@ -206,6 +209,8 @@ class CameraPose(Message):
 class Image(Message):
     """A captured camera image with the pose and intrinsics perception needs."""
 
+    MAX_BYTES: ClassVar[int] = 4 * 1024 * 1024  # up to 1024 x 1024 x 3 uint8 (sim's bound)
+
     image_id: str
     time_s: Finite
     rgb: NDArray = Field(description="(H, W, 3) uint8")
@@ -215,6 +220,8 @@ class Image(Message):
 
 class DemReply(Message):
     """Terrain elevation model (as from orbit): heights[i, j] at x=i*size/(n-1), y=j*size/(n-1)."""
+
+    MAX_BYTES: ClassVar[int] = 9 * 1024 * 1024  # up to 1025 x 1025 float64 (the world's bound)
 
     heights: NDArray
     size_m: Finite = Field(gt=0.0)
@@ -335,6 +342,7 @@ class PhiCRequest(Message):
 
 
 class PhiCReply(Message):
+    MAX_BYTES: ClassVar[int] = 512 * 1024  # (100, 100) float64 = 80 kB plus detections
     version: int
     phi: NDArray = Field(description="(100, 100) density, phi[ix, iy] per docs/conventions.md")
     detections: list[tuple[Finite, Finite, str]] = Field(
@@ -351,6 +359,7 @@ class SweepRequest(Message):
 
 
 class PhiFReply(Message):
+    MAX_BYTES: ClassVar[int] = 1024 * 1024  # (270, 180) float64 = 389 kB
     sweep_id: str
     phi: NDArray = Field(description="(270, 180) density over yaw x pitch, 1 deg cells")
     phi_c_version: int
@@ -373,6 +382,7 @@ class MapEvent(Message):
 
 
 class CoarsePlanRequest(Message):
+    MAX_BYTES: ClassVar[int] = 512 * 1024  # Phi_c (80 kB) plus the visited track
     VERSION: ClassVar[int] = 2  # v2: visited
 
     phi: NDArray = Field(description="(100, 100) Phi_c, any positive array (normalised inside)")
@@ -397,6 +407,7 @@ class CoarsePlanReply(Message):
 
 
 class FinePlanRequest(Message):
+    MAX_BYTES: ClassVar[int] = 1024 * 1024  # Phi_f (389 kB) plus the poses imaged
     phi: NDArray = Field(description="(270, 180) Phi_f")
     start: tuple[Finite, Finite] = Field(description="(yaw, pitch) [rad]")
     steps: int = Field(5, ge=1, le=50, description="camera steps left in the sweep")

@@ -26,9 +26,8 @@ import sys
 import time
 import tomllib
 from collections.abc import Awaitable, Callable
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, ClassVar, Literal, TypeVar
+from typing import Any, ClassVar, TypeVar
 
 from pydantic import BaseModel, Field
 
@@ -37,6 +36,9 @@ from common.clock import MissionClock
 from common.keys import RoverKeys
 from common.messages import Message
 from common.time_model import TimeModel
+from common.wiring import NODES, Port, chunks_intersect
+
+__all__ = ["Port", "Service", "ServiceConfig", "run_service"]
 
 log = logging.getLogger("service")
 
@@ -62,23 +64,26 @@ class ServiceConfig(BaseModel):
     )
 
 
-@dataclass(frozen=True)
-class Port:
-    """One declared connection of a service: ``key`` names a `RoverKeys` attribute."""
-
-    kind: Literal["pub", "sub", "serve", "call"]
-    key: str
-    msg: type[Message] | tuple[type[Message], ...]
-    reply: type[Message] | None = None
-
-
 class Service:
-    """Base class; subclasses set ``name``, ``config_type`` and ``ports``."""
+    """Base class; subclasses set ``name`` and ``config_type``.
+
+    A service's ``ports`` are its row of the wiring table (`common.wiring.NODES`); a service
+    that is not in the table (test support) declares its own. It follows the mission clock
+    exactly when it subscribes ``clock``.
+    """
 
     name: ClassVar[str] = "service"
     config_type: ClassVar[type[ServiceConfig]] = ServiceConfig
     ports: ClassVar[tuple[Port, ...]] = ()
-    follows_clock: ClassVar[bool] = True
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        if "ports" not in cls.__dict__ and cls.name in NODES:
+            cls.ports = NODES[cls.name]
+
+    @classmethod
+    def follows_clock(cls) -> bool:
+        return any(p.kind == "sub" and p.key == "clock" for p in cls.ports)
 
     def __init__(self, config: ServiceConfig, bus: Bus) -> None:
         self.config = config
@@ -111,17 +116,19 @@ class Service:
         port, key = self._port("serve", key_attr)
         self.bus.serve(key, handler, port.msg)
 
-    def publish(self, key_attr: str, msg: Message) -> None:
-        port, key = self._port("pub", key_attr)
-        allowed = port.msg if isinstance(port.msg, tuple) else (port.msg,)
-        if not isinstance(msg, allowed):
+    def publish(self, key_attr: str, msg: Message, key: str | None = None) -> None:
+        """Publish on a declared key; ``key`` names one concrete key of a wildcard port."""
+        port, declared = self._port("pub", key_attr)
+        if not port.relay and not isinstance(msg, port.types):
             raise TypeError(f"{self.name}: {type(msg).__name__} is not declared for {key_attr}")
-        self.bus.publish(key, msg)
+        if key is not None and not chunks_intersect(key, declared):
+            raise ValueError(f"{self.name}: {key} is not under the declared {declared}")
+        self.bus.publish(key or declared, msg)
 
     def subscribe(self, key_attr: str) -> Subscription[Any]:
         port, key = self._port("sub", key_attr)
-        msg = port.msg if not isinstance(port.msg, tuple) else None
-        return self.bus.subscribe(key, msg)
+        msg = port.msg if not isinstance(port.msg, tuple) and not port.relay else None
+        return self.bus.subscribe(key, msg, max_bytes=port.limit)
 
     async def call(self, key_attr: str, msg: Message, timeout: float = 10.0) -> Any:
         port, key = self._port("call", key_attr)
@@ -154,8 +161,8 @@ class Service:
         """configure -> active -> stopping -> stopped. Returns the process exit code."""
         code = 0
         try:
-            if self.follows_clock:
-                self.clock.follow(self.bus, self.keys)
+            if self.follows_clock():
+                self.clock.follow(self.subscribe("clock"))
             await self.start()
             self.bus.declare_token(self.keys.alive(self.name))
             self.log.info("active")

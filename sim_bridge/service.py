@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import asyncio
 import math
-from typing import ClassVar
 
 import numpy as np
 from pydantic import Field
@@ -39,7 +38,7 @@ from common.messages import (
     RockTruth,
     RoverState,
 )
-from common.service import Port, Service, ServiceConfig
+from common.service import Service, ServiceConfig
 from sim_bridge import simulation as sim_mod
 from sim_bridge.labels import label_from_segmentation
 from sim_bridge.simulation import SimConfig, Simulation
@@ -82,20 +81,6 @@ def state_message(s: sim_mod.RoverState, camera_offset: np.ndarray) -> RoverStat
 class SimBridge(Service):
     name = "sim_bridge"
     config_type = SimBridgeConfig
-    follows_clock = False  # it IS the clock
-    ports: ClassVar = (
-        Port("pub", "clock", ClockTick),
-        Port("pub", "odometry", RoverState),
-        Port("pub", "image_truth", ImageTruth),
-        Port("serve", "drive", DriveRequest, DriveReply),
-        Port("serve", "point_camera", PointCameraRequest, PointCameraReply),
-        Port("serve", "capture", Empty, Image),
-        Port("serve", "pose", Empty, RoverState),
-        Port("serve", "dem", Empty, DemReply),
-        Port("serve", "advance", AdvanceRequest, AdvanceReply),
-        Port("serve", "orbital", Empty, OrbitalData),
-        Port("serve", "truth", Empty, GroundTruth),
-    )
 
     config: SimBridgeConfig
 

@@ -8,13 +8,12 @@ executed since. Solves run in a worker thread so the service stays responsive.
 from __future__ import annotations
 
 import asyncio
-from typing import ClassVar
 
 import numpy as np
 from pydantic import Field
 
 from common.messages import CoarsePlanReply, CoarsePlanRequest
-from common.service import Port, Service, ServiceConfig
+from common.service import Service, ServiceConfig
 from services.coarse_planner.planner import CoarsePlanner, CoarsePlannerConfig
 
 
@@ -27,8 +26,6 @@ class CoarsePlannerServiceConfig(ServiceConfig):
 class CoarsePlannerService(Service):
     name = "coarse_planner"
     config_type = CoarsePlannerServiceConfig
-    follows_clock = False
-    ports: ClassVar = (Port("serve", "coarse_plan", CoarsePlanRequest, CoarsePlanReply),)
 
     config: CoarsePlannerServiceConfig
 

@@ -15,7 +15,7 @@ import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, ClassVar, Literal
+from typing import Any, Literal
 
 import numpy as np
 from pydantic import Field
@@ -35,7 +35,7 @@ from common.messages import (
     PlanEvent,
     RoverState,
 )
-from common.service import Port, Service, ServiceConfig
+from common.service import Service, ServiceConfig
 from services.evaluator import figures
 from services.evaluator.scoring import (
     DetectionPoint,
@@ -92,18 +92,6 @@ class EvaluatorService(Service):
 
     name = "evaluator"
     config_type = EvaluatorConfig
-    ports: ClassVar = (
-        Port("call", "truth", Empty, GroundTruth),
-        Port("call", "phi_c", PhiCRequest, PhiCReply),
-        Port("sub", "odometry", RoverState),
-        Port("sub", "detections", Detection),
-        Port("sub", "image_truth", ImageTruth),
-        Port("sub", "image_labels", ImageLabel),
-        Port("sub", "mission_status", MissionStatus),
-        Port("sub", "plan_events", PlanEvent),
-        Port("sub", "map_events", MapEvent),
-        Port("sub", "mission_done", MissionDone),
-    )
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)

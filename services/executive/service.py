@@ -14,7 +14,7 @@ from __future__ import annotations
 import asyncio
 import time
 from collections import defaultdict
-from typing import Any, ClassVar
+from typing import Any
 
 import numpy as np
 from pydantic import BaseModel, Field
@@ -25,7 +25,6 @@ from common.messages import (
     AdvanceReply,
     AdvanceRequest,
     Classification,
-    ClockTick,
     CoarsePlanReply,
     CoarsePlanRequest,
     Detection,
@@ -50,7 +49,8 @@ from common.messages import (
     RoverState,
     SweepRequest,
 )
-from common.service import Port, Service, ServiceConfig
+from common.service import Service, ServiceConfig
+from common.wiring import server_of
 from services.executive.schedule import Mission, MissionConfig, RoverError, ServiceGone
 
 
@@ -70,20 +70,6 @@ class CallTimeouts(BaseModel):
     advance: float = Field(30.0, gt=0.0, description="charge parked time [s wall]")
 
 
-#: Which service answers each request (its liveliness token name).
-OWNER: dict[str, str] = {
-    "pose": "sim_bridge",
-    "drive": "sim_bridge",
-    "point_camera": "sim_bridge",
-    "capture": "sim_bridge",
-    "advance": "sim_bridge",
-    "classify": "perception",
-    "phi_c": "map_server",
-    "phi_f": "map_server",
-    "map_update": "map_server",
-    "coarse_plan": "coarse_planner",
-    "fine_plan": "fine_planner",
-}
 
 
 class ExecutiveConfig(ServiceConfig, MissionConfig):
@@ -149,7 +135,7 @@ class BusRover:
             ServiceGone: no responder and no liveliness token for ``service_wait_s``.
         """
         timeout = getattr(self.config.timeouts, key_attr)
-        owner = OWNER[key_attr]
+        owner = server_of(key_attr)
         for waited in (False, True):
             t0 = time.perf_counter()
             try:
@@ -276,25 +262,6 @@ class ExecutiveService(Service):
 
     name = "executive"
     config_type = ExecutiveConfig
-    ports: ClassVar = (
-        Port("sub", "clock", ClockTick),
-        Port("call", "pose", Empty, RoverState),
-        Port("call", "drive", DriveRequest, DriveReply),
-        Port("call", "point_camera", PointCameraRequest, PointCameraReply),
-        Port("call", "capture", Empty, Image),
-        Port("call", "advance", AdvanceRequest, AdvanceReply),
-        Port("call", "classify", Image, Classification),
-        Port("call", "phi_c", PhiCRequest, PhiCReply),
-        Port("call", "phi_f", SweepRequest, PhiFReply),
-        Port("call", "map_update", (DetectionUpdate, GroundImaged), MapUpdateReply),
-        Port("call", "coarse_plan", CoarsePlanRequest, CoarsePlanReply),
-        Port("call", "fine_plan", FinePlanRequest, FinePlanReply),
-        Port("pub", "mission_status", MissionStatus),
-        Port("pub", "downlink_status", MissionStatus),
-        Port("pub", "downlink_detections", Detection),
-        Port("pub", "mission_done", MissionDone),
-        Port("pub", "plan_events", PlanEvent),
-    )
 
     async def _wait_for_prior(self, wait_s: float) -> None:
         """Bounded wait until the map server has applied an update (the prior) [s wall]."""

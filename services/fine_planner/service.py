@@ -8,12 +8,11 @@ of remaining steps inside `FinePlanner`.
 from __future__ import annotations
 
 import asyncio
-from typing import ClassVar
 
 from pydantic import Field
 
 from common.messages import FinePlanReply, FinePlanRequest
-from common.service import Port, Service, ServiceConfig
+from common.service import Service, ServiceConfig
 from services.fine_planner.planner import FinePlanner, FinePlannerConfig
 
 
@@ -26,8 +25,6 @@ class FinePlannerServiceConfig(ServiceConfig):
 class FinePlannerService(Service):
     name = "fine_planner"
     config_type = FinePlannerServiceConfig
-    follows_clock = False
-    ports: ClassVar = (Port("serve", "fine_plan", FinePlanRequest, FinePlanReply),)
 
     config: FinePlannerServiceConfig
 

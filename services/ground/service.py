@@ -32,7 +32,7 @@ import asyncio
 import contextlib
 import logging
 import time
-from typing import Any, ClassVar, Literal
+from typing import Any, Literal
 
 from pydantic import Field
 
@@ -44,11 +44,10 @@ from common.messages import (
     LinkFrame,
     MissionStatus,
     OrbitalData,
-    PriorUpdate,
     decode,
     encode,
 )
-from common.service import Port, Service, ServiceConfig
+from common.service import Service, ServiceConfig
 from services.ground.lighttime import LightTimeQueue, LinkError
 from services.ground.station import GroundLedger, prior_from_orbital
 
@@ -72,11 +71,6 @@ class GroundService(Service):
 
     name = "ground"
     config_type = GroundConfig
-    ports: ClassVar = (
-        Port("call", "orbital", Empty, OrbitalData),
-        Port("pub", "ground_prior", (LinkFrame, PriorUpdate)),
-        Port("sub", "ground_received_all", (MissionStatus, Detection)),
-    )
 
     async def start(self) -> None:
         self.ledger = GroundLedger()
@@ -158,15 +152,6 @@ class LinkService(Service):
 
     name = "link"
     config_type = LinkConfig
-    # The link subscribes ground/<id>/uplink/** and rover/<id>/downlink/** and carries any
-    # suffix; the ports name the topics carried today, for the wiring check.
-    ports: ClassVar = (
-        Port("sub", "ground_prior", (LinkFrame, PriorUpdate)),
-        Port("sub", "downlink_status", MissionStatus),
-        Port("sub", "downlink_detections", Detection),
-        Port("pub", "uplink_prior", PriorUpdate),
-        Port("pub", "ground_received_all", (MissionStatus, Detection)),
-    )
 
     async def start(self) -> None:
         cfg: LinkConfig = self.config  # type: ignore[assignment]
@@ -178,11 +163,8 @@ class LinkService(Service):
         }
         self._wake = asyncio.Event()
         self._uplink_open = asyncio.Event()
-        for direction, key in (
-            ("uplink", self.keys.ground_uplink_all),
-            ("downlink", self.keys.downlink_all),
-        ):
-            sub = self.bus.subscribe(key)  # wildcard, any message type
+        for direction, key_attr in (("uplink", "ground_uplink_all"), ("downlink", "downlink_all")):
+            sub = self.subscribe(key_attr)  # wildcard, any message type
             self.spawn(self._receive(direction, sub), f"{direction} receiver")
         self.spawn(self._open_uplink(cfg), "waiting for on-board services")
         self.log.info(
@@ -252,8 +234,9 @@ class LinkService(Service):
             now = self.clock.now
             directions = ["downlink"] + (["uplink"] if self._uplink_open.is_set() else [])
             for direction in directions:
+                out = "uplink_all" if direction == "uplink" else "ground_received_all"
                 for d in self.queue[direction].due(now):
-                    self.bus.publish(d.key, d.payload)
+                    self.publish(out, d.payload, key=d.key)
                     self.log.log(
                         logging.INFO if direction == "uplink" else logging.DEBUG,
                         "%s: delivered %s on %s at %.1f s (sent %.1f s)",

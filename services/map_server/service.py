@@ -11,7 +11,6 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
-from typing import ClassVar
 
 import numpy as np
 from pydantic import Field
@@ -19,7 +18,6 @@ from pydantic import Field
 from common.bus import BusError, Subscription
 from common.geometry import DEM, PinholeIntrinsics
 from common.messages import (
-    DemReply,
     DetectionUpdate,
     Empty,
     GroundImaged,
@@ -32,7 +30,7 @@ from common.messages import (
     PriorUpdate,
     SweepRequest,
 )
-from common.service import Port, Service, ServiceConfig
+from common.service import Service, ServiceConfig
 from services.map_server.journal import Journal
 from services.map_server.maps import (
     PITCH_MAX_DEG,
@@ -71,14 +69,6 @@ class MapServerConfig(ServiceConfig):
 class MapServer(Service):
     name = "map_server"
     config_type = MapServerConfig
-    ports: ClassVar = (
-        Port("serve", "map_update", (PriorUpdate, DetectionUpdate, GroundImaged), MapUpdateReply),
-        Port("serve", "phi_c", PhiCRequest, PhiCReply),
-        Port("serve", "phi_f", SweepRequest, PhiFReply),
-        Port("pub", "map_events", MapEvent),
-        Port("sub", "uplink_prior", PriorUpdate),
-        Port("call", "dem", Empty, DemReply),
-    )
 
     config: MapServerConfig
 

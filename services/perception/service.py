@@ -20,14 +20,14 @@ from __future__ import annotations
 
 import asyncio
 import time
-from typing import ClassVar, Literal
+from typing import Literal
 
 from pydantic import Field
 
 from common.bus import BusError
 from common.geometry import DEM
-from common.messages import Classification, DemReply, Detection, Empty, Image, ImageLabel
-from common.service import Port, Service, ServiceConfig
+from common.messages import Classification, DemReply, Empty, Image, ImageLabel
+from common.service import Service, ServiceConfig
 from services.perception.model import WEIGHTS_DIR
 
 
@@ -63,14 +63,6 @@ class PerceptionConfig(ServiceConfig):
 class PerceptionService(Service):
     name = "perception"
     config_type = PerceptionConfig
-    follows_clock = False  # image messages carry their own time
-    ports: ClassVar = (
-        Port("serve", "classify", Image, Classification),
-        Port("pub", "detections", Detection),
-        Port("pub", "image_labels", ImageLabel),
-        Port("pub", "image_labels", ImageLabel),
-        Port("call", "dem", Empty, DemReply),
-    )
 
     config: PerceptionConfig
 

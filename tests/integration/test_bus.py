@@ -113,7 +113,7 @@ async def test_timeout_and_no_responder(bus: Bus, bus_config) -> None:
 async def test_mission_clock_follows_source(bus: Bus, bus_config) -> None:
     keys = RoverKeys("clk")
     clock = MissionClock()
-    clock.follow(bus, keys)
+    clock.follow(bus.subscribe(keys.clock, ClockTick))
     async with Bus(bus_config) as sim:
         source = ClockSource(sim, keys)
         bus.declare_token("test/clk/alive")

@@ -108,7 +108,10 @@ async def test_ground_prior_on_board_at_start_and_status_logged(bus: Bus, start_
 
     _, got = await next_msg(prior)  # no clock tick at all: delivered at mission time 0
     assert [r.name for r in got.regions] == ["delta", "ridge"] and got.scale == 50.0
-    assert "uplinked prior" in ground.log()
+    deadline = time.monotonic() + WAIT  # the ground logs after it published: wait for it
+    while "uplinked prior" not in ground.log():
+        assert time.monotonic() < deadline, ground.log()
+        await asyncio.sleep(0.05)
 
     clock = ClockSource(bus, keys)
     heard = bus.subscribe(keys.ground_received("status"))

@@ -34,3 +34,10 @@ def test_messages_doc_is_current() -> None:
     from deploy.docs import OUT, render
 
     assert OUT.read_text() == render(), "docs/messages.md is stale: run python -m deploy.docs"
+
+
+def test_architecture_key_table_is_current() -> None:
+    from deploy.docs import ARCHITECTURE, render_architecture
+
+    text = ARCHITECTURE.read_text()
+    assert text == render_architecture(text), "docs/architecture.md is stale: python -m deploy.docs"

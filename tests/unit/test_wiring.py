@@ -1,7 +1,8 @@
-"""The declared wiring of all services is consistent (dora-style dataflow check).
+"""The wiring table (`common.wiring`) is consistent (the dora-style dataflow check).
 
-Every subscribed key has a publisher of the same message type, every called key a server
-with the same request and reply types, and no autonomy service touches ground truth.
+Every subscribed key has a publisher of the same message type on an intersecting key, every
+called key exactly one server with the same request and reply types, no autonomy service
+touches ground truth, and every service class takes its ports from the table.
 """
 
 from __future__ import annotations
@@ -12,9 +13,11 @@ import pkgutil
 import pytest
 
 import services
-from common.service import Port, Service
+from common.keys import RoverKeys
+from common.service import Service
+from common.wiring import KEYS, NODES, Port, chunks_intersect, roles, server_of
 
-EVALUATOR_ONLY = {"truth", "image_truth"}
+KEYS_OF = RoverKeys("w1")
 
 
 def _service_classes() -> list[type[Service]]:
@@ -39,49 +42,78 @@ def _service_classes() -> list[type[Service]]:
     return found
 
 
-def _types(port: Port) -> tuple[type, ...]:
-    return port.msg if isinstance(port.msg, tuple) else (port.msg,)
+def _key(port: Port) -> str:
+    return KEYS_OF.key(port.key) if port.kind != "watch" else KEYS_OF.alive_all
 
 
-SERVICES = _service_classes()
+ALL = [(name, port) for name, ports in NODES.items() for port in ports]
 
 
-def test_services_found() -> None:
-    if not SERVICES:
-        pytest.skip("no services yet")
-    assert len({s.name for s in SERVICES}) == len(SERVICES), "duplicate service names"
+def test_every_service_takes_its_row_of_the_table() -> None:
+    classes = {cls.name: cls for cls in _service_classes()}
+    assert set(classes) == set(NODES)
+    for name, cls in classes.items():
+        assert cls.ports == NODES[name], name
 
 
-@pytest.mark.parametrize("svc", SERVICES, ids=lambda s: s.name)
-def test_subscriptions_have_publishers(svc: type[Service]) -> None:
-    pubs = {(p.key, t) for s in SERVICES for p in s.ports if p.kind == "pub" for t in _types(p)}
-    for port in svc.ports:
-        if port.kind == "sub":
-            for t in _types(port):
-                assert (port.key, t) in pubs, f"{svc.name} subscribes {port.key} ({t.__name__})"
+def test_every_port_names_a_key() -> None:
+    for name, port in ALL:
+        assert port.kind == "watch" or port.key in KEYS, f"{name}: {port.key}"
 
 
-@pytest.mark.parametrize("svc", SERVICES, ids=lambda s: s.name)
-def test_calls_have_servers(svc: type[Service]) -> None:
-    serves = {
-        (p.key, t, p.reply)
-        for s in SERVICES
-        for p in s.ports
-        if p.kind == "serve"
-        for t in _types(p)
-    }
-    for port in svc.ports:
+def test_key_expressions_intersect_as_zenoh_does() -> None:
+    assert chunks_intersect("rover/r1/uplink/**", "rover/r1/uplink/prior")
+    assert chunks_intersect("rover/r1/**", "rover/r1/sim/camera/point")
+    assert chunks_intersect("rover/*/sim/clock", "rover/r1/sim/clock")
+    assert chunks_intersect("a/**/c", "a/c")
+    assert not chunks_intersect("rover/r1/uplink/**", "rover/r1/downlink/status")
+    assert not chunks_intersect("rover/r1/sim/clock", "rover/r1/sim/clock/x")
+    assert not chunks_intersect("rover/*/x", "rover/x")
+
+
+@pytest.mark.parametrize(("name", "port"), [a for a in ALL if a[1].kind == "sub"])
+def test_subscriptions_have_publishers(name: str, port: Port) -> None:
+    for t in port.types:
+        publishers = [
+            other
+            for other, p in ALL
+            if p.kind == "pub" and t in p.types and chunks_intersect(_key(p), _key(port))
+        ]
+        assert publishers, f"{name} subscribes {port.key} ({t.__name__}): nobody publishes it"
+
+
+@pytest.mark.parametrize(("name", "port"), [a for a in ALL if a[1].kind == "call"])
+def test_calls_have_exactly_one_server_of_the_same_types(name: str, port: Port) -> None:
+    owner = server_of(port.key)
+    served = next(p for p in NODES[owner] if p.kind == "serve" and p.key == port.key)
+    assert set(port.types) <= set(served.types), f"{name} calls {port.key}"
+    assert port.reply is served.reply, f"{name} expects {port.reply} from {port.key}"
+
+
+@pytest.mark.parametrize(("name", "port"), ALL)
+def test_only_the_evaluator_reads_ground_truth(name: str, port: Port) -> None:
+    if port.kind in ("sub", "call") and port.key in KEYS and KEYS[port.key].sealed:
+        assert name == "evaluator", f"{name} reads sealed {port.key}"
+
+
+def test_the_observer_reads_no_truth_and_commands_nothing() -> None:
+    observer = roles()["observer"]
+    assert observer.ports, "the observer must see something"
+    for port in observer.ports:
+        assert port.kind in ("sub", "call", "watch")
+        if port.kind != "watch":
+            assert not KEYS[port.key].sealed, port.key
         if port.kind == "call":
-            for t in _types(port):
-                assert (port.key, t, port.reply) in serves, (
-                    f"{svc.name} calls {port.key} with {t.__name__} -> {port.reply}"
-                )
+            assert KEYS[port.key].readonly, port.key
+    seen = {p.key for p in observer.ports if p.kind == "sub"}
+    assert {"clock", "odometry", "detections", "mission_status", "map_events"} <= seen
+    assert not {"truth", "image_truth"} & seen
 
 
-@pytest.mark.parametrize("svc", SERVICES, ids=lambda s: s.name)
-def test_only_the_evaluator_reads_ground_truth(svc: type[Service]) -> None:
-    if svc.name == "evaluator":
-        return
-    for port in svc.ports:
-        if port.kind in ("sub", "call"):
-            assert port.key not in EVALUATOR_ONLY, f"{svc.name} reads {port.key}"
+def test_no_key_is_published_by_two_roles() -> None:
+    """One publisher per key: a message's source is its key (what the ACL relies on)."""
+    by_key: dict[str, set[str]] = {}
+    for name, port in ALL:
+        if port.kind == "pub":
+            by_key.setdefault(port.key, set()).add(name)
+    assert {k: v for k, v in by_key.items() if len(v) > 1} == {}

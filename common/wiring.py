@@ -1,0 +1,328 @@
+"""The whole wiring of the system in one table (the dora-rs dataflow idea, in code).
+
+Two declarations, each fact once:
+
+- `KEYS`: every key expression, by name, relative to ``rover/<id>/`` (or ``ground/<id>/``),
+  with what travels on it and whether it is sealed (ground truth) or read-only;
+- `NODES`: every role (one per service, plus the ``observer`` of people and tools) and its
+  `Port`s: what it publishes, subscribes to, serves and calls, with message types and the
+  largest payload it accepts.
+
+Generated from them: the key expressions services use (`common.keys.RoverKeys`), each
+service's ports (`Service.ports`), who answers a request (`server_of`), the key table of
+docs/architecture.md (`python -m deploy.docs`), and the router's access-control rules
+(`common.security.acl_config`). A test checks that every subscription has a publisher and
+every call a server of the same types (tests/unit/test_wiring.py).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+from common.messages import (
+    AdvanceReply,
+    AdvanceRequest,
+    Classification,
+    ClockTick,
+    CoarsePlanReply,
+    CoarsePlanRequest,
+    DemReply,
+    Detection,
+    DetectionUpdate,
+    DriveReply,
+    DriveRequest,
+    Empty,
+    FinePlanReply,
+    FinePlanRequest,
+    GroundImaged,
+    GroundTruth,
+    Image,
+    ImageLabel,
+    ImageTruth,
+    LinkFrame,
+    MapEvent,
+    MapUpdateReply,
+    Message,
+    MissionDone,
+    MissionStatus,
+    OrbitalData,
+    PhiCReply,
+    PhiCRequest,
+    PhiFReply,
+    PlanEvent,
+    PointCameraReply,
+    PointCameraRequest,
+    PriorUpdate,
+    RoverState,
+    SweepRequest,
+)
+
+Scope = Literal["rover", "ground"]
+PortKind = Literal["pub", "sub", "serve", "call", "watch"]
+
+
+@dataclass(frozen=True)
+class Key:
+    """One key expression: ``path`` under the scope's root (``*`` / ``**`` allowed)."""
+
+    path: str
+    doc: str
+    scope: Scope = "rover"
+    sealed: bool = False  # ground truth: the evaluator's alone, never an observer's
+    readonly: bool = False  # a query without side effects: observers may call it
+
+
+KEYS: dict[str, Key] = {
+    # simulator bridge
+    "clock": Key("sim/clock", "mission time (the simulator's)"),
+    "odometry": Key("sim/odometry", "body and mast state during and after requests"),
+    "drive": Key("sim/drive", "drive the wheels to a waypoint"),
+    "point_camera": Key("sim/camera/point", "slew the mast"),
+    "capture": Key("sim/camera/capture", "render a camera image"),
+    "pose": Key("sim/pose", "body and mast state", readonly=True),
+    "dem": Key("sim/dem", "terrain elevation model (as from orbit)", readonly=True),
+    "advance": Key("sim/advance", "let mission time pass, rover parked"),
+    "orbital": Key("sim/orbital", "regions of interest known from orbit", readonly=True),
+    # ground truth: evaluator only
+    "truth": Key("truth/rocks", "rock positions and classes", sealed=True),
+    "image_truth": Key("truth/images", "true label of every captured image", sealed=True),
+    # perception
+    "classify": Key("perception/classify", "classify an image, project its rock"),
+    "detections": Key("perception/detections", "rocks seen, projected onto the terrain"),
+    "image_labels": Key("perception/labels", "perception's label for every image"),
+    # map server
+    "map_update": Key("map/update", "apply a prior, a detection or imaged ground"),
+    "phi_c": Key("map/phi_c", "the coarse information map Phi_c", readonly=True),
+    "phi_f": Key("map/phi_f", "build (or fetch) the frozen Phi_f of a camera sweep"),
+    "map_events": Key("map/events", "every change of Phi_c"),
+    # planners
+    "coarse_plan": Key("planner/coarse/plan", "body ergodic trajectory (unicycle, T=48)"),
+    "fine_plan": Key("planner/fine/plan", "camera ergodic trajectory (T=5)"),
+    # executive
+    "mission_status": Key("executive/status", "progress after every coarse step"),
+    "mission_done": Key("executive/done", "the executive's last word"),
+    "plan_events": Key("executive/plans", "every body plan adopted"),
+    # Earth-Mars link, rover side
+    "uplink_all": Key("uplink/**", "what arrives on board from the ground"),
+    "uplink_prior": Key("uplink/prior", "the science prior, on board"),
+    "downlink_all": Key("downlink/**", "what the rover sends to the ground"),
+    "downlink_status": Key("downlink/status", "status for the ground"),
+    "downlink_detections": Key("downlink/detections", "detections for the ground"),
+    # ground station side
+    "ground_uplink_all": Key("uplink/**", "what the ground sends", scope="ground"),
+    "ground_prior": Key("uplink/prior", "the science prior, sent", scope="ground"),
+    "ground_received_all": Key("received/**", "what the ground hears", scope="ground"),
+}
+
+#: Liveliness tokens: one per service while it is active, ``alive/<service>``.
+ALIVE_PATH = "alive/{service}"
+ALIVE_ALL_PATH = "alive/*"
+
+
+@dataclass(frozen=True)
+class Port:
+    """One declared connection of a role: ``key`` names a `KEYS` entry.
+
+    ``max_bytes`` bounds the payload the receiving side accepts before decoding it (requests
+    for ``serve``, messages for ``sub``, replies for ``call``); None takes the largest
+    ``MAX_BYTES`` of the message types involved.
+    """
+
+    kind: PortKind
+    key: str
+    msg: type[Message] | tuple[type[Message], ...] | None = None
+    reply: type[Message] | None = None
+    max_bytes: int | None = None
+    relay: bool = False  # carries any message; ``msg`` names what is carried today
+
+    @property
+    def types(self) -> tuple[type[Message], ...]:
+        if self.msg is None:
+            return ()
+        return self.msg if isinstance(self.msg, tuple) else (self.msg,)
+
+    @property
+    def limit(self) -> int:
+        """Largest payload [bytes] the receiving side of this port accepts."""
+        if self.max_bytes is not None:
+            return self.max_bytes
+        carried = self.types if self.kind != "call" else (self.reply,) if self.reply else ()
+        return max((t.MAX_BYTES for t in carried), default=Message.MAX_BYTES)
+
+
+def pub(key: str, msg: type[Message] | tuple[type[Message], ...]) -> Port:
+    return Port("pub", key, msg)
+
+
+def sub(key: str, msg: type[Message] | tuple[type[Message], ...]) -> Port:
+    return Port("sub", key, msg)
+
+
+def serve(key: str, msg: type[Message] | tuple[type[Message], ...], reply: type[Message]) -> Port:
+    return Port("serve", key, msg, reply)
+
+
+def call(key: str, msg: type[Message] | tuple[type[Message], ...], reply: type[Message]) -> Port:
+    return Port("call", key, msg, reply)
+
+
+#: Watching the liveliness tokens of the services (``alive/*``): waits and health views.
+WATCH = Port("watch", "alive")
+CLOCK = sub("clock", ClockTick)
+
+NODES: dict[str, tuple[Port, ...]] = {
+    "sim_bridge": (
+        pub("clock", ClockTick),
+        pub("odometry", RoverState),
+        pub("image_truth", ImageTruth),
+        serve("drive", DriveRequest, DriveReply),
+        serve("point_camera", PointCameraRequest, PointCameraReply),
+        serve("capture", Empty, Image),
+        serve("pose", Empty, RoverState),
+        serve("dem", Empty, DemReply),
+        serve("advance", AdvanceRequest, AdvanceReply),
+        serve("orbital", Empty, OrbitalData),
+        serve("truth", Empty, GroundTruth),
+    ),
+    "perception": (  # image messages carry their own mission time
+        serve("classify", Image, Classification),
+        pub("detections", Detection),
+        pub("image_labels", ImageLabel),
+        call("dem", Empty, DemReply),
+    ),
+    "map_server": (
+        CLOCK,
+        serve("map_update", (PriorUpdate, DetectionUpdate, GroundImaged), MapUpdateReply),
+        serve("phi_c", PhiCRequest, PhiCReply),
+        serve("phi_f", SweepRequest, PhiFReply),
+        pub("map_events", MapEvent),
+        sub("uplink_prior", PriorUpdate),
+        call("dem", Empty, DemReply),
+    ),
+    "coarse_planner": (serve("coarse_plan", CoarsePlanRequest, CoarsePlanReply),),
+    "fine_planner": (serve("fine_plan", FinePlanRequest, FinePlanReply),),
+    "executive": (
+        CLOCK,
+        WATCH,
+        call("pose", Empty, RoverState),
+        call("drive", DriveRequest, DriveReply),
+        call("point_camera", PointCameraRequest, PointCameraReply),
+        call("capture", Empty, Image),
+        call("advance", AdvanceRequest, AdvanceReply),
+        call("classify", Image, Classification),
+        call("phi_c", PhiCRequest, PhiCReply),
+        call("phi_f", SweepRequest, PhiFReply),
+        call("map_update", (DetectionUpdate, GroundImaged), MapUpdateReply),
+        call("coarse_plan", CoarsePlanRequest, CoarsePlanReply),
+        call("fine_plan", FinePlanRequest, FinePlanReply),
+        pub("mission_status", MissionStatus),
+        pub("downlink_status", MissionStatus),
+        pub("downlink_detections", Detection),
+        pub("mission_done", MissionDone),
+        pub("plan_events", PlanEvent),
+    ),
+    # The link relays any topic; the types name what is carried today (wiring check).
+    "link": (
+        CLOCK,
+        WATCH,
+        Port("sub", "ground_uplink_all", (LinkFrame, PriorUpdate), relay=True),
+        Port("sub", "downlink_all", (MissionStatus, Detection), relay=True),
+        Port("pub", "uplink_all", PriorUpdate, relay=True),
+        Port("pub", "ground_received_all", (MissionStatus, Detection), relay=True),
+    ),
+    "ground": (
+        CLOCK,
+        WATCH,
+        call("orbital", Empty, OrbitalData),
+        pub("ground_prior", (LinkFrame, PriorUpdate)),
+        sub("ground_received_all", (MissionStatus, Detection)),
+    ),
+    "evaluator": (
+        CLOCK,
+        call("truth", Empty, GroundTruth),
+        call("phi_c", PhiCRequest, PhiCReply),
+        sub("odometry", RoverState),
+        sub("detections", Detection),
+        sub("image_truth", ImageTruth),
+        sub("image_labels", ImageLabel),
+        sub("mission_status", MissionStatus),
+        sub("plan_events", PlanEvent),
+        sub("map_events", MapEvent),
+        sub("mission_done", MissionDone),
+    ),
+}
+
+
+@dataclass(frozen=True)
+class Role:
+    """Who may connect: a service of `NODES` or a tool role; ``ports`` are its flows."""
+
+    name: str
+    ports: tuple[Port, ...]
+    token: bool = True  # declares rover/<id>/alive/<name> while active
+    doc: str = ""
+    #: key expressions (scope, path) it may declare a subscriber on beyond its ports' keys;
+    #: what it receives is still filtered key by key
+    extra_subscriptions: tuple[tuple[Scope, str], ...] = field(default=())
+
+
+def observer_ports() -> tuple[Port, ...]:
+    """People and tools (tap, zenoh CLI, launcher, recorder): every published key that is not
+    sealed, the read-only queries, and the liveliness tokens. Never commands, never truth."""
+    published = {p.key: p for ports in NODES.values() for p in ports if p.kind == "pub"}
+    subs = tuple(
+        Port("sub", name, port.msg) for name, port in published.items() if not KEYS[name].sealed
+    )
+    served = {p.key: p for ports in NODES.values() for p in ports if p.kind == "serve"}
+    calls = tuple(
+        Port("call", name, port.msg, port.reply)
+        for name, port in served.items()
+        if KEYS[name].readonly and not KEYS[name].sealed
+    )
+    return (*subs, *calls, WATCH)
+
+
+def roles() -> dict[str, Role]:
+    """Every role the router knows: the services and the observer."""
+    out = {name: Role(name, ports) for name, ports in NODES.items()}
+    out["observer"] = Role(
+        "observer",
+        observer_ports(),
+        token=False,
+        doc="people and tools: read-only",
+        # a tool subscribes the whole namespace at once; what it receives is still per key
+        extra_subscriptions=(("rover", "**"), ("ground", "**")),
+    )
+    return out
+
+
+def ports_of(service: str) -> tuple[Port, ...]:
+    return NODES[service]
+
+
+def server_of(key: str) -> str:
+    """The service that serves ``key`` (a `KEYS` name)."""
+    owners = [name for name, ports in NODES.items() for p in ports if p.kind == "serve"
+              and p.key == key]
+    if len(owners) != 1:
+        raise LookupError(f"{key!r} is served by {owners or 'nobody'}; expected exactly one")
+    return owners[0]
+
+
+def chunks_intersect(a: str, b: str) -> bool:
+    """Whether two key expressions (``/``-separated, ``*`` one chunk, ``**`` any number of
+    chunks) can match a common key."""
+    return _intersect(a.split("/"), b.split("/"))
+
+
+def _intersect(a: list[str], b: list[str]) -> bool:
+    if not a or not b:
+        return (not a or a == ["**"]) and (not b or b == ["**"])
+    if a[0] == "**":
+        return _intersect(a[1:], b) or _intersect(a, b[1:])
+    if b[0] == "**":
+        return _intersect(a, b[1:]) or _intersect(a[1:], b)
+    if a[0] == "*" or b[0] == "*" or a[0] == b[0]:
+        return _intersect(a[1:], b[1:])
+    return False
