@@ -32,10 +32,20 @@ from collections.abc import AsyncIterator, Awaitable, Callable
 from typing import Any, Literal, TypeVar
 
 import zenoh
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, Field, model_validator
 
 from common.codec import DecodeError
 from common.messages import ErrorReply, Message, decode, encode
+from common.security import (
+    ROUTER_ROLE,
+    Credentials,
+    SecurityError,
+    acl_config,
+    credentials,
+    probe,
+    tls_connect_config,
+    tls_listen_config,
+)
 
 log = logging.getLogger("bus")
 
@@ -52,12 +62,28 @@ def _init_zenoh_log() -> None:
         _zenoh_log_initialised = True
 
 
+class BusSecurity(BaseModel):
+    """How a process proves who it is (docs/security.md)."""
+
+    mode: Literal["mtls", "insecure"] = Field(
+        "mtls",
+        description="mtls: TLS with a client certificate per role, access control at the "
+        "router (the default); insecure: plain tcp, no authentication (explicit opt-out)",
+    )
+    pki_dir: str = Field(
+        "runs/pki", description="directory of the deployment's CA and role credentials"
+    )
+    role: str | None = Field(
+        None, description="the role to authenticate as; default: the service's own name"
+    )
+
+
 class BusConfig(BaseModel):
     """How a process joins the Zenoh network."""
 
     mode: Literal["client", "peer"] = Field("client", description="zenoh session mode")
     connect: list[str] = Field(
-        default_factory=lambda: ["tcp/127.0.0.1:7447"],
+        default_factory=lambda: ["tls/127.0.0.1:7447"],
         description="router endpoints; several for redundancy or multi-host setups",
     )
     listen: list[str] = Field(
@@ -69,17 +95,71 @@ class BusConfig(BaseModel):
     connect_timeout_ms: int = Field(
         -1, description="how long to wait for a router at start [ms]; -1 waits forever"
     )
+    security: BusSecurity = Field(default_factory=BusSecurity)
 
-    def zenoh_config(self) -> zenoh.Config:
+    @model_validator(mode="after")
+    def _endpoints_match_security(self) -> BusConfig:
+        """mtls: only tls/ endpoints (a tcp/ one would be a silent downgrade). insecure (an
+        explicit opt-out): a tls/ endpoint means the same host and port over tcp/."""
+        if self.security.mode == "insecure":
+            self.connect = [_as_tcp(e) for e in self.connect]
+            self.listen = [_as_tcp(e) for e in self.listen]
+        want = "tls/" if self.security.mode == "mtls" else "tcp/"
+        for endpoint in [*self.connect, *self.listen]:
+            if not endpoint.startswith(want):
+                hint = (
+                    "mutual TLS needs tls/ endpoints (or security.mode = insecure)"
+                    if want == "tls/"
+                    else "an insecure bus uses tcp/ endpoints"
+                )
+                raise ValueError(f"endpoint {endpoint!r}: {hint}")
+        return self
+
+    def credentials(self, role: str | None) -> Credentials | None:
+        """The role's credentials (None when insecure); `SecurityError` if they are missing."""
+        if self.security.mode == "insecure":
+            return None
+        who = self.security.role or role
+        if not who:
+            raise SecurityError("mutual TLS: no role to authenticate as (security.role)")
+        return credentials(self.security.pki_dir, who)
+
+    def zenoh_config(self, cred: Credentials | None = None) -> zenoh.Config:
         conf: dict[str, Any] = {
             "mode": self.mode,
             "connect": {"endpoints": self.connect, "timeout_ms": self.connect_timeout_ms},
             "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
             "transport": {"link": {"tx": {"lease": self.lease_ms}}},
         }
+        if cred is not None:
+            conf["transport"]["link"]["tls"] = tls_connect_config(cred)
         if self.mode == "peer":
-            conf["listen"] = {"endpoints": self.listen or ["tcp/127.0.0.1:0"]}
+            default = "tls/127.0.0.1:0" if cred is not None else "tcp/127.0.0.1:0"
+            conf["listen"] = {"endpoints": self.listen or [default]}
         return zenoh.Config.from_json5(json.dumps(conf))
+
+
+def _as_tcp(endpoint: str) -> str:
+    return "tcp/" + endpoint.removeprefix("tls/") if endpoint.startswith("tls/") else endpoint
+
+
+async def wait_for_router(config: BusConfig, cred: Credentials) -> None:
+    """Return once a router accepts ``cred`` on one of the endpoints; raise `SecurityError` if
+    one refuses it, `TimeoutError` after ``connect_timeout_ms`` with nothing listening."""
+    deadline = (
+        None
+        if config.connect_timeout_ms < 0
+        else time.monotonic() + config.connect_timeout_ms / 1000.0
+    )
+    delay = 0.05
+    while True:
+        for endpoint in config.connect:
+            if await asyncio.to_thread(probe, endpoint, cred):
+                return
+        if deadline is not None and time.monotonic() > deadline:
+            raise TimeoutError(f"no router listening at {', '.join(config.connect)}")
+        await asyncio.sleep(delay)
+        delay = min(2 * delay, 0.5)
 
 
 class BusError(Exception):
@@ -189,8 +269,9 @@ Handler = Callable[[Any], Awaitable[Message]]
 class Bus:
     """One zenoh session per process, driven from one asyncio loop."""
 
-    def __init__(self, config: BusConfig | None = None) -> None:
+    def __init__(self, config: BusConfig | None = None, role: str | None = None) -> None:
         self.config = config or BusConfig()
+        self.role = self.config.security.role or role
         self.session: zenoh.Session | None = None
         self.loop: asyncio.AbstractEventLoop | None = None
         self._publishers: dict[str, Any] = {}
@@ -202,7 +283,10 @@ class Bus:
     async def open(self) -> Bus:
         _init_zenoh_log()
         self.loop = asyncio.get_running_loop()
-        conf = self.config.zenoh_config()
+        cred = self.config.credentials(self.role)  # SecurityError: never a silent fallback
+        if cred is not None:
+            await wait_for_router(self.config, cred)
+        conf = self.config.zenoh_config(cred)
         self.session = await asyncio.to_thread(zenoh.open, conf)
         return self
 
@@ -446,7 +530,12 @@ class Bus:
 
 
 def _common_pattern(keys: list[str]) -> str:
+    """One key expression matching every key: chunks that differ become ``*`` (keys of one
+    depth, e.g. the liveliness tokens ``rover/<id>/alive/<service>``), else a common prefix
+    and ``**``. Narrow on purpose: the access rules allow watching ``alive/*``, not more."""
     parts = [k.split("/") for k in keys]
+    if parts and all(len(p) == len(parts[0]) for p in parts):
+        return "/".join(c[0] if len(set(c)) == 1 else "*" for c in zip(*parts, strict=True))
     prefix = []
     for chunks in zip(*parts, strict=False):
         if len(set(chunks)) != 1:
@@ -484,17 +573,44 @@ class LivelinessWatch(AsyncIterator[tuple[str, bool]]):
                 self._sub.undeclare()
 
 
-class Router:
-    """An in-process Zenoh router (zenohd is not on PyPI; NOTES)."""
+class RouterSecurity(BaseModel):
+    """The router's side of mutual TLS and the access rules it enforces."""
 
-    def __init__(self, listen: list[str], admin: bool = True) -> None:
+    pki_dir: str
+    rover_ids: list[str] = Field(default_factory=lambda: ["r1"])
+
+
+class Router:
+    """An in-process Zenoh router (zenohd is not on PyPI; NOTES).
+
+    With ``security`` it listens on tls/ endpoints, demands a client certificate from the
+    deployment's CA and enforces the access rules generated from the wiring table
+    (`common.security.acl_config`); ``extra_roles`` adds roles beyond the table (tests).
+    """
+
+    def __init__(
+        self,
+        listen: list[str],
+        admin: bool = True,
+        security: RouterSecurity | None = None,
+        extra_roles: dict[str, Any] | None = None,
+        extra_grants: dict[str, Any] | None = None,
+    ) -> None:
         _init_zenoh_log()
-        conf = {
+        conf: dict[str, Any] = {
             "mode": "router",
             "listen": {"endpoints": listen},
             "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
             "adminspace": {"enabled": admin},
         }
+        if security is not None:
+            bad = [e for e in listen if not e.startswith("tls/")]
+            if bad:
+                raise SecurityError(f"a secured router listens on tls/ endpoints, not {bad}")
+            cred = credentials(security.pki_dir, ROUTER_ROLE)
+            conf["transport"] = {"link": {"tls": tls_listen_config(cred)}}
+            conf["access_control"] = acl_config(security.rover_ids, extra_roles, extra_grants)
+        self.secured = security is not None
         self.session = zenoh.open(zenoh.Config.from_json5(json.dumps(conf)))
 
     @property

@@ -27,6 +27,13 @@ class RoverKeys:
         if not self.rover_id or bad:
             raise ValueError(f"rover_id {self.rover_id!r} must be a non-empty single key chunk")
 
+    @classmethod
+    def any_rover(cls) -> RoverKeys:
+        """Key expressions matching every rover (``rover/*/...``): for access rules."""
+        keys = object.__new__(cls)
+        object.__setattr__(keys, "rover_id", "*")
+        return keys
+
     @property
     def root(self) -> str:
         return f"rover/{self.rover_id}"

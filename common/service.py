@@ -35,6 +35,7 @@ from common.bus import Bus, BusConfig, Subscription
 from common.clock import MissionClock
 from common.keys import RoverKeys
 from common.messages import Message
+from common.security import SecurityError
 from common.time_model import TimeModel
 from common.wiring import NODES, Port, chunks_intersect
 
@@ -311,6 +312,14 @@ def build_arg_parser(name: str, description: str) -> argparse.ArgumentParser:
         "--connect", action="append", metavar="ENDPOINT", help="router endpoint (repeatable)"
     )
     parser.add_argument("--log-level", help="DEBUG, INFO, WARNING, ERROR")
+    parser.add_argument(
+        "--pki", metavar="DIR", help="credentials directory (shortcut for bus.security.pki_dir)"
+    )
+    parser.add_argument(
+        "--insecure",
+        action="store_true",
+        help="no authentication: plain tcp, no access control (explicit opt-out)",
+    )
     return parser
 
 
@@ -322,6 +331,10 @@ def config_from_args(cls: type[Service], args: argparse.Namespace) -> ServiceCon
         overrides.append("bus.connect=[" + ", ".join(f'"{e}"' for e in args.connect) + "]")
     if args.log_level:
         overrides.append(f'log_level="{args.log_level}"')
+    if args.pki:
+        overrides.append(f"bus.security.pki_dir={json.dumps(str(args.pki))}")
+    if args.insecure:
+        overrides.append('bus.security.mode="insecure"')
     path = args.config if args.config and os.path.exists(args.config) else None
     if args.config and path is None and args.config != str(DEFAULT_CONFIG):
         raise SystemExit(f"config file not found: {args.config}")
@@ -330,7 +343,7 @@ def config_from_args(cls: type[Service], args: argparse.Namespace) -> ServiceCon
 
 async def _amain(cls: type[Service], config: ServiceConfig) -> int:
     loop = asyncio.get_running_loop()
-    async with Bus(config.bus) as bus:
+    async with Bus(config.bus, role=cls.name) as bus:
         service = cls(config, bus)
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, service.stopping.set)
@@ -355,5 +368,8 @@ def run_service(cls: type[Service], argv: list[str] | None = None) -> int:
     setup_logging(cls.name, config.log_level)
     try:
         return asyncio.run(_amain(cls, config))
+    except SecurityError as exc:
+        logging.getLogger(cls.name).error("cannot join the bus: %s", exc)
+        return 2
     except KeyboardInterrupt:
         return 130

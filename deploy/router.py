@@ -1,8 +1,12 @@
-"""In-process Zenoh router: ``python -m deploy.router [--listen tcp/127.0.0.1:7447]``.
+"""In-process Zenoh router: ``python -m deploy.router [--listen tls/127.0.0.1:7447]``.
 
-zenohd is not on PyPI, so a Python session in router mode is the router (NOTES). Multicast and
-gossip scouting are off; the admin space is on, so ``@/<zid>/router`` shows its locators and
-sessions. Prints ``router listening on <locators>`` once ready, then runs until SIGINT/SIGTERM.
+zenohd is not on PyPI, so a Python session in router mode is the router (NOTES). By default it
+is secured (docs/security.md): it listens on tls/ endpoints with the ``router`` certificate of
+``--pki``, accepts only clients with a certificate of the same CA, and enforces the access rules
+generated from the wiring table for ``--rover-id`` (default deny). ``--insecure`` listens on
+plain tcp with no rules. Multicast and gossip scouting are off; the admin space is on, so
+``@/<zid>/router`` shows its locators and sessions. Prints ``router listening on <locators>``
+once ready, then runs until SIGINT/SIGTERM.
 """
 
 from __future__ import annotations
@@ -12,7 +16,8 @@ import signal
 import sys
 import threading
 
-from common.bus import Router
+from common.bus import Router, RouterSecurity
+from common.security import SecurityError
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -28,12 +33,35 @@ def main(argv: list[str] | None = None) -> int:
         help="endpoint to listen on (repeatable; default tcp/127.0.0.1:7447)",
     )
     parser.add_argument("--no-admin", action="store_true", help="disable the admin space")
+    parser.add_argument(
+        "--pki", default="runs/pki", help="credentials directory (default: %(default)s)"
+    )
+    parser.add_argument(
+        "--rover-id",
+        action="append",
+        metavar="ID",
+        help="rover whose keys the access rules cover (repeatable; default r1)",
+    )
+    parser.add_argument(
+        "--insecure", action="store_true", help="plain tcp, no authentication, no access rules"
+    )
     args = parser.parse_args(argv)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    with Router(args.listen or ["tcp/127.0.0.1:7447"], admin=not args.no_admin) as router:
-        print(f"router listening on {' '.join(router.locators)}", flush=True)
+    proto = "tcp" if args.insecure else "tls"
+    listen = args.listen or [f"{proto}/127.0.0.1:7447"]
+    security = None if args.insecure else RouterSecurity(
+        pki_dir=args.pki, rover_ids=args.rover_id or ["r1"]
+    )
+    try:
+        router = Router(listen, admin=not args.no_admin, security=security)
+    except SecurityError as exc:
+        print(f"router: {exc}", file=sys.stderr, flush=True)
+        return 2
+    with router:
+        mode = "insecure (no authentication)" if args.insecure else "mutual TLS + access rules"
+        print(f"router listening on {' '.join(router.locators)}, {mode}", flush=True)
         stop.wait()
     print("router stopped", flush=True)
     return 0

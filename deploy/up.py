@@ -21,9 +21,10 @@ import time
 import tomllib
 from pathlib import Path
 
-from common.bus import Bus, BusConfig
+from common.bus import Bus, BusConfig, BusSecurity
 from common.keys import RoverKeys
 from common.messages import MissionStatus
+from common.security import SecurityError, ensure_pki
 from common.service import apply_overrides, read_config_file
 from deploy.launcher import REPO, Deployment, ServiceSpec, Supervisor, python_argv
 
@@ -82,12 +83,24 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         "service or 'common', values are TOML literals, e.g. --set coarse_planner.planner."
         "horizon=24 --set 'common.time_model.charge=\"measured\"'",
     )
+    parser.add_argument(
+        "--pki",
+        type=Path,
+        default=REPO / "runs" / "pki",
+        help="the deployment's credentials: CA and one certificate per role, created on "
+        "first use (default: runs/pki; docs/security.md)",
+    )
+    parser.add_argument(
+        "--insecure",
+        action="store_true",
+        help="no authentication and no access control (plain tcp): an explicit opt-out",
+    )
     parser.add_argument("--quiet", action="store_true", help="do not stream service logs")
     return parser.parse_args(argv)
 
 
 def resolve_config(
-    path: Path, overrides: list[str], sections: set[str], out: Path
+    path: Path, overrides: list[str], sections: set[str], out: Path, launch: list[str]
 ) -> Path:
     """The run's whole configuration (``extends`` resolved, ``--set`` applied), written to
     ``<out>/config.json``: every service reads that file, so the run records what it ran."""
@@ -98,7 +111,7 @@ def resolve_config(
             raise ValueError(f"--set {item}: unknown section {section!r} (one of {known})")
         if "." not in item.partition("=")[0]:
             raise ValueError(f"--set {item}: expected SECTION.KEY=VALUE")
-    doc = apply_overrides(read_config_file(path), overrides)
+    doc = apply_overrides(read_config_file(path), [*overrides, *launch])
     resolved = out / "config.json"
     resolved.write_text(json.dumps(doc, indent=1, sort_keys=True))
     return resolved
@@ -142,13 +155,23 @@ async def run(args: argparse.Namespace) -> int:
     deployment = Deployment.load(args.deployment)
     out = args.out or REPO / "runs" / time.strftime("%Y%m%d-%H%M%S")
     out.mkdir(parents=True, exist_ok=True)
-    endpoint = f"tcp/127.0.0.1:{args.port}"
+    endpoint = f"{'tcp' if args.insecure else 'tls'}/127.0.0.1:{args.port}"
     keys = RoverKeys(args.rover_id)
+    pki = args.pki.resolve()
+    security = [
+        f"common.bus.security.mode={json.dumps('insecure' if args.insecure else 'mtls')}",
+        f"common.bus.security.pki_dir={json.dumps(str(pki))}",
+    ]
     try:
         config = resolve_config(
-            args.config, args.overrides, {s.name for s in deployment.services}, out
+            args.config, args.overrides, {s.name for s in deployment.services}, out, security
         )
-    except (ValueError, OSError, tomllib.TOMLDecodeError) as exc:
+        if args.insecure:
+            log.warning("insecure: no authentication, no access control (--insecure)")
+        else:
+            for what in ensure_pki(pki):
+                log.info("credentials in %s: issued %s", pki, what)
+    except (ValueError, OSError, tomllib.TOMLDecodeError, SecurityError) as exc:
         log.error("configuration: %s", exc)
         return 2
     subs = substitutions(args, out, endpoint, config)
@@ -160,11 +183,14 @@ async def run(args: argparse.Namespace) -> int:
 
     sup = Supervisor(out, echo=not args.quiet)
     if deployment.router.start:
+        secured = ["--insecure"] if args.insecure else [
+            "--pki", str(pki), "--rover-id", args.rover_id
+        ]
         router = ServiceSpec(
             name="router",
             module="deploy.router",
             liveliness=False,
-            args=["--listen", endpoint],
+            args=["--listen", endpoint, *secured],
             restart="on-failure",
             max_restarts=2,
         )
@@ -181,7 +207,13 @@ async def run(args: argparse.Namespace) -> int:
     code = 0
     await sup.start_all()
     try:
-        bus_config = BusConfig(connect=[endpoint], connect_timeout_ms=20_000)
+        bus_config = BusConfig(
+            connect=[endpoint],
+            connect_timeout_ms=20_000,
+            security=BusSecurity(
+                mode="insecure" if args.insecure else "mtls", pki_dir=str(pki), role="observer"
+            ),
+        )
         async with Bus(bus_config) as bus:
             wanted = [keys.alive(s.name) for s in specs if s.liveliness]
             timeout = max([s.ready_timeout_s for s in specs] or [1.0])

@@ -12,27 +12,53 @@ from pathlib import Path
 
 import pytest
 
-from common.bus import Bus, BusConfig, Router
+from common.bus import Bus, BusConfig, BusSecurity, Router, RouterSecurity
+from common.security import ensure_pki
+from common.wiring import roles
+from tests.support.roles import TEST_GRANTS, TEST_ROLES
 
 REPO = Path(__file__).resolve().parent.parent
 
 
 @pytest.fixture(scope="session")
-def router() -> Iterator[Router]:
-    with Router(["tcp/127.0.0.1:0"]) as r:
+def pki(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The test deployment's CA and credentials: every role of the wiring table plus the
+    test roles (tests/support/roles.py)."""
+    path = tmp_path_factory.mktemp("pki")
+    ensure_pki(path, [*roles(), *TEST_ROLES])
+    return path
+
+
+@pytest.fixture(scope="session")
+def router(pki: Path) -> Iterator[Router]:
+    """The secured router every test shares: mutual TLS, access rules for any rover id."""
+    security = RouterSecurity(pki_dir=str(pki), rover_ids=["*"])
+    with Router(
+        ["tls/127.0.0.1:0"], security=security, extra_roles=TEST_ROLES, extra_grants=TEST_GRANTS
+    ) as r:
         yield r
 
 
 @pytest.fixture(scope="session")
 def endpoint(router: Router) -> str:
-    locators = [loc for loc in router.locators if loc.startswith("tcp/127.0.0.1:")]
+    locators = [loc for loc in router.locators if loc.startswith("tls/127.0.0.1:")]
     assert locators, f"router has no loopback locator: {router.locators}"
     return locators[0]
 
 
+def config_as(endpoint: str, pki: Path, role: str) -> BusConfig:
+    return BusConfig(
+        connect=[endpoint],
+        connect_timeout_ms=5000,
+        lease_ms=1000,
+        security=BusSecurity(pki_dir=str(pki), role=role),
+    )
+
+
 @pytest.fixture
-def bus_config(endpoint: str) -> BusConfig:
-    return BusConfig(connect=[endpoint], connect_timeout_ms=5000, lease_ms=1000)
+def bus_config(endpoint: str, pki: Path) -> BusConfig:
+    """The test process's own session: the ``tester`` role."""
+    return config_as(endpoint, pki, "tester")
 
 
 @pytest.fixture
@@ -77,7 +103,7 @@ class ServiceProcess:
 
 
 @pytest.fixture
-def start_service(endpoint: str, tmp_path: Path) -> Iterator:
+def start_service(endpoint: str, pki: Path, tmp_path: Path) -> Iterator:
     started: list[ServiceProcess] = []
 
     def _start(module: str, *args: str, rover_id: str = "t1") -> ServiceProcess:
@@ -87,6 +113,8 @@ def start_service(endpoint: str, tmp_path: Path) -> Iterator:
             [
                 "--connect",
                 endpoint,
+                "--pki",
+                str(pki),
                 "--rover-id",
                 rover_id,
                 "--set",

@@ -18,6 +18,8 @@ def _free_port() -> int:
 
 
 def _up(tmp_path: Path, deployment: str, *extra: str) -> subprocess.CompletedProcess[str]:
+    """up.py on a test deployment, insecure: the test services are not roles of the wiring
+    table (the secured launcher is what tests/integration/test_mission.py runs)."""
     dep = tmp_path / "deployment.toml"
     dep.write_text(deployment)
     return subprocess.run(
@@ -32,6 +34,7 @@ def _up(tmp_path: Path, deployment: str, *extra: str) -> subprocess.CompletedPro
             str(_free_port()),
             "--rover-id",
             "up1",
+            "--insecure",
             *extra,
         ],
         cwd=REPO,
@@ -45,7 +48,8 @@ ECHO = """
 [[service]]
 name = "echo"
 module = "tests.support.echo_service"
-args = ["--connect", "{connect}", "--rover-id", "{rover_id}", "--set", 'state_dir="{out}/state"']
+args = ["--config", "{config}", "--connect", "{connect}", "--rover-id", "{rover_id}",
+        "--set", 'state_dir="{out}/state"']
 ready_timeout_s = 30
 """
 
@@ -84,7 +88,7 @@ def test_up_names_a_service_that_does_not_come_up(tmp_path: Path) -> None:
 [[service]]
 name = "silent"
 module = "tests.support.echo_service"
-args = ["--connect", "{connect}", "--rover-id", "other"]
+args = ["--config", "{config}", "--connect", "{connect}", "--rover-id", "other"]
 ready_timeout_s = 3
 """,
     )
@@ -95,7 +99,7 @@ ready_timeout_s = 3
 def test_up_set_overrides_reach_the_resolved_config(tmp_path: Path) -> None:
     result = _up(
         tmp_path,
-        ECHO.replace('"{rover_id}",', '"{rover_id}", "--config", "{config}",'),
+        ECHO,
         "--set",
         'echo.greeting="hi"',
         "--set",

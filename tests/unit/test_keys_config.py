@@ -28,9 +28,9 @@ def test_config_file_common_section_and_overrides(tmp_path: Path) -> None:
     path.write_text(
         '[common]\nrover_id = "r7"\n[common.bus]\nlease_ms = 500\n[svc]\nlog_level = "DEBUG"\n'
     )
-    cfg = load_config(ServiceConfig, "svc", path, ['bus.connect=["tcp/10.1.1.1:7447"]'])
+    cfg = load_config(ServiceConfig, "svc", path, ['bus.connect=["tls/10.1.1.1:7447"]'])
     assert cfg.rover_id == "r7" and cfg.log_level == "DEBUG"
-    assert cfg.bus.lease_ms == 500 and cfg.bus.connect == ["tcp/10.1.1.1:7447"]
+    assert cfg.bus.lease_ms == 500 and cfg.bus.connect == ["tls/10.1.1.1:7447"]
 
 
 def test_bad_override_is_rejected() -> None:
@@ -41,14 +41,14 @@ def test_bad_override_is_rejected() -> None:
 def test_config_extends_a_base_file(tmp_path: Path) -> None:
     (tmp_path / "base.toml").write_text(
         '[common]\nrover_id = "r1"\nstate_dir = "s"\n[common.bus]\nlease_ms = 500\n'
-        'connect = ["tcp/a:1", "tcp/b:2"]\n'
+        'connect = ["tls/a:1", "tls/b:2"]\n'
     )
     (tmp_path / "exp.toml").write_text(
-        'extends = "base.toml"\n[common]\nrover_id = "r2"\n[common.bus]\nconnect = ["tcp/c:3"]\n'
+        'extends = "base.toml"\n[common]\nrover_id = "r2"\n[common.bus]\nconnect = ["tls/c:3"]\n'
     )
     cfg = load_config(ServiceConfig, "svc", tmp_path / "exp.toml")
     assert (cfg.rover_id, cfg.state_dir, cfg.bus.lease_ms) == ("r2", "s", 500)
-    assert cfg.bus.connect == ["tcp/c:3"]  # lists replace, tables merge
+    assert cfg.bus.connect == ["tls/c:3"]  # lists replace, tables merge
     (tmp_path / "loop.toml").write_text('extends = "loop.toml"\n')
     with pytest.raises(ValueError, match="extends itself"):
         load_config(ServiceConfig, "svc", tmp_path / "loop.toml")
@@ -73,3 +73,15 @@ def test_paper_config_restores_the_papers_settings() -> None:
     # everything else is the mission's
     assert paper["executive"] == mission["executive"]
     assert paper["coarse_planner"]["planner"]["min_step_m"] == 3.0
+
+
+def test_mutual_tls_refuses_a_plain_tcp_endpoint() -> None:
+    """No silent downgrade: a tcp/ endpoint under mtls is a configuration error."""
+    with pytest.raises(ValueError, match="mutual TLS needs tls/ endpoints"):
+        load_config(ServiceConfig, "svc", None, ['bus.connect=["tcp/127.0.0.1:7447"]'])
+
+
+def test_insecure_is_explicit_and_dials_the_same_port_over_tcp() -> None:
+    cfg = load_config(ServiceConfig, "svc", None, ['bus.security.mode="insecure"'])
+    assert cfg.bus.connect == ["tcp/127.0.0.1:7447"]
+    assert ServiceConfig().bus.security.mode == "mtls"  # the default is secured
