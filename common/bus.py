@@ -25,17 +25,22 @@ from __future__ import annotations
 import asyncio
 import collections
 import contextlib
+import contextvars
 import json
 import logging
+import math
+import secrets
 import time
 from collections.abc import AsyncIterator, Awaitable, Callable
+from dataclasses import dataclass
 from typing import Any, Literal, TypeVar
 
+import msgpack
 import zenoh
 from pydantic import BaseModel, Field, model_validator
 
-from common.codec import DecodeError
-from common.messages import ErrorReply, Message, decode, encode
+from common.codec import DecodeError, safe_text
+from common.messages import MAX_REASON, ErrorCode, ErrorReply, Message, decode, encode
 from common.security import (
     ROUTER_ROLE,
     Credentials,
@@ -96,6 +101,12 @@ class BusConfig(BaseModel):
         -1, description="how long to wait for a router at start [ms]; -1 waits forever"
     )
     security: BusSecurity = Field(default_factory=BusSecurity)
+    reply_window: int = Field(
+        64,
+        ge=0,
+        le=4096,
+        description="answers remembered per served key for repeated request ids [count]",
+    )
 
     @model_validator(mode="after")
     def _endpoints_match_security(self) -> BusConfig:
@@ -167,7 +178,9 @@ class BusError(Exception):
 
 
 class RequestTimeout(BusError):
-    pass
+    def __init__(self, text: str, request_id: str | None = None) -> None:
+        super().__init__(text)
+        self.request_id = request_id  # retry with it: the server answers a repeat only once
 
 
 class NoResponder(BusError):
@@ -178,6 +191,112 @@ class RemoteError(BusError):
     def __init__(self, key: str, code: str, reason: str) -> None:
         super().__init__(f"{key}: {code}: {reason}")
         self.key, self.code, self.reason = key, code, reason
+
+
+class HandlerError(Exception):
+    """Raised by a handler for a transient refusal; its ``code`` goes into the error reply
+    (not remembered for the request id, so a retry may succeed)."""
+
+    code: ErrorCode = "internal"
+
+
+class Unavailable(HandlerError):
+    """A dependency of the handler is missing (answered at once instead of waiting)."""
+
+    code: ErrorCode = "unavailable"
+
+
+class Expired(HandlerError):
+    """The request's deadline passed before the work could be committed."""
+
+    code: ErrorCode = "expired"
+
+
+_DEADLINE: contextvars.ContextVar[float | None] = contextvars.ContextVar("deadline", default=None)
+
+
+def check_deadline(what: str) -> None:
+    """Inside a handler: raise `Expired` if the request's deadline has passed (call it just
+    before committing a state change, so late work is dropped instead of applied late)."""
+    deadline = _DEADLINE.get()
+    if deadline is not None and time.time() > deadline:
+        raise Expired(f"{what}: {time.time() - deadline:.2f} s past the request's deadline")
+
+
+def new_request_id() -> str:
+    return secrets.token_hex(8)
+
+
+@dataclass(frozen=True)
+class RequestMeta:
+    """What travels in a query's attachment: the request id and its deadline (wall clock,
+    seconds since the epoch; hosts of one deployment keep their clocks in sync)."""
+
+    request_id: str | None = None
+    deadline: float | None = None
+
+    def pack(self) -> bytes:
+        return msgpack.packb({"id": self.request_id, "deadline": self.deadline})
+
+    @classmethod
+    def unpack(cls, data: bytes | None) -> RequestMeta:
+        """None (a client of another kind, e.g. the zenoh CLI) means no id and no deadline."""
+        if data is None:
+            return cls()
+        if len(data) > MAX_ATTACHMENT:
+            raise DecodeError(f"attachment of {len(data)} bytes (at most {MAX_ATTACHMENT})")
+        try:
+            obj = msgpack.unpackb(data, raw=False)
+        except Exception as exc:
+            raise DecodeError("attachment is not request metadata") from exc
+        if not isinstance(obj, dict):
+            raise DecodeError("attachment is not request metadata")
+        rid, deadline = obj.get("id"), obj.get("deadline")
+        if rid is not None and (not isinstance(rid, str) or not 0 < len(rid) <= 64):
+            raise DecodeError("request id must be a string of 1 to 64 characters")
+        if deadline is not None and (
+            isinstance(deadline, bool)
+            or not isinstance(deadline, int | float)
+            or not math.isfinite(deadline)
+        ):
+            raise DecodeError("deadline must be a finite number")
+        return cls(rid, None if deadline is None else float(deadline))
+
+    def expired(self) -> bool:
+        return self.deadline is not None and time.time() > self.deadline
+
+    def late_s(self) -> float:
+        return 0.0 if self.deadline is None else time.time() - self.deadline
+
+
+#: Largest request attachment accepted [bytes] (an id and a deadline need ~40).
+MAX_ATTACHMENT = 256
+
+
+class ReplyCache:
+    """The answers to the last ``size`` request ids of one key (idempotent retries)."""
+
+    def __init__(self, size: int) -> None:
+        self.size = size
+        self._items: collections.OrderedDict[str, tuple[bool, bytes]] = collections.OrderedDict()
+
+    def get(self, request_id: str | None) -> tuple[bool, bytes] | None:
+        if request_id is None or request_id not in self._items:
+            return None
+        self._items.move_to_end(request_id)
+        return self._items[request_id]
+
+    def put(self, request_id: str | None, ok: bool, payload: bytes) -> None:
+        if request_id is None or self.size <= 0:
+            return
+        self._items[request_id] = (ok, payload)
+        self._items.move_to_end(request_id)
+        while len(self._items) > self.size:
+            self._items.popitem(last=False)
+
+
+def _error(code: ErrorCode, reason: str) -> bytes:
+    return encode(ErrorReply(code=code, reason=safe_text(reason, MAX_REASON)))
 
 
 class _Inbox:
@@ -244,7 +363,7 @@ class Subscription(AsyncIterator[tuple[str, M]]):
                 try:
                     msg = decode(payload, self._type)
                 except DecodeError as exc:
-                    log.error("dropped message on %s: %s", key, exc)
+                    log.error("dropped message on %s: %s", key, safe_text(str(exc)))
                     continue
                 yield key, msg  # type: ignore[misc]
 
@@ -336,10 +455,32 @@ class Bus:
         key: str,
         handler: Callable[[M], Awaitable[Message]],
         request_type: type[M] | tuple[type[Message], ...],
+        max_bytes: int | None = None,
     ) -> None:
-        """Declare a queryable; queries on it are handled one at a time, in arrival order."""
+        """Declare a queryable; queries on it are handled one at a time, in arrival order.
+
+        Intake, cheapest check first (docs/architecture.md, "Requests"): a payload over
+        ``max_bytes`` is answered ``too_large`` on the zenoh thread, before it is copied or
+        queued; on the loop, a request past its deadline is answered ``expired``, a repeated
+        request id gets the first answer again, then the payload is decoded and validated
+        (``decode``), and only then does the handler run.
+        """
         inbox = _Inbox(self.loop)
-        queryable = self.session.declare_queryable(key, inbox.put)
+        limit = max_bytes
+
+        def on_query(query: Any) -> None:  # zenoh thread: constant cost for an oversized one
+            size = len(query.payload) if query.payload is not None else 0
+            if limit is not None and size > limit:
+                try:
+                    query.reply_err(
+                        _error("too_large", f"payload of {size} bytes, this key takes {limit}")
+                    )
+                finally:
+                    query.drop()
+                return
+            inbox.put(query)
+
+        queryable = self.session.declare_queryable(key, on_query)
 
         class _Closer:
             def close(self_inner) -> None:
@@ -349,7 +490,8 @@ class Bus:
 
         self._closables.append(_Closer())
         types = request_type if isinstance(request_type, tuple) else (request_type,)
-        self._spawn(self._serve_loop(key, inbox, handler, types))
+        cache = ReplyCache(self.config.reply_window)
+        self._spawn(self._serve_loop(key, inbox, handler, types, cache))
 
     async def _serve_loop(
         self,
@@ -357,47 +499,77 @@ class Bus:
         inbox: _Inbox,
         handler: Callable[[Any], Awaitable[Message]],
         types: tuple[type[Message], ...],
+        cache: ReplyCache,
     ) -> None:
         async for batch in inbox.batches():
             while batch:
                 query = batch.popleft()
-                await self._answer(key, query, handler, types)
+                await self._answer(query, handler, types, cache)
 
     async def _answer(
         self,
-        key: str,
         query: Any,
         handler: Callable[[Any], Awaitable[Message]],
         types: tuple[type[Message], ...],
+        cache: ReplyCache,
     ) -> None:
         qkey = str(query.key_expr)
         try:
-            payload = query.payload.to_bytes() if query.payload is not None else b""
             try:
-                request = decode(payload)
+                meta = RequestMeta.unpack(
+                    query.attachment.to_bytes() if query.attachment is not None else None
+                )
+            except DecodeError as exc:
+                query.reply_err(_error("decode", str(exc)))
+                return
+            if meta.expired():
+                log.warning("expired request on %s (%.2f s late)", qkey, meta.late_s())
+                query.reply_err(_error("expired", f"{meta.late_s():.2f} s past its deadline"))
+                return
+            seen = cache.get(meta.request_id)
+            if seen is not None:  # a retry: the first answer again, nothing is redone
+                ok, payload = seen
+                if ok:
+                    query.reply(qkey, payload)
+                else:
+                    query.reply_err(payload)
+                return
+            try:
+                request = decode(query.payload.to_bytes() if query.payload is not None else b"")
                 if not isinstance(request, types):
                     names = ", ".join(t.SCHEMA for t in types)
-                    raise DecodeError(f"expected schema {names}, got {request.SCHEMA!r}")
+                    raise DecodeError(f"expected schema {names}, got {request.SCHEMA}")
             except DecodeError as exc:
-                log.error("rejected request on %s: %s", qkey, exc)
-                query.reply_err(encode(ErrorReply(code="decode", reason=str(exc))))
+                log.warning("rejected request on %s: %s", qkey, safe_text(str(exc)))
+                answer = _error("decode", str(exc))
+                cache.put(meta.request_id, False, answer)
+                query.reply_err(answer)
                 return
+            token = _DEADLINE.set(meta.deadline)
             try:
                 reply = await handler(request)
+            except HandlerError as exc:  # transient (expired, unavailable): not remembered
+                log.warning("%s on %s: %s", exc.code, qkey, safe_text(str(exc)))
+                query.reply_err(_error(exc.code, str(exc)))
+                return
             except ValueError as exc:
-                log.warning("invalid request on %s: %s", qkey, exc)
-                query.reply_err(encode(ErrorReply(code="invalid", reason=str(exc))))
+                log.warning("invalid request on %s: %s", qkey, safe_text(str(exc)))
+                answer = _error("invalid", str(exc))
+                cache.put(meta.request_id, False, answer)
+                query.reply_err(answer)
                 return
             except asyncio.CancelledError:
-                query.reply_err(encode(ErrorReply(code="unavailable", reason="shutting down")))
+                query.reply_err(_error("unavailable", "shutting down"))
                 raise
             except Exception as exc:
                 log.exception("handler for %s failed", qkey)
-                query.reply_err(
-                    encode(ErrorReply(code="internal", reason=f"{type(exc).__name__}: {exc}"))
-                )
+                query.reply_err(_error("internal", f"{type(exc).__name__}: {exc}"))
                 return
-            query.reply(qkey, encode(reply))
+            finally:
+                _DEADLINE.reset(token)
+            payload = encode(reply)
+            cache.put(meta.request_id, True, payload)
+            query.reply(qkey, payload)
         except asyncio.CancelledError:
             raise
         except Exception:
@@ -411,11 +583,19 @@ class Bus:
         msg: Message,
         reply_type: type[R],
         timeout: float = 10.0,
+        request_id: str | None = None,
     ) -> R:
-        """Query ``key`` and return the first reply, decoded as ``reply_type``."""
+        """Query ``key`` and return the first reply, decoded as ``reply_type``.
+
+        The request carries an id (``request_id``, or a fresh one) and its deadline (now +
+        ``timeout``, wall clock): a server answers a repeated id with its first answer and
+        drops work whose deadline has passed, so a retry after a timeout is safe only with
+        the same id (`RequestTimeout.request_id`).
+        """
         loop = asyncio.get_running_loop()
         fut: asyncio.Future[list[Any]] = loop.create_future()
         replies: list[Any] = []
+        meta = RequestMeta(request_id or new_request_id(), time.time() + timeout)
 
         def on_reply(reply: Any) -> None:  # zenoh thread
             if reply.ok is not None:
@@ -435,13 +615,16 @@ class Bus:
             key,
             zenoh.handlers.Callback(on_reply, on_drop),
             payload=encode(msg),
+            attachment=meta.pack(),
             timeout=timeout,
             target=zenoh.QueryTarget.BEST_MATCHING,
         )
         try:
             results = await asyncio.wait_for(fut, timeout + 2.0)
         except TimeoutError as exc:
-            raise RequestTimeout(f"{key}: no answer within {timeout:.1f} s") from exc
+            raise RequestTimeout(
+                f"{key}: no answer within {timeout:.1f} s", meta.request_id
+            ) from exc
         if not results:
             raise NoResponder(f"{key}: no service answers this key")
         kind, payload = results[0]
@@ -451,10 +634,12 @@ class Bus:
             except DecodeError:
                 text = payload.decode(errors="replace")
                 if "timeout" in text.lower():
-                    raise RequestTimeout(f"{key}: no answer within {timeout:.1f} s") from None
-                raise RemoteError(key, "unknown", text) from None
+                    raise RequestTimeout(
+                        f"{key}: no answer within {timeout:.1f} s", meta.request_id
+                    ) from None
+                raise RemoteError(key, "unknown", safe_text(text)) from None
             if err.code == "timeout":
-                raise RequestTimeout(f"{key}: {err.reason}")
+                raise RequestTimeout(f"{key}: {err.reason}", meta.request_id)
             raise RemoteError(key, err.code, err.reason)
         try:
             return decode(payload, reply_type)  # type: ignore[return-value]

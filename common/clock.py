@@ -11,20 +11,36 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import logging
 
 from common.bus import Bus, Subscription
 from common.keys import RoverKeys
 from common.messages import ClockTick
 
+log = logging.getLogger("clock")
+
+#: Largest jump of mission time between two ticks a follower accepts [s]: longer than any
+#: single request advances the simulation (a drive budget or an `advance` is at most 600 s).
+MAX_JUMP_S = 900.0
+
 
 class MissionClock:
-    """Latest known mission time [s]; monotone."""
+    """Latest known mission time [s]; monotone.
 
-    def __init__(self) -> None:
+    Ticks are checked (defence in depth behind the access rules, which already let only the
+    simulator bridge publish them): a tick that goes backwards, or jumps ahead by more than
+    ``max_jump_s`` since the last accepted one, is refused and logged. The first tick a
+    follower hears is taken as it is (a service that joins mid-mission).
+    """
+
+    def __init__(self, max_jump_s: float = MAX_JUMP_S) -> None:
         self._now = 0.0
         self._changed = asyncio.Event()
         self._task: asyncio.Task[None] | None = None
         self.ticks = 0
+        self.max_jump_s = max_jump_s
+        self.refused = 0
+        self._heard_tick = False
 
     @property
     def now(self) -> float:
@@ -36,6 +52,26 @@ class MissionClock:
             self.ticks += 1
             self._changed.set()
             self._changed = asyncio.Event()
+
+    def tick(self, mission_time_s: float) -> bool:
+        """A clock tick from the simulator bridge; False (and a log line) if refused."""
+        t = mission_time_s
+        if self._heard_tick and (t < self._now - 1e-9 or t - self._now > self.max_jump_s):
+            self.refused += 1
+            if self.refused <= 5 or self.refused % 100 == 0:  # bounded log volume
+                what = "goes backwards" if t < self._now else "jumps ahead"
+                log.error(
+                    "refused clock tick %.3f s: %s from %.3f s (bound %.0f s; %d refused)",
+                    t,
+                    what,
+                    self._now,
+                    self.max_jump_s,
+                    self.refused,
+                )
+            return False
+        self._heard_tick = True
+        self.observe(t)
+        return True
 
     async def wait_until(self, mission_time_s: float) -> float:
         """Return once mission time reaches ``mission_time_s``."""
@@ -49,7 +85,7 @@ class MissionClock:
 
         async def _run() -> None:
             async for _key, tick in ticks:
-                self.observe(tick.mission_time_s)
+                self.tick(tick.mission_time_s)
 
         self._task = asyncio.ensure_future(_run())
 

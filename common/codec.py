@@ -21,6 +21,16 @@ class DecodeError(ValueError):
     """A payload that cannot be turned into the expected message; the text says why."""
 
 
+def safe_text(text: str, limit: int = 300) -> str:
+    """``text`` fit for a log line or an error reply: control characters escaped (no forged
+    log lines or terminal escapes), at most ``limit`` characters with a cut marker."""
+    out = text.encode("unicode_escape", errors="backslashreplace").decode("ascii")
+    out = out.replace("\\\\", "\\")  # keep plain backslashes readable
+    if len(out) > limit:
+        out = out[: limit - 20] + f"...[{len(out) - limit + 20} cut]"
+    return out
+
+
 def _default(obj: Any) -> Any:
     if isinstance(obj, np.ndarray):
         arr = obj if obj.flags.c_contiguous else obj.copy(order="C")

@@ -14,7 +14,7 @@ from typing import Annotated, Any, ClassVar, Literal, TypeVar
 import numpy as np
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, PlainSerializer, ValidationError
 
-from common.codec import DecodeError, pack_envelope, unpack_envelope
+from common.codec import DecodeError, pack_envelope, safe_text, unpack_envelope
 
 
 def _as_ndarray(value: Any) -> np.ndarray:
@@ -74,9 +74,9 @@ def decode(data: bytes, expected: type[M] | None = None) -> M | Message:
     schema, version, body = unpack_envelope(data)
     cls = REGISTRY.get(schema)
     if cls is None:
-        raise DecodeError(f"unknown schema {schema!r}")
+        raise DecodeError(f"unknown schema {safe_text(schema, 80)}")
     if expected is not None and cls is not expected:
-        raise DecodeError(f"expected schema {expected.SCHEMA!r}, got {schema!r}")
+        raise DecodeError(f"expected schema {expected.SCHEMA!r}, got {safe_text(schema, 80)}")
     if version != cls.VERSION:
         raise DecodeError(f"schema {schema!r}: wrong version {version}, expected {cls.VERSION}")
     try:
@@ -100,11 +100,24 @@ def describe(data: bytes) -> dict[str, Any]:
 # Generic replies
 
 
-class ErrorReply(Message):
-    """Body of every error reply: a machine code and a sentence for the operator."""
+ErrorCode = Literal[
+    "invalid", "decode", "internal", "unavailable", "timeout", "too_large", "expired"
+]
+#: Longest error reason sent back [characters].
+MAX_REASON = 500
 
-    code: Literal["invalid", "decode", "internal", "unavailable", "timeout"]
-    reason: str
+
+class ErrorReply(Message):
+    """Body of every error reply: a machine code and a sentence for the operator.
+
+    Codes: ``too_large`` (payload over the key's limit, refused before decoding), ``decode``
+    (not a valid message of the expected schema), ``invalid`` (valid message, refused by the
+    service), ``expired`` (its deadline passed first), ``unavailable`` (a dependency is
+    missing, try again), ``internal`` (a bug), ``timeout``.
+    """
+
+    code: ErrorCode
+    reason: str = Field(max_length=MAX_REASON)
 
 
 class Empty(Message):
@@ -151,7 +164,13 @@ class RoverState(Message):
 class DriveRequest(Message):
     x: Finite = Field(description="waypoint [m]")
     y: Finite = Field(description="waypoint [m]")
-    timeout_s: Finite = Field(120.0, gt=0.0, description="mission-time budget [s]")
+    timeout_s: Finite = Field(
+        120.0,
+        gt=0.0,
+        le=600.0,
+        description="mission-time budget [s]; at most 600 s (a coarse step is <= 5.5 m at "
+        "0.3 m/s, ~20 s; clock followers refuse jumps over 900 s)",
+    )
 
 
 class DriveReply(Message):
@@ -178,7 +197,12 @@ class PointCameraReply(Message):
 class AdvanceRequest(Message):
     """Let mission time pass with the rover parked (e.g. charged planning time)."""
 
-    seconds: Finite = Field(ge=0.0, le=3600.0)
+    seconds: Finite = Field(
+        ge=0.0,
+        le=600.0,
+        description="[s]; at most 600 s (the longest charge is a plan, tens of seconds; clock "
+        "followers refuse jumps over 900 s)",
+    )
     reason: str = ""
 
 

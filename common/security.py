@@ -30,6 +30,7 @@ import contextlib
 import datetime as dt
 import fcntl
 import ipaddress
+import json
 import os
 import socket
 import ssl
@@ -256,6 +257,21 @@ def ensure_pki(
                 issue_role(pki, role, want)
                 issued.append(f"{role}: {why}")
     return issued
+
+
+def zenoh_client_file(pki: str | Path, role: str, endpoint: str) -> Path:
+    """Write ``<pki>/zenoh-<role>.json5``: a zenoh client configuration with ``role``'s
+    credentials, for tools that take a config file (e.g. the ``zenoh`` CLI's ``--config``)."""
+    cred = role_paths(Path(pki).resolve(), role)
+    conf = {
+        "mode": "client",
+        "connect": {"endpoints": [endpoint]},
+        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+        "transport": {"link": {"tls": tls_connect_config(cred)}},
+    }
+    path = Path(pki) / f"zenoh-{role}.json5"
+    path.write_text(json.dumps(conf, indent=1) + "\n")
+    return path
 
 
 def credentials(pki: str | Path, role: str) -> Credentials:

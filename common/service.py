@@ -32,7 +32,7 @@ from typing import Any, ClassVar, TypeVar
 from pydantic import BaseModel, Field
 
 from common.bus import Bus, BusConfig, Subscription
-from common.clock import MissionClock
+from common.clock import MAX_JUMP_S, MissionClock
 from common.keys import RoverKeys
 from common.messages import Message
 from common.security import SecurityError
@@ -63,6 +63,12 @@ class ServiceConfig(BaseModel):
     time_model: TimeModel = Field(
         default_factory=TimeModel, description="mission time model, shared ([common])"
     )
+    clock_max_jump_s: float = Field(
+        MAX_JUMP_S,
+        gt=0.0,
+        description="largest jump of mission time between two clock ticks a follower accepts "
+        "[s]; a bigger one (or a tick going back) is refused and logged",
+    )
 
 
 class Service:
@@ -90,7 +96,7 @@ class Service:
         self.config = config
         self.bus = bus
         self.keys = RoverKeys(config.rover_id)
-        self.clock = MissionClock()
+        self.clock = MissionClock(config.clock_max_jump_s)
         self.log = logging.getLogger(self.name)
         self.stopping = asyncio.Event()
         self._bg: set[asyncio.Task[Any]] = set()
@@ -115,7 +121,8 @@ class Service:
 
     def serve(self, key_attr: str, handler: Callable[[Any], Awaitable[Message]]) -> None:
         port, key = self._port("serve", key_attr)
-        self.bus.serve(key, handler, port.msg)
+        assert port.msg is not None
+        self.bus.serve(key, handler, port.msg, max_bytes=port.limit)
 
     def publish(self, key_attr: str, msg: Message, key: str | None = None) -> None:
         """Publish on a declared key; ``key`` names one concrete key of a wildcard port."""
@@ -131,10 +138,15 @@ class Service:
         msg = port.msg if not isinstance(port.msg, tuple) and not port.relay else None
         return self.bus.subscribe(key, msg, max_bytes=port.limit)
 
-    async def call(self, key_attr: str, msg: Message, timeout: float = 10.0) -> Any:
+    async def call(
+        self, key_attr: str, msg: Message, timeout: float = 10.0, request_id: str | None = None
+    ) -> Any:
+        """Request on a declared key; reuse ``request_id`` to retry without redoing the work."""
         port, key = self._port("call", key_attr)
         assert port.reply is not None
-        return await self.bus.request(key, msg, port.reply, timeout=timeout)
+        return await self.bus.request(
+            key, msg, port.reply, timeout=timeout, request_id=request_id
+        )
 
     def spawn(self, coro: Awaitable[Any], what: str) -> asyncio.Task[Any]:
         """Run a background task whose failure is logged, never silent."""

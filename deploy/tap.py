@@ -1,8 +1,12 @@
-"""Print every message on a key expression as one JSON line: ``python -m deploy.tap 'rover/**'``.
+"""Print every message on a key expression as one JSON line: ``python -m deploy.tap``.
 
 Each line is ``{"key", "schema", "v", "body"}`` with arrays summarised (dtype, shape, min, max,
 mean). ``--alive`` lists the services that hold a liveliness token and exits; ``--count N``
 stops after N messages; ``--schemas`` prints the message contracts as JSON Schema.
+
+The tap joins the secured bus as the ``observer`` role (credentials from ``--pki``): it sees
+every published key but ground truth, and it can command nothing. ``--insecure`` for a bus
+started with ``up.py --insecure``.
 """
 
 from __future__ import annotations
@@ -12,7 +16,7 @@ import asyncio
 import json
 import sys
 
-from common.bus import Bus, BusConfig
+from common.bus import Bus, BusConfig, BusSecurity
 from common.codec import DecodeError
 from common.keys import RoverKeys, service_from_alive_key
 from common.messages import REGISTRY, describe
@@ -54,15 +58,19 @@ def main(argv: list[str] | None = None) -> int:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.add_argument("key", nargs="?", default="rover/**", help="key expression to tap")
+    parser.add_argument(
+        "key", nargs="?", help="key expression to tap (default: rover/<rover-id>/**)"
+    )
     parser.add_argument(
         "--connect",
         action="append",
         metavar="ENDPOINT",
-        help="router endpoint (default tcp/127.0.0.1:7447)",
+        help="router endpoint (default tls/127.0.0.1:7447)",
     )
+    parser.add_argument("--pki", default="runs/pki", help="credentials (default: %(default)s)")
+    parser.add_argument("--insecure", action="store_true", help="plain tcp, no credentials")
     parser.add_argument("--alive", action="store_true", help="list live services and exit")
-    parser.add_argument("--rover-id", default="r1", help="rover namespace for --alive")
+    parser.add_argument("--rover-id", default="r1", help="rover namespace (default: r1)")
     parser.add_argument("--count", type=int, help="stop after this many messages")
     parser.add_argument("--schemas", action="store_true", help="print message JSON Schemas")
     args = parser.parse_args(argv)
@@ -75,13 +83,19 @@ def main(argv: list[str] | None = None) -> int:
                 schemas[name] = {"version": cls.VERSION, "fields": list(cls.model_fields)}
         print(json.dumps(schemas, indent=1))
         return 0
-    config = BusConfig(connect=args.connect or ["tcp/127.0.0.1:7447"], connect_timeout_ms=3000)
+    config = BusConfig(
+        connect=args.connect or ["tls/127.0.0.1:7447"],
+        connect_timeout_ms=3000,
+        security=BusSecurity(
+            mode="insecure" if args.insecure else "mtls", pki_dir=args.pki, role="observer"
+        ),
+    )
     try:
         if args.alive:
             for name in asyncio.run(list_alive(config, args.rover_id)):
                 print(name)
             return 0
-        asyncio.run(tap(config, args.key, args.count))
+        asyncio.run(tap(config, args.key or RoverKeys(args.rover_id).all, args.count))
     except KeyboardInterrupt:
         return 0
     except Exception as exc:

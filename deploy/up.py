@@ -24,7 +24,7 @@ from pathlib import Path
 from common.bus import Bus, BusConfig, BusSecurity
 from common.keys import RoverKeys
 from common.messages import MissionStatus
-from common.security import SecurityError, ensure_pki
+from common.security import SecurityError, ensure_pki, zenoh_client_file
 from common.service import apply_overrides, read_config_file
 from deploy.launcher import REPO, Deployment, ServiceSpec, Supervisor, python_argv
 
@@ -171,6 +171,8 @@ async def run(args: argparse.Namespace) -> int:
         else:
             for what in ensure_pki(pki):
                 log.info("credentials in %s: issued %s", pki, what)
+            observer = zenoh_client_file(pki, "observer", endpoint)
+            (out / observer.name).write_text(observer.read_text())  # this run's port
     except (ValueError, OSError, tomllib.TOMLDecodeError, SecurityError) as exc:
         log.error("configuration: %s", exc)
         return 2

@@ -37,6 +37,7 @@ from common.messages import (
 )
 from common.service import Service, ServiceConfig
 from services.evaluator import figures
+from services.evaluator.consistency import Observed, disagreements
 from services.evaluator.scoring import (
     DetectionPoint,
     PathIntegrator,
@@ -397,7 +398,25 @@ class EvaluatorService(Service):
         except Exception:
             self.log.exception("could not draw the figures")
         score = score_rocks(rocks_from_truth(truth), self.detections, self.cfg.found_radius_m)
-        path = self._write_json("report.json", self.report(score, complete=True))
+        assert self.done is not None
+        problems = disagreements(
+            self.done,
+            Observed(
+                images=len(self.image_truth),
+                detections=len(self.detections),
+                clock_s=self.clock.now,
+                method=self.cfg.method,
+                minutes=self.cfg.minutes,
+            ),
+        )
+        report = self.report(score, complete=not problems)
+        report["consistency"] = problems
+        if problems:
+            for problem in problems:
+                self.log.error("MissionDone disagrees with what was observed: %s", problem)
+            self._write_json("report.json", report)
+            raise RuntimeError("the mission summary contradicts the observations: not scored")
+        path = self._write_json("report.json", report)
         self.log.info(
             "found %d/%d rocks, %d false detections, path %.1f m -> %s",
             score.rocks_found,

@@ -96,7 +96,7 @@ PITCH_MIN_DEG, PITCH_MAX_DEG = -90.0, 90.0
 #: Planner statuses whose (best feasible) plan is used with a warning (coarse_planner.planner).
 DEGRADED_STATUS = ("failed", "max_iter")
 #: Largest single `advance` the simulator accepts (AdvanceRequest.seconds) [s].
-MAX_ADVANCE_S = 3600.0
+MAX_ADVANCE_S = 600.0
 
 
 # --------------------------------------------------------------------------------------------
@@ -227,7 +227,7 @@ class MissionConfig(BaseModel):
         description="random camera pitch upper bound (fine planner's bound) [deg]",
     )
     drive_timeout_s: float = Field(
-        120.0, gt=0.0, description="mission-time budget of one body step [s]"
+        120.0, gt=0.0, le=600.0, description="mission-time budget of one body step [s]"
     )
     retries: int = Field(1, ge=0, le=5, description="retries of a failed operation [-]")
     workspace_m: float = Field(100.0, gt=0.0, description="side of the square workspace [m]")

@@ -124,3 +124,21 @@ async def test_mission_clock_follows_source(bus: Bus, bus_config) -> None:
         assert await asyncio.wait_for(clock.wait_until(42.0), 5) == 42.0
         assert clock.now == 42.0
     await clock.aclose()
+
+
+async def test_mission_clock_refuses_ticks_that_go_back_or_jump(bus: Bus, bus_config) -> None:
+    """Defence in depth behind the access rules: a forged ClockTick(1e12) does not stick."""
+    keys = RoverKeys("clk2")
+    clock = MissionClock(max_jump_s=100.0)
+    clock.follow(bus.subscribe(keys.clock, ClockTick))
+    async with Bus(bus_config) as sim:
+        source = ClockSource(sim, keys)
+        bus.declare_token("test/clk2/alive")
+        await _ready(sim, "test/clk2/alive")
+        await asyncio.sleep(0.2)
+        for t in (50.0, 1e12, 60.0, 40.0, 150.0):  # first tick taken, 1e12 and 40 refused
+            sim.publish(keys.clock, ClockTick(mission_time_s=t))
+        source.now = 150.0
+        assert await asyncio.wait_for(clock.wait_until(150.0), 5) == 150.0
+        assert clock.now == 150.0 and clock.refused == 2
+    await clock.aclose()

@@ -177,3 +177,50 @@ async def test_evaluator_scores_a_scripted_mission(bus: Bus, start_service, tmp_
     assert sorted(rep["figures"]) == sorted(
         ["fig_001min.png", "fig_002min.png", "fig_final.png", "fig_panels.png"]
     )
+
+
+async def test_evaluator_refuses_a_summary_that_contradicts_what_it_saw(
+    bus: Bus, start_service, tmp_path: Path
+) -> None:
+    """The forged MissionDone of the security review: 'complete, 5/5' at 90 min while the
+    evaluator has seen no image and the clock stands at 12 s. Not scored as complete."""
+    keys = RoverKeys("ev2")
+    out = tmp_path / "out"
+
+    async def truth(_: Empty) -> GroundTruth:
+        rocks = [RockTruth(id=0, x=20, y=20, z=0, kind="igneous", size_m=0.4)]
+        return GroundTruth(rocks=rocks, regions=[], size_m=100.0)
+
+    bus.serve(keys.truth, truth, Empty)
+    proc = start_service(
+        "services.evaluator",
+        "--set",
+        f'out="{out}"',
+        "--set",
+        "minutes=90.0",
+        "--set",
+        "figure_minutes=[]",
+        "--set",
+        "settle_s=0.1",
+        rover_id="ev2",
+    )
+    assert not await bus.wait_alive([keys.alive("evaluator")], timeout=WAIT), proc.log()
+    ClockSource(bus, keys).set(12.0)
+    bus.publish(
+        keys.mission_done,
+        MissionDone(
+            time_s=5400.0,
+            method="bl-eto",
+            reason="end of mission",
+            images=5,
+            detections=5,
+            coarse_replans=0,
+            fine_replans=0,
+            coarse_steps=1,
+        ),
+    )
+    assert await asyncio.to_thread(proc.wait, WAIT) != 0, proc.log()
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["complete"] is False
+    assert any("5 images reported, 0 captured" in p for p in rep["consistency"])
+    assert "disagrees with what was observed" in proc.log()
