@@ -434,14 +434,17 @@ class Bus:
         """Publish reliably (congestion control BLOCK)."""
         self.publish_raw(key, encode(msg))
 
-    def publish_raw(self, key: str, payload: bytes) -> None:
-        pub = self._publishers.get(key)
-        if pub is None:
-            pub = self.session.declare_publisher(
+    def declare_publisher(self, key: str) -> None:
+        """Declare the publisher of ``key`` now (a service does so for its ports before it
+        raises its token, so matching subscriptions are known before its first message)."""
+        if key not in self._publishers:
+            self._publishers[key] = self.session.declare_publisher(
                 key, congestion_control=zenoh.CongestionControl.BLOCK
             )
-            self._publishers[key] = pub
-        pub.put(payload)
+
+    def publish_raw(self, key: str, payload: bytes) -> None:
+        self.declare_publisher(key)
+        self._publishers[key].put(payload)
 
     def subscribe(
         self, key: str, msg_type: type[M] | None = None, max_bytes: int | None = None

@@ -4,7 +4,13 @@ Each model carries a schema name and a version; `encode` wraps it in the msgpack
 `common.codec`, `decode` checks name, version and fields and raises `DecodeError` with the reason.
 Bump ``VERSION`` whenever a field changes meaning or type; a peer on another version gets a clear
 "wrong version" error instead of silently misreading. Units are in brackets; angles in radians.
-docs/messages.md lists them all (generated from this module by `deploy.tap --schemas`).
+docs/messages.md lists them all (generated from this module by `python -m deploy.docs`).
+
+Fields are strict and bounded, so bad input costs little and changes nothing: numbers are
+numbers (``"1.0"`` and ``True`` are refused), finite, and within a physical bound stated with
+its reason (the field types below); strings and lists have lengths; arrays have a dtype, a
+shape and a size limit (`array`). Each model's ``MAX_BYTES`` bounds its encoded size, which
+the bus checks before decoding anything.
 """
 
 from __future__ import annotations
@@ -12,9 +18,137 @@ from __future__ import annotations
 from typing import Annotated, Any, ClassVar, Literal, TypeVar
 
 import numpy as np
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, PlainSerializer, ValidationError
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    PlainSerializer,
+    ValidationError,
+    WithJsonSchema,
+    model_validator,
+)
 
 from common.codec import DecodeError, pack_envelope, safe_text, unpack_envelope
+
+# ---------------------------------------------------------------------------------------------
+# Field types: strict scalars with physical bounds, bounded strings, arrays with a spec
+
+
+def _number(value: Any) -> float:
+    """A finite real number: int, float or a numpy scalar; never a bool or a string."""
+    if isinstance(value, bool | np.bool_) or not isinstance(
+        value, int | float | np.integer | np.floating
+    ):
+        raise ValueError(f"expected a number, got {type(value).__name__}")
+    number = float(value)
+    if not np.isfinite(number):
+        raise ValueError(f"must be finite, got {number}")
+    return number
+
+
+def _integer(value: Any) -> int:
+    """An integer: int or a numpy integer; never a bool, a float or a string."""
+    if isinstance(value, bool | np.bool_) or not isinstance(value, int | np.integer):
+        raise ValueError(f"expected an integer, got {type(value).__name__}")
+    return int(value)
+
+
+def _boolean(value: Any) -> bool:
+    if not isinstance(value, bool | np.bool_):
+        raise ValueError(f"expected true or false, got {type(value).__name__}")
+    return bool(value)
+
+
+def _text(value: Any) -> str:
+    if not isinstance(value, str):
+        raise ValueError(f"expected a string, got {type(value).__name__}")
+    return value
+
+
+Finite = Annotated[float, BeforeValidator(_number), Field(allow_inf_nan=False)]
+"""A finite real number (NaN, inf, strings and booleans are refused at decode time)."""
+Count = Annotated[int, BeforeValidator(_integer), Field(ge=0, le=1_000_000_000)]
+"""A count or an index: a non-negative integer."""
+Flag = Annotated[bool, BeforeValidator(_boolean)]
+MissionTime = Annotated[
+    float,
+    BeforeValidator(_number),
+    Field(ge=0.0, le=1.0e9, allow_inf_nan=False, description="mission time [s]"),
+]
+"""Mission time [s]: from 0 to 10^9 s (a mission is hours; no clock runs 30 years)."""
+Duration = Annotated[float, BeforeValidator(_number), Field(ge=0.0, le=1.0e9, allow_inf_nan=False)]
+"""A non-negative span of time [s] (or of wall time [ms] where so named), at most 10^9."""
+Metres = Annotated[float, BeforeValidator(_number), Field(ge=-1.0e4, le=1.0e4, allow_inf_nan=False)]
+"""A world coordinate or length [m]: within 10 km (the workspace is 100 m a side)."""
+Angle = Annotated[float, BeforeValidator(_number), Field(ge=-50.0, le=50.0, allow_inf_nan=False)]
+"""An angle [rad], wrapped or not: within +-50 rad (8 turns)."""
+Probability = Annotated[float, BeforeValidator(_number), Field(ge=0.0, le=1.0, allow_inf_nan=False)]
+Pixel = Annotated[float, BeforeValidator(_number), Field(ge=-1.0e5, le=1.0e5, allow_inf_nan=False)]
+"""An image coordinate [px]: within 10^5 px (images are at most 1024 px a side)."""
+
+MAX_TEXT = 200
+Text = Annotated[str, BeforeValidator(_text), Field(max_length=MAX_TEXT)]
+"""A sentence for people (a reason, a detail): at most 200 characters."""
+Name = Annotated[
+    str, BeforeValidator(_text), Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.:+-]+$")
+]
+"""An identifier (image, sweep, region, request): 1 to 64 of A-Z a-z 0-9 _ . : + -."""
+
+
+def array(
+    shape: tuple[int | None, ...] | None,
+    dtypes: tuple[str, ...] = ("float64", "float32"),
+    max_size: int = 1_000_000,
+    finite: bool = True,
+    bound: float | None = None,
+    nonnegative: bool = False,
+    rotation: bool = False,
+) -> Any:
+    """An ndarray field: travels as dtype + shape + raw bytes, checked on arrival.
+
+    ``shape`` gives each dimension's length (None: any); ``max_size`` bounds the element
+    count; float arrays must be finite; ``bound`` bounds every |value|; ``nonnegative``
+    refuses negative values; ``rotation`` demands a proper rotation (R^T R = I, det R = 1).
+    """
+
+    def check(a: np.ndarray) -> np.ndarray:
+        if a.dtype.name not in dtypes:
+            raise ValueError(f"dtype {a.dtype.name}, expected one of {', '.join(dtypes)}")
+        if a.size > max_size:
+            raise ValueError(f"{a.size} elements, at most {max_size}")
+        if shape is not None and (
+            a.ndim != len(shape)
+            or any(w is not None and n != w for n, w in zip(a.shape, shape, strict=True))
+        ):
+            want = "(" + ", ".join("n" if w is None else str(w) for w in shape) + ")"
+            raise ValueError(f"shape {a.shape}, expected {want}")
+        if a.dtype.kind == "f" and finite and not np.all(np.isfinite(a)):
+            raise ValueError("values must be finite")
+        if bound is not None and a.size and np.abs(a).max() > bound:
+            raise ValueError(f"values must be within +-{bound:g}")
+        if nonnegative and a.size and a.min() < 0:
+            raise ValueError("values must be >= 0")
+        if rotation and (
+            not np.allclose(a.T @ a, np.eye(3), atol=1e-6) or np.linalg.det(a) < 0.0
+        ):
+            raise ValueError("not a rotation matrix (R^T R != I or det R < 0)")
+        return a
+
+    schema = {
+        "type": "object",
+        "description": "ndarray: msgpack extension 1 holding [dtype, shape] and raw bytes",
+        "x-ndarray": {"dtypes": list(dtypes), "shape": list(shape) if shape else None,
+                      "max_size": max_size},
+    }
+    return Annotated[
+        np.ndarray,
+        BeforeValidator(_as_ndarray),
+        AfterValidator(check),
+        PlainSerializer(lambda a: a, return_type=Any),
+        WithJsonSchema(schema),
+    ]
 
 
 def _as_ndarray(value: Any) -> np.ndarray:
@@ -25,19 +159,20 @@ def _as_ndarray(value: Any) -> np.ndarray:
     raise ValueError(f"expected an ndarray, got {type(value).__name__}")
 
 
-NDArray = Annotated[
-    np.ndarray,
-    BeforeValidator(_as_ndarray),
-    PlainSerializer(lambda a: a, return_type=Any),
-]
-"""A numpy array field; travels as dtype + shape + raw bytes."""
-
-Finite = Annotated[float, Field(allow_inf_nan=False)]
-"""A float that must be finite: NaN and inf are rejected at decode time."""
+NDArray = array(None, dtypes=("float64", "float32", "int64", "int32", "uint8", "bool"))
+"""An ndarray field of any shape (bounded size, finite when float)."""
+Vector3 = array((3,), bound=1.0e4)
+"""A point in the world (3,) [m], within 10 km."""
+Rotation = array((3, 3), rotation=True)
+"""A rotation matrix (3, 3)."""
 
 Label = Literal["igneous", "sedimentary", "background"]
 ROCK_LABELS: tuple[str, ...] = ("igneous", "sedimentary")
 LABELS: tuple[str, ...] = ("igneous", "sedimentary", "background")
+Method = Literal["bl-eto", "fixed", "random"]
+#: Largest grid side of Phi_c a map server may use [cells] (100 in the paper; 400 in the
+#: scaling benchmark).
+MAX_GRID = 512
 
 
 class Message(BaseModel):
@@ -125,8 +260,8 @@ class Empty(Message):
 
 
 class Ack(Message):
-    ok: bool = True
-    detail: str = ""
+    ok: Flag = True
+    detail: Text = ""
 
 
 # ---------------------------------------------------------------------------------------------
@@ -136,7 +271,7 @@ class Ack(Message):
 class ClockTick(Message):
     """Mission time, published by the simulator bridge whenever it advances."""
 
-    mission_time_s: Finite = Field(ge=0.0, description="mission time [s]")
+    mission_time_s: MissionTime
 
 
 class RoverState(Message):
@@ -144,26 +279,28 @@ class RoverState(Message):
 
     VERSION: ClassVar[int] = 2  # v2: camera_position
 
-    time_s: Finite = Field(description="mission time [s]")
-    x: Finite = Field(description="[m]")
-    y: Finite = Field(description="[m]")
-    z: Finite = Field(description="[m]")
-    heading: Finite = Field(description="counter-clockwise from +x [rad]")
-    roll: Finite = 0.0
-    pitch: Finite = 0.0
-    mast_yaw: Finite = Field(0.0, description="pan relative to the body [rad]")
-    mast_pitch: Finite = Field(0.0, description="tilt, negative down [rad]")
-    odometer_m: Finite = Field(0.0, ge=0.0, description="distance driven so far [m]")
-    R_world_body: NDArray = Field(default_factory=lambda: np.eye(3), description="(3,3)")
-    camera_position: NDArray = Field(
+    time_s: MissionTime
+    x: Metres = Field(description="[m]")
+    y: Metres = Field(description="[m]")
+    z: Metres = Field(description="[m]")
+    heading: Angle = Field(description="counter-clockwise from +x [rad]")
+    roll: Angle = 0.0
+    pitch: Angle = 0.0
+    mast_yaw: Angle = Field(0.0, description="pan relative to the body [rad]")
+    mast_pitch: Angle = Field(0.0, description="tilt, negative down [rad]")
+    odometer_m: Finite = Field(
+        0.0, ge=0.0, le=1.0e6, description="distance driven so far [m]; at most 1000 km"
+    )
+    R_world_body: Rotation = Field(default_factory=lambda: np.eye(3), description="(3,3)")
+    camera_position: Vector3 = Field(
         description="camera optical centre in world (3,) [m]; on the mast's pan and tilt axes, "
         "so it depends on the body pose only"
     )
 
 
 class DriveRequest(Message):
-    x: Finite = Field(description="waypoint [m]")
-    y: Finite = Field(description="waypoint [m]")
+    x: Metres = Field(description="waypoint [m]")
+    y: Metres = Field(description="waypoint [m]")
     timeout_s: Finite = Field(
         120.0,
         gt=0.0,
@@ -175,23 +312,27 @@ class DriveRequest(Message):
 
 class DriveReply(Message):
     state: RoverState
-    reached: bool
-    distance_m: Finite = Field(description="distance driven for this request [m]")
-    elapsed_s: Finite = Field(description="mission time spent [s]")
-    tracking_error_m: Finite = Field(0.0, description="max cross-track error [m]")
+    reached: Flag
+    distance_m: Finite = Field(ge=0.0, le=1.0e4, description="driven for this request [m]")
+    elapsed_s: Duration = Field(description="mission time spent [s]")
+    tracking_error_m: Finite = Field(0.0, ge=0.0, le=1.0e4, description="max cross-track [m]")
 
 
 class PointCameraRequest(Message):
-    yaw: Finite = Field(description="mast pan relative to the body [rad]")
-    pitch: Finite = Field(description="mast tilt [rad], negative down")
+    yaw: Finite = Field(
+        ge=-np.pi, le=np.pi, description="mast pan relative to the body [rad], within +-pi"
+    )
+    pitch: Finite = Field(
+        ge=-np.pi / 2, le=np.pi / 2, description="mast tilt [rad], negative down, within +-pi/2"
+    )
 
 
 class PointCameraReply(Message):
-    yaw: Finite
-    pitch: Finite
-    error_rad: Finite = Field(description="tracking error after the slew [rad]")
-    elapsed_s: Finite = Field(description="mission time spent slewing [s]")
-    time_s: Finite
+    yaw: Angle
+    pitch: Angle
+    error_rad: Finite = Field(ge=0.0, le=10.0, description="tracking error after the slew [rad]")
+    elapsed_s: Duration = Field(description="mission time spent slewing [s]")
+    time_s: MissionTime
 
 
 class AdvanceRequest(Message):
@@ -203,31 +344,37 @@ class AdvanceRequest(Message):
         description="[s]; at most 600 s (the longest charge is a plan, tens of seconds; clock "
         "followers refuse jumps over 900 s)",
     )
-    reason: str = ""
+    reason: Text = ""
 
 
 class AdvanceReply(Message):
-    time_s: Finite
+    time_s: MissionTime
+
+
+#: Largest image side [px]: the simulator renders at most 1024 x 1024.
+MAX_IMAGE_SIDE = 1024
 
 
 class Intrinsics(Message):
     """Pinhole intrinsics, see docs/conventions.md [px]."""
 
-    width: int = Field(gt=0)
-    height: int = Field(gt=0)
-    fx: Finite = Field(gt=0.0)
-    fy: Finite = Field(gt=0.0)
-    cx: Finite
-    cy: Finite
+    width: Count = Field(ge=1, le=MAX_IMAGE_SIDE, description="[px]; the simulator's bound")
+    height: Count = Field(ge=1, le=MAX_IMAGE_SIDE, description="[px]; the simulator's bound")
+    fx: Finite = Field(gt=0.0, le=1.0e5, description="focal length [px]")
+    fy: Finite = Field(gt=0.0, le=1.0e5, description="focal length [px]")
+    cx: Pixel
+    cy: Pixel
 
 
 class CameraPose(Message):
-    position: NDArray = Field(description="camera centre in world (3,) [m]")
-    R_world_cam: NDArray = Field(description="(3,3), columns = optical axes x right, y down, z fwd")
-    yaw: Finite = Field(description="mast pan relative to the body [rad]")
-    pitch: Finite = Field(description="mast tilt [rad]")
-    body_heading: Finite = Field(description="rover heading at capture [rad]")
-    R_world_body: NDArray = Field(default_factory=lambda: np.eye(3), description="(3,3)")
+    position: Vector3 = Field(description="camera centre in world (3,) [m]")
+    R_world_cam: Rotation = Field(
+        description="(3,3), columns = optical axes x right, y down, z forward"
+    )
+    yaw: Angle = Field(description="mast pan relative to the body [rad]")
+    pitch: Angle = Field(description="mast tilt [rad]")
+    body_heading: Angle = Field(description="rover heading at capture [rad]")
+    R_world_body: Rotation = Field(default_factory=lambda: np.eye(3), description="(3,3)")
 
 
 class Image(Message):
@@ -235,11 +382,23 @@ class Image(Message):
 
     MAX_BYTES: ClassVar[int] = 4 * 1024 * 1024  # up to 1024 x 1024 x 3 uint8 (sim's bound)
 
-    image_id: str
-    time_s: Finite
-    rgb: NDArray = Field(description="(H, W, 3) uint8")
+    image_id: Name
+    time_s: MissionTime
+    rgb: array((None, None, 3), dtypes=("uint8",), max_size=MAX_IMAGE_SIDE**2 * 3) = Field(
+        description="(H, W, 3) uint8"
+    )
     pose: CameraPose
     intrinsics: Intrinsics
+
+    @model_validator(mode="after")
+    def _size_matches(self) -> Image:
+        h, w = self.rgb.shape[:2]
+        if (w, h) != (self.intrinsics.width, self.intrinsics.height):
+            raise ValueError(
+                f"rgb is {w}x{h} px, intrinsics say {self.intrinsics.width}x"
+                f"{self.intrinsics.height}"
+            )
+        return self
 
 
 class DemReply(Message):
@@ -247,49 +406,61 @@ class DemReply(Message):
 
     MAX_BYTES: ClassVar[int] = 9 * 1024 * 1024  # up to 1025 x 1025 float64 (the world's bound)
 
-    heights: NDArray
-    size_m: Finite = Field(gt=0.0)
+    heights: array((None, None), max_size=1025**2, bound=1.0e4) = Field(
+        description="(n, n) [m], n <= 1025 (the world generator's bound)"
+    )
+    size_m: Finite = Field(gt=0.0, le=1.0e4, description="side of the square [m]")
 
 
 class Region(Message):
-    name: str
-    x_min: Finite
-    x_max: Finite
-    y_min: Finite
-    y_max: Finite
+    name: Name
+    x_min: Metres
+    x_max: Metres
+    y_min: Metres
+    y_max: Metres
+
+    @model_validator(mode="after")
+    def _ordered(self) -> Region:
+        if not (self.x_min < self.x_max and self.y_min < self.y_max):
+            raise ValueError("a region needs x_min < x_max and y_min < y_max")
+        return self
+
+
+#: Most regions of interest a prior or the orbital data may carry (the paper has two).
+MAX_REGIONS = 16
 
 
 class OrbitalData(Message):
     """What the science team knows from orbit: the regions of interest. No rocks."""
 
-    regions: list[Region]
-    size_m: Finite
+    regions: list[Region] = Field(max_length=MAX_REGIONS)
+    size_m: Finite = Field(gt=0.0, le=1.0e4)
 
 
 class RockTruth(Message):
-    id: int
-    x: Finite
-    y: Finite
-    z: Finite
+    id: Count
+    x: Metres
+    y: Metres
+    z: Metres
     kind: Literal["igneous", "sedimentary"]
-    size_m: Finite
+    size_m: Finite = Field(gt=0.0, le=100.0, description="[m]")
 
 
 class GroundTruth(Message):
     """EVALUATOR ONLY. Rock positions and classes; nothing in the autonomy loop may read it."""
 
-    rocks: list[RockTruth]
-    regions: list[Region]
-    size_m: Finite
+    rocks: list[RockTruth] = Field(max_length=10_000)
+    regions: list[Region] = Field(max_length=MAX_REGIONS)
+    size_m: Finite = Field(gt=0.0, le=1.0e4)
 
 
 class ImageTruth(Message):
     """EVALUATOR ONLY. The true label of a captured image by perception's labelling rule."""
 
-    image_id: str
+    image_id: Name
     label: Label
-    rock_id: int | None = None
-    visible_pixels: int = 0
+    rock_id: Count | None = None
+    visible_pixels: Count = Field(0, le=MAX_IMAGE_SIDE**2)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -299,26 +470,28 @@ class ImageTruth(Message):
 class Detection(Message):
     """A rock seen in an image, projected onto the terrain (the paper's gamma^-1)."""
 
-    image_id: str
-    time_s: Finite
+    image_id: Name
+    time_s: MissionTime
     label: Literal["igneous", "sedimentary"]
-    confidence: Finite = Field(ge=0.0, le=1.0)
-    pixel: tuple[Finite, Finite] = Field(description="(u, v) of the rock in the image [px]")
-    position: tuple[Finite, Finite, Finite] | None = Field(
+    confidence: Probability
+    pixel: tuple[Pixel, Pixel] = Field(description="(u, v) of the rock in the image [px]")
+    position: tuple[Metres, Metres, Metres] | None = Field(
         description="estimated world position [m]; None when the ray missed the terrain"
     )
-    bearing_yaw: Finite = Field(description="mast-space yaw of the detection ray [rad]")
-    bearing_pitch: Finite = Field(description="mast-space pitch of the detection ray [rad]")
+    bearing_yaw: Angle = Field(description="mast-space yaw of the detection ray [rad]")
+    bearing_pitch: Angle = Field(description="mast-space pitch of the detection ray [rad]")
     pose: CameraPose
 
 
 class Classification(Message):
-    image_id: str
+    image_id: Name
     label: Label
-    confidence: Finite = Field(ge=0.0, le=1.0)
-    probabilities: list[Finite] = Field(description="igneous, sedimentary, background")
+    confidence: Probability
+    probabilities: list[Probability] = Field(
+        min_length=3, max_length=3, description="igneous, sedimentary, background"
+    )
     detection: Detection | None = None
-    inference_ms: Finite = 0.0
+    inference_ms: Duration = 0.0
 
 
 # ---------------------------------------------------------------------------------------------
@@ -326,17 +499,30 @@ class Classification(Message):
 
 
 class PriorUpdate(Message):
-    """Science prior: scale Phi_c inside the regions of interest (paper: x50)."""
+    """Science prior: scale Phi_c inside the regions of interest (paper: x50).
 
-    regions: list[Region]
-    scale: Finite = Field(50.0, gt=0.0)
+    ``prior_id`` names this prior: the map server applies a prior once, however often and by
+    whichever path it arrives (a restarted ground station sends it again).
+    """
+
+    VERSION: ClassVar[int] = 2  # v2: prior_id
+
+    prior_id: Name
+    regions: list[Region] = Field(min_length=1, max_length=MAX_REGIONS)
+    scale: Finite = Field(
+        50.0,
+        ge=1.0,
+        le=1.0e4,
+        description="Phi_c factor inside the regions [-]: paper x50; at most 10^4 (beyond "
+        "that the regions hold all of Phi_c anyway)",
+    )
 
 
 class DetectionUpdate(Message):
     """Apply a detection to Phi_c (and to the sweep's Phi_f when ``sweep_id`` is given)."""
 
     detection: Detection
-    sweep_id: str | None = None
+    sweep_id: Name | None = None
 
 
 class GroundImaged(Message):
@@ -344,8 +530,8 @@ class GroundImaged(Message):
     seen and loses information on Phi_c (sent before the image's detection, if any; paper
     Sec. IV-C: "the occupancy map is updated based on whether a rock was identified")."""
 
-    image_id: str
-    time_s: Finite
+    image_id: Name
+    time_s: MissionTime
     pose: CameraPose
     intrinsics: Intrinsics
 
@@ -353,40 +539,48 @@ class GroundImaged(Message):
 class MapUpdateReply(Message):
     VERSION: ClassVar[int] = 2  # v2: fine_applied
 
-    version: int
-    applied: bool = Field(description="the update changed Phi_c (False: clipped)")
-    fine_applied: bool = Field(
+    version: Count
+    applied: Flag = Field(description="the update changed Phi_c (False: clipped)")
+    fine_applied: Flag = Field(
         False, description="a detection changed the current sweep's Phi_f (it was not clipped)"
     )
-    detail: str = ""
+    detail: Text = ""
 
 
 class PhiCRequest(Message):
-    min_version: int = 0
+    min_version: Count = 0
+
+
+#: Phi_c as it travels: (n, m) positive densities, n, m <= MAX_GRID.
+PhiC = array((None, None), max_size=MAX_GRID**2, nonnegative=True)
+#: Phi_f as it travels: (yaw cells, pitch cells) of the mast range, at most 0.5 deg cells.
+PhiF = array((None, None), max_size=720 * 360, nonnegative=True)
 
 
 class PhiCReply(Message):
-    MAX_BYTES: ClassVar[int] = 512 * 1024  # (100, 100) float64 = 80 kB plus detections
-    version: int
-    phi: NDArray = Field(description="(100, 100) density, phi[ix, iy] per docs/conventions.md")
-    detections: list[tuple[Finite, Finite, str]] = Field(
-        default_factory=list, description="applied detections (x, y, label)"
+    MAX_BYTES: ClassVar[int] = 4 * 1024 * 1024  # (MAX_GRID, MAX_GRID) float64 = 2 MB + detections
+
+    version: Count
+    phi: PhiC = Field(description="(100, 100) density, phi[ix, iy] per docs/conventions.md")
+    detections: list[tuple[Metres, Metres, Text]] = Field(
+        default_factory=list, max_length=10_000, description="applied detections (x, y, label)"
     )
 
 
 class SweepRequest(Message):
     """Build (or fetch) the frozen Phi_f for a camera sweep from the given mast pose."""
 
-    sweep_id: str
-    camera_position: NDArray = Field(description="(3,) [m]")
-    R_world_body: NDArray = Field(description="(3,3)")
+    sweep_id: Name
+    camera_position: Vector3 = Field(description="(3,) [m]")
+    R_world_body: Rotation = Field(description="(3,3)")
 
 
 class PhiFReply(Message):
-    MAX_BYTES: ClassVar[int] = 1024 * 1024  # (270, 180) float64 = 389 kB
-    sweep_id: str
-    phi: NDArray = Field(description="(270, 180) density over yaw x pitch, 1 deg cells")
-    phi_c_version: int
+    MAX_BYTES: ClassVar[int] = 2 * 1024 * 1024  # (720, 360) float64 = 2 MB; (270, 180): 389 kB
+
+    sweep_id: Name
+    phi: PhiF = Field(description="(270, 180) density over yaw x pitch, 1 deg cells")
+    phi_c_version: Count
 
 
 MapEventKind = Literal["prior", "detection", "clipped", "recovered", "imaged"]
@@ -395,26 +589,29 @@ MapEventKind = Literal["prior", "detection", "clipped", "recovered", "imaged"]
 class MapEvent(Message):
     VERSION: ClassVar[int] = 2  # v2: kind "imaged"
 
-    version: int
+    version: Count
     kind: MapEventKind
-    detail: str = ""
-    time_s: Finite = 0.0
+    detail: Text = ""
+    time_s: MissionTime = 0.0
 
 
 # ---------------------------------------------------------------------------------------------
 # Planners
 
+#: Longest coarse horizon a plan may carry [steps] (paper T = 48; the scaling study 192).
+MAX_HORIZON = 1000
+
 
 class CoarsePlanRequest(Message):
-    MAX_BYTES: ClassVar[int] = 512 * 1024  # Phi_c (80 kB) plus the visited track
+    MAX_BYTES: ClassVar[int] = 4 * 1024 * 1024  # Phi_c (<= 2 MB) plus the visited track
     VERSION: ClassVar[int] = 2  # v2: visited
 
-    phi: NDArray = Field(description="(100, 100) Phi_c, any positive array (normalised inside)")
-    start: tuple[Finite, Finite, Finite] = Field(description="(x [m], y [m], heading [rad])")
-    steps_executed: int = Field(
-        0, ge=0, description="steps of the previous plan executed since (warm start shift)"
+    phi: PhiC = Field(description="(100, 100) Phi_c, any positive array (normalised inside)")
+    start: tuple[Metres, Metres, Angle] = Field(description="(x [m], y [m], heading [rad])")
+    steps_executed: Count = Field(
+        0, le=MAX_HORIZON, description="steps of the previous plan executed since (warm start)"
     )
-    visited: NDArray | None = Field(
+    visited: array((None, 2), max_size=2 * 100_000, bound=1.0e4) | None = Field(
         None,
         description="(n, 2) body positions at the past coarse steps, oldest first [m]; the "
         "planner keeps its last memory_steps in c_k",
@@ -422,27 +619,36 @@ class CoarsePlanRequest(Message):
 
 
 class CoarsePlanReply(Message):
-    states: NDArray = Field(description="(T+1, 3) x, y, heading")
-    controls: NDArray = Field(description="(T, 2) speed [m/step], turn [rad/step]")
-    ergodic_metric: Finite
-    status: str
-    iterations: int
-    solve_ms: Finite
+    states: array((None, 3), max_size=3 * (MAX_HORIZON + 1), bound=1.0e4) = Field(
+        description="(T+1, 3) x, y, heading"
+    )
+    controls: array((None, 2), max_size=2 * MAX_HORIZON, bound=1.0e4) = Field(
+        description="(T, 2) speed [m/step], turn [rad/step]"
+    )
+    ergodic_metric: Finite = Field(ge=0.0)
+    status: Text
+    iterations: Count
+    solve_ms: Duration
 
 
 class FinePlanRequest(Message):
-    MAX_BYTES: ClassVar[int] = 1024 * 1024  # Phi_f (389 kB) plus the poses imaged
-    phi: NDArray = Field(description="(270, 180) Phi_f")
-    start: tuple[Finite, Finite] = Field(description="(yaw, pitch) [rad]")
-    steps: int = Field(5, ge=1, le=50, description="camera steps left in the sweep")
-    visited: NDArray | None = Field(None, description="(k, 2) poses imaged so far this sweep")
+    MAX_BYTES: ClassVar[int] = 4 * 1024 * 1024  # Phi_f (<= 2 MB) plus the poses imaged
+
+    phi: PhiF = Field(description="(270, 180) Phi_f")
+    start: tuple[Angle, Angle] = Field(description="(yaw, pitch) [rad]")
+    steps: Count = Field(5, ge=1, le=50, description="camera steps left in the sweep")
+    visited: array((None, 2), max_size=2 * 1000, bound=50.0) | None = Field(
+        None, description="(k, 2) poses imaged so far this sweep [rad]"
+    )
 
 
 class FinePlanReply(Message):
-    states: NDArray = Field(description="(steps, 2) yaw, pitch [rad] to image at")
-    ergodic_metric: Finite
-    status: str
-    solve_ms: Finite
+    states: array((None, 2), max_size=2 * 50, bound=50.0) = Field(
+        description="(steps, 2) yaw, pitch [rad] to image at"
+    )
+    ergodic_metric: Finite = Field(ge=0.0)
+    status: Text
+    solve_ms: Duration
 
 
 # ---------------------------------------------------------------------------------------------
@@ -452,17 +658,17 @@ class FinePlanReply(Message):
 class MissionStatus(Message):
     """Published by the executive after every coarse step (and downlinked to the ground)."""
 
-    time_s: Finite = Field(description="mission time [s]")
-    method: Literal["bl-eto", "fixed", "random"]
-    phase: str = Field(description="e.g. planning, sweeping, driving, done")
-    coarse_step: int = 0
-    images: int = 0
-    detections: int = 0
-    coarse_replans: int = 0
-    fine_replans: int = 0
-    odometer_m: Finite = 0.0
-    x: Finite = 0.0
-    y: Finite = 0.0
+    time_s: MissionTime
+    method: Method
+    phase: Name = Field(description="e.g. planning, sweeping, driving, done")
+    coarse_step: Count = 0
+    images: Count = 0
+    detections: Count = 0
+    coarse_replans: Count = 0
+    fine_replans: Count = 0
+    odometer_m: Finite = Field(0.0, ge=0.0, le=1.0e6)
+    x: Metres = 0.0
+    y: Metres = 0.0
 
     def summary(self) -> str:
         return (
@@ -475,37 +681,39 @@ class MissionStatus(Message):
 class MissionDone(Message):
     """The executive's last word: the mission clock reached the end (or it gave up)."""
 
-    time_s: Finite
-    method: Literal["bl-eto", "fixed", "random"]
-    reason: str
-    images: int
-    detections: int
-    coarse_replans: int
-    fine_replans: int
-    coarse_steps: int
+    time_s: MissionTime
+    method: Method
+    reason: Text
+    images: Count
+    detections: Count
+    coarse_replans: Count
+    fine_replans: Count
+    coarse_steps: Count
 
 
 class PlanEvent(Message):
     """A coarse plan the executive adopted (for figures and operators)."""
 
-    time_s: Finite
-    states: NDArray = Field(description="(T+1, 3) x, y, heading")
-    ergodic_metric: Finite
-    reason: str = Field(description="initial, detection, exhausted, failed-fallback")
+    time_s: MissionTime
+    states: array((None, 3), max_size=3 * (MAX_HORIZON + 1), bound=1.0e4) = Field(
+        description="(T+1, 3) x, y, heading"
+    )
+    ergodic_metric: Finite = Field(ge=-1.0, description="-1 for a fallback plan")
+    reason: Name = Field(description="initial, detection, exhausted, failed-fallback")
 
 
 # ---------------------------------------------------------------------------------------------
-# Evaluation and the Earth-Mars link (appended by the evaluator/ground agent)
+# Evaluation and the Earth-Mars link
 
 
 class ImageLabel(Message):
     """Perception's label for one classified image, published for EVERY image (the evaluator
     scores image-label accuracy against `ImageTruth`; `Classification` is only a reply)."""
 
-    image_id: str
+    image_id: Name
     label: Label
-    confidence: Finite = Field(ge=0.0, le=1.0)
-    time_s: Finite = Field(description="mission time of the capture [s]")
+    confidence: Probability
+    time_s: MissionTime = Field(description="mission time of the capture [s]")
 
 
 class LinkFrame(Message):
@@ -517,5 +725,11 @@ class LinkFrame(Message):
     time before the mission; a send time in the future is clamped to the link's present.
     """
 
-    sent_s: Finite = Field(description="mission time the ground/rover sent it [s]; may be < 0")
-    payload: bytes = Field(description="encode(<message>)")
+    MAX_BYTES: ClassVar[int] = 256 * 1024
+
+    sent_s: Finite = Field(
+        ge=-1.0e6,
+        le=1.0e9,
+        description="mission time the ground/rover sent it [s]; may be < 0 (before the start)",
+    )
+    payload: bytes = Field(max_length=200 * 1024, description="encode(<message>)")

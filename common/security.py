@@ -45,7 +45,7 @@ from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
 from common.keys import RoverKeys
-from common.wiring import KEYS, Port, Role, roles
+from common.wiring import KEYS, Port, Role, chunks_intersect, roles
 
 ROUTER_ROLE = "router"
 #: Hosts the router's certificate names by default (clients verify the name they dial).
@@ -327,9 +327,17 @@ def _rule(rule_id: str, flows: list[str], messages: list[str], keys: list[str]) 
     }
 
 
-def port_grants(port: Port, keys: RoverKeys) -> list[tuple[str, str, str]]:
+def port_grants(
+    port: Port, keys: RoverKeys, subscriptions: Iterable[str] = ()
+) -> list[tuple[str, str, str]]:
     """(flow, message, key expression) a port needs at the router, seen from the role's link:
-    ingress is what the role sends, egress what the router hands it."""
+    ingress is what the role sends, egress what the router hands it.
+
+    A publisher must also hear of the subscriptions that match its key (``subscriptions``,
+    every subscriber's declared key expression, wildcards included): a declared zenoh
+    publisher stops sending when it believes nobody listens. That grant is knowledge that a
+    subscription exists, never data.
+    """
     if port.kind == "watch":
         expr = keys.alive_all
         return [
@@ -339,10 +347,9 @@ def port_grants(port: Port, keys: RoverKeys) -> list[tuple[str, str, str]]:
             ("egress", "reply", expr),
         ]
     expr = keys.key(port.key)
+    heard = sorted({expr, *(e for e in subscriptions if chunks_intersect(e, expr))})
     return {
-        # a publisher learns of matching subscribers (declared publishers skip sending
-        # when they know of none, so without this only their first sample ever arrives)
-        "pub": [("ingress", "put", expr), ("egress", "declare_subscriber", expr)],
+        "pub": [("ingress", "put", expr), *(("egress", "declare_subscriber", e) for e in heard)],
         "sub": [("ingress", "declare_subscriber", expr), ("egress", "put", expr)],
         "serve": [
             ("ingress", "declare_queryable", expr),
@@ -353,9 +360,21 @@ def port_grants(port: Port, keys: RoverKeys) -> list[tuple[str, str, str]]:
     }[port.kind]
 
 
-def role_grants(role: Role, keys: RoverKeys) -> list[tuple[str, str, str]]:
-    """Every (flow, message, key expression) ``role`` is allowed, from its ports alone."""
-    grants = [g for port in role.ports for g in port_grants(port, keys)]
+def subscription_exprs(table: dict[str, Role], keys: RoverKeys) -> list[str]:
+    """Every key expression some role declares a subscriber on."""
+    exprs = {keys.key(p.key) for r in table.values() for p in r.ports if p.kind == "sub"}
+    exprs |= {keys.scoped(scope, path) for r in table.values() for scope, path in
+              r.extra_subscriptions}
+    return sorted(exprs)
+
+
+def role_grants(
+    role: Role, keys: RoverKeys, table: dict[str, Role] | None = None
+) -> list[tuple[str, str, str]]:
+    """Every (flow, message, key expression) ``role`` is allowed, from the ports of the roles
+    (``table``, default: the wiring's) alone."""
+    subscriptions = subscription_exprs(table if table is not None else roles(), keys)
+    grants = [g for port in role.ports for g in port_grants(port, keys, subscriptions)]
     if role.token:
         grants.append(("ingress", "liveliness_token", keys.alive(role.name)))
     for scope, path in role.extra_subscriptions:
@@ -385,7 +404,7 @@ def acl_config(
         by_kind: dict[tuple[str, str], list[str]] = {}
         for rover in rover_ids:
             keys = RoverKeys.any_rover() if rover == "*" else RoverKeys(rover)
-            for flow, message, expr in role_grants(role, keys):
+            for flow, message, expr in role_grants(role, keys, table):
                 by_kind.setdefault((flow, message), []).append(expr)
         for flow, message, expr in (extra_grants or {}).get(name, []):
             by_kind.setdefault((flow, message), []).append(expr)

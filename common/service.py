@@ -55,6 +55,12 @@ class ServiceConfig(BaseModel):
     """Fields every service has; services subclass it with their own parameters."""
 
     rover_id: str = Field("r1", description="rover namespace: keys live under rover/<id>/")
+    mission_id: str = Field(
+        "",
+        max_length=128,
+        description="the mission this process serves (deploy/up.py sets it): durable state "
+        "of another mission is refused",
+    )
     bus: BusConfig = Field(default_factory=BusConfig)
     log_level: str = Field("INFO", description="DEBUG, INFO, WARNING or ERROR")
     state_dir: str = Field(
@@ -177,6 +183,10 @@ class Service:
             if self.follows_clock():
                 self.clock.follow(self.subscribe("clock"))
             await self.start()
+            for port in self.ports:
+                key = self.keys.key(port.key) if port.kind == "pub" else ""
+                if key and "*" not in key:
+                    self.bus.declare_publisher(key)
             self.bus.declare_token(self.keys.alive(self.name))
             self.log.info("active")
             run = asyncio.ensure_future(self.run())

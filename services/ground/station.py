@@ -11,6 +11,8 @@ No bus, no asyncio: `services.ground.service` is the shell.
 
 from __future__ import annotations
 
+import hashlib
+import json
 from dataclasses import dataclass, field
 
 from common.messages import Detection, MissionStatus, OrbitalData, PriorUpdate
@@ -24,7 +26,15 @@ def prior_from_orbital(orbital: OrbitalData, scale: float = 50.0) -> PriorUpdate
     """
     if not orbital.regions:
         raise ValueError("orbital data has no region of interest to uplink")
-    return PriorUpdate(regions=list(orbital.regions), scale=scale)
+    regions = list(orbital.regions)
+    return PriorUpdate(prior_id=prior_id(orbital, scale), regions=regions, scale=scale)
+
+
+def prior_id(orbital: OrbitalData, scale: float) -> str:
+    """The prior's name, a digest of what it says: the same prior sent again (a restarted
+    ground station) has the same id, so the map server applies it once."""
+    text = json.dumps([[r.model_dump() for r in orbital.regions], scale], sort_keys=True)
+    return "prior-" + hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
 def _minutes(t_s: float) -> str:

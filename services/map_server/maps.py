@@ -195,6 +195,9 @@ class PriorUpdate(BaseModel):
     kind: Literal["prior"] = "prior"
     regions: tuple[Region, ...] = Field(min_length=1, description="Rectangles [m]")
     scale: float | None = Field(None, ge=1.0, description="Multiplier [-]; None: config")
+    prior_id: str | None = Field(
+        None, description="names the prior: one id is applied once (None: no such guard)"
+    )
 
     @field_validator("regions")
     @classmethod
@@ -232,14 +235,49 @@ MapUpdate = Annotated[AnyUpdate, Field(discriminator="kind")]
 _UPDATE_ADAPTER: TypeAdapter[AnyUpdate] = TypeAdapter(MapUpdate)
 
 
+#: Version of the journal record format: v1 was the update alone; v2 adds ``v`` and the
+#: ``mission`` it belongs to (v1 records still replay).
+RECORD_VERSION = 2
+
+
+def journal_record(update: AnyUpdate, mission_id: str) -> dict[str, Any]:
+    """The journal form of an update: the typed update, its format version and mission."""
+    return {"v": RECORD_VERSION, "mission": mission_id, **update.model_dump(mode="python")}
+
+
+def record_mission(record: dict[str, Any]) -> str | None:
+    """The mission a journal record belongs to (None for a v1 record, which does not say)."""
+    mission = record.get("mission")
+    return mission if isinstance(mission, str) else None
+
+
 def parse_update(record: AnyUpdate | dict[str, Any]) -> AnyUpdate:
-    """Typed update from a model or a plain dict (e.g. a journal record); MapUpdateError if bad."""
+    """Typed update from a model or a plain dict (a journal record of any version);
+    MapUpdateError if bad."""
     if isinstance(record, AnyUpdate):
         return record
+    body = {k: v for k, v in record.items() if k not in ("v", "mission")}
+    version = record.get("v", 1)
+    if version not in (1, RECORD_VERSION):
+        raise MapUpdateError(f"journal record version {version!r} is not known")
     try:
-        return _UPDATE_ADAPTER.validate_python(record)
+        return _UPDATE_ADAPTER.validate_python(body)
     except ValueError as e:  # pydantic.ValidationError is a ValueError
         raise MapUpdateError(f"invalid map update: {e}") from e
+
+
+def prior_from_wire(msg: Any) -> PriorUpdate:
+    """The map server's update from a `common.messages.PriorUpdate` (the one conversion)."""
+    regions = tuple((r.x_min, r.x_max, r.y_min, r.y_max) for r in msg.regions)
+    return PriorUpdate(regions=regions, scale=msg.scale, prior_id=msg.prior_id)
+
+
+def detection_from_wire(msg: Any) -> DetectionUpdate:
+    """... from a `common.messages.Detection` (MapUpdateError if it has no world position)."""
+    if msg.position is None:
+        raise MapUpdateError("detection has no world position (its ray missed the terrain)")
+    x, y, _z = msg.position
+    return DetectionUpdate(x=x, y=y, label=msg.label, stamp_s=msg.time_s)
 
 
 @dataclass(frozen=True)
@@ -279,6 +317,20 @@ class CoarseMap:
 
     def _normalise(self, phi: FloatArray) -> FloatArray:
         return phi / (phi.sum() * self.cell_area)
+
+    def copy(self) -> CoarseMap:
+        """An independent copy (a trial map for an update that may be refused)."""
+        other = CoarseMap.__new__(CoarseMap)
+        other.config, other.cell_area = self.config, self.cell_area
+        other._xc, other._yc = self._xc, self._yc
+        other.phi_c = self.phi_c.copy()
+        other.detections = list(self.detections)
+        return other
+
+    def healthy(self) -> bool:
+        """Phi_c is a density: every cell finite and > 0 (paper Sec. III-B: Phi > 0)."""
+        phi = self.phi_c
+        return bool(np.all(np.isfinite(phi)) and phi.min() > 0.0)
 
     def _check_point(self, x: float, y: float) -> tuple[float, float]:
         S = self.config.size_m
@@ -627,18 +679,33 @@ class FineSweep:
 # --------------------------------------------------------------------------------------------
 
 
+@dataclass(frozen=True)
+class Prepared:
+    """An update checked against the current map, ready to journal and then adopt."""
+
+    update: AnyUpdate
+    coarse: CoarseMap  # the map after the update (a trial copy)
+    applied: bool  # Phi_c changed
+    duplicate: bool = False  # a prior whose id was applied before: nothing to do
+
+
 class MapState:
     """What the map server owns: Phi_c, its detections and a version number.
 
     ``version`` counts the updates that changed Phi_c (a clipped detection is recorded but
     does not bump it). Updates are deterministic, so replaying the same accepted updates into
     a fresh state gives a bit-identical Phi_c, the same detections and the same version.
+
+    Write-ahead order (the service): `prepare` (apply to a trial copy, refuse anything that
+    would leave Phi_c non-finite or non-positive), journal, then `adopt`. So a refused update
+    is never journaled, and the journal can never bring a poisoned map back.
     """
 
     def __init__(self, config: MapConfig | None = None) -> None:
         self.config = config or MapConfig()
         self.coarse = CoarseMap(self.config)
         self.version = 0
+        self.priors: set[str] = set()  # ids of the priors applied
 
     @property
     def phi_c(self) -> FloatArray:
@@ -648,21 +715,42 @@ class MapState:
     def detections(self) -> list[Detection]:
         return self.coarse.detections
 
-    def validate(self, update: AnyUpdate | dict[str, Any]) -> AnyUpdate:
-        """Parse and check an update against this map without applying it (for write-ahead).
+    def prepare(self, update: AnyUpdate | dict[str, Any]) -> Prepared:
+        """Check ``update`` by applying it to a copy of the map; nothing changes here.
 
         Raises:
-            MapUpdateError: as :meth:`apply` would.
+            MapUpdateError: invalid, or the result would not be a positive finite density.
         """
         u = parse_update(update)
-        probe = CoarseMap(self.config)  # cheap: checks need geometry only, not the values
+        if isinstance(u, PriorUpdate) and u.prior_id is not None and u.prior_id in self.priors:
+            return Prepared(u, self.coarse, applied=False, duplicate=True)
+        trial = self.coarse.copy()
         if isinstance(u, PriorUpdate):
-            probe.apply_prior(u.regions, u.scale)
+            trial.apply_prior(u.regions, u.scale)
+            applied = True
         elif isinstance(u, ImagedUpdate):
-            probe.apply_imaged(u.cells)
+            applied = trial.apply_imaged(u.cells)
         else:
-            probe.apply_detection(u.x, u.y, u.label, u.stamp_s)
-        return u
+            applied = trial.apply_detection(u.x, u.y, u.label, u.stamp_s)
+        if not trial.healthy():
+            raise MapUpdateError("the update would make Phi_c non-finite or non-positive")
+        return Prepared(u, trial, applied)
+
+    def validate(self, update: AnyUpdate | dict[str, Any]) -> AnyUpdate:
+        """Parse and check an update without applying it (`prepare`, result discarded)."""
+        return self.prepare(update).update
+
+    def adopt(self, prepared: Prepared) -> bool:
+        """Make a prepared update the map's state; True if Phi_c changed."""
+        if prepared.duplicate:
+            return False
+        self.coarse = prepared.coarse
+        u = prepared.update
+        if isinstance(u, PriorUpdate) and u.prior_id is not None:
+            self.priors.add(u.prior_id)
+        if prepared.applied:
+            self.version += 1
+        return prepared.applied
 
     def apply(self, update: AnyUpdate | dict[str, Any]) -> bool:
         """Apply a typed update; True if Phi_c changed (and the version was bumped).
@@ -670,17 +758,7 @@ class MapState:
         Raises:
             MapUpdateError: invalid update; the state is unchanged.
         """
-        u = parse_update(update)
-        if isinstance(u, PriorUpdate):
-            self.coarse.apply_prior(u.regions, u.scale)
-            applied = True
-        elif isinstance(u, ImagedUpdate):
-            applied = self.coarse.apply_imaged(u.cells)
-        else:
-            applied = self.coarse.apply_detection(u.x, u.y, u.label, u.stamp_s)
-        if applied:
-            self.version += 1
-        return applied
+        return self.adopt(self.prepare(update))
 
     def replay(self, records: Iterable[dict[str, Any]]) -> int:
         """Apply journal records in order; invalid ones are skipped with a warning.
@@ -716,6 +794,7 @@ class MapState:
             "shape": list(phi.shape),
             "phi_c": phi.tobytes(),
             "detections": [asdict(d) for d in self.detections],
+            "priors": sorted(self.priors),
         }
 
     @classmethod
@@ -740,4 +819,5 @@ class MapState:
         state.coarse.phi_c = phi
         state.coarse.detections = detections
         state.version = version
+        state.priors = set(snap.get("priors", []))
         return state

@@ -1,8 +1,12 @@
 """Map server: owns Phi_c (durably) and the frozen Phi_f of the current camera sweep.
 
-Every accepted update is validated, appended to the journal (fsynced) and only then applied and
-acknowledged, so a map server killed -9 and restarted replays the journal to the same map
-version and the same detections. Phi_f lives for one sweep (paper Sec. III-C: the camera's
+Every accepted update is checked on a trial copy of the map (nothing non-finite or
+non-positive is ever accepted), appended to the journal (fsynced, tagged with the mission id)
+and only then adopted and acknowledged, so a map server killed -9 and restarted replays the
+journal to the same map version and the same detections; a journal of another mission is
+refused. A request whose deadline passed before the commit is dropped (``expired``), a prior is
+applied once per ``prior_id``, and a request that needs the terrain model before it arrived is
+answered ``unavailable`` at once. Phi_f lives for one sweep (paper Sec. III-C: the camera's
 information is frozen during a sweep) and is rebuilt when a new sweep id arrives.
 """
 
@@ -12,10 +16,9 @@ import asyncio
 import logging
 import math
 
-import numpy as np
 from pydantic import Field
 
-from common.bus import BusError, Subscription
+from common.bus import BusError, Subscription, Unavailable, check_deadline
 from common.geometry import DEM, PinholeIntrinsics
 from common.messages import (
     DetectionUpdate,
@@ -37,10 +40,16 @@ from services.map_server.maps import (
     PITCH_MIN_DEG,
     YAW_MAX_DEG,
     YAW_MIN_DEG,
+    AnyUpdate,
     FineSweep,
+    ImagedUpdate,
     MapConfig,
     MapState,
+    detection_from_wire,
     imaged_cells,
+    journal_record,
+    prior_from_wire,
+    record_mission,
 )
 
 log = logging.getLogger("map_server")
@@ -63,7 +72,17 @@ def fine_cell_bearing(yaw: float, pitch: float) -> tuple[float, float]:
 class MapServerConfig(ServiceConfig):
     maps: MapConfig = Field(default_factory=MapConfig, description="map parameters")
     journal_name: str = Field("map.journal", description="journal file under state_dir")
-    dem_timeout_s: float = Field(60.0, gt=0.0, description="wall time to wait for the DEM [s]")
+    dem_retry_s: float = Field(1.0, gt=0.0, description="DEM request timeout and retry [s]")
+    dem_wait_s: float = Field(
+        30.0,
+        ge=0.0,
+        description="wall time to wait for the DEM before going live without it [s]; requests "
+        "that need it are answered unavailable until it comes",
+    )
+
+
+class ForeignJournal(RuntimeError):
+    """The state directory holds another mission's journal."""
 
 
 class MapServer(Service):
@@ -75,6 +94,13 @@ class MapServer(Service):
     async def start(self) -> None:
         self.journal = Journal(self.state_path(self.config.journal_name))
         records = list(self.journal.replay())
+        foreign = {record_mission(r) for r in records} - {self.config.mission_id}
+        if foreign:
+            raise ForeignJournal(
+                f"{self.journal.path} holds mission {sorted(map(str, foreign))}, this is "
+                f"mission {self.config.mission_id!r}: use a fresh state directory (or resume "
+                "that mission)"
+            )
         self.state = MapState.from_records(records, self.config.maps)
         self.sweep_id: str | None = None
         self.sweep: FineSweep | None = None
@@ -95,6 +121,10 @@ class MapServer(Service):
         self.serve("map_update", self._on_update)
         self.serve("phi_c", self._on_phi_c)
         self.serve("phi_f", self._on_phi_f)
+        fetch = self.spawn(self._fetch_dem(), "DEM fetch")
+        done, _ = await asyncio.wait({fetch}, timeout=self.config.dem_wait_s)
+        if not done:
+            self.log.warning("no DEM after %.0f s: live without it", self.config.dem_wait_s)
         # declared before the liveliness token, so a peer that sees the token can publish
         uplink = self.subscribe("uplink_prior")
         self.spawn(self._follow_uplink(uplink), "uplink listener")
@@ -103,11 +133,16 @@ class MapServer(Service):
         self.journal.close()
 
     # updates -------------------------------------------------------------------------------
-    def _commit(self, record: dict, kind: MapEventKind, detail: str) -> MapUpdateReply:
-        """Validate, journal, then apply: the write-ahead rule."""
-        update = self.state.validate(record)  # MapUpdateError is a ValueError -> error reply
-        self.journal.append(update.model_dump(mode="python"))
-        applied = self.state.apply(update)
+    def _commit(self, update: AnyUpdate, kind: MapEventKind, detail: str) -> MapUpdateReply:
+        """Check on a trial copy, journal, then adopt: the write-ahead rule."""
+        prepared = self.state.prepare(update)  # MapUpdateError is a ValueError -> error reply
+        if prepared.duplicate:
+            return MapUpdateReply(
+                version=self.state.version, applied=False, detail=f"{detail}: already applied"
+            )
+        check_deadline("map update")  # late work is dropped, never applied late
+        self.journal.append(journal_record(update, self.config.mission_id))
+        applied = self.state.adopt(prepared)
         event_kind = kind if applied else "clipped"
         self.publish(
             "map_events",
@@ -125,11 +160,9 @@ class MapServer(Service):
         if isinstance(msg, GroundImaged):
             return await self._apply_imaged(msg)
         det = msg.detection
-        if det.position is None:
-            raise ValueError("detection has no world position (its ray missed the terrain)")
-        x, y, _z = det.position
-        record = {"kind": "detection", "x": x, "y": y, "label": det.label, "stamp_s": det.time_s}
-        reply = self._commit(record, "detection", f"{det.label} at ({x:.1f}, {y:.1f}) m")
+        update = detection_from_wire(det)
+        where = f"{det.label} at ({update.x:.1f}, {update.y:.1f}) m"
+        reply = self._commit(update, "detection", where)
         if msg.sweep_id is not None and msg.sweep_id == self.sweep_id and self.sweep is not None:
             yaw, pitch = fine_cell_bearing(det.bearing_yaw, det.bearing_pitch)
             reply.fine_applied = self.sweep.apply_detection(
@@ -145,26 +178,23 @@ class MapServer(Service):
         maps = self.config.maps
         if maps.miss_factor >= 1.0:
             return MapUpdateReply(version=self.state.version, applied=False, detail="misses off")
-        pos, rot = msg.pose.position, msg.pose.R_world_cam
-        if pos.shape != (3,) or rot.shape != (3, 3):
-            raise ValueError("pose.position must be (3,) and pose.R_world_cam (3, 3)")
-        if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(rot))):
-            raise ValueError("camera pose must be finite")
+        dem = self._dem_or_unavailable()
         intr = PinholeIntrinsics.from_dict(msg.intrinsics.model_dump())
-        cells = imaged_cells(await self._dem_model(), pos, rot, intr, maps)
+        pos, rot = msg.pose.position, msg.pose.R_world_cam
+        cells = await asyncio.to_thread(imaged_cells, dem, pos, rot, intr, maps)
         if not cells:
             return MapUpdateReply(
                 version=self.state.version, applied=False, detail="no ground in range"
             )
-        record = {"kind": "imaged", "cells": cells, "stamp_s": msg.time_s}
-        return self._commit(record, "imaged", f"{msg.image_id}: {len(cells)} cells")
+        update = ImagedUpdate(cells=tuple(cells), stamp_s=msg.time_s)
+        return self._commit(update, "imaged", f"{msg.image_id}: {len(cells)} cells")
 
     def _apply_prior(self, msg: PriorUpdate) -> MapUpdateReply:
-        regions = [(r.x_min, r.x_max, r.y_min, r.y_max) for r in msg.regions]
-        record = {"kind": "prior", "regions": regions, "scale": msg.scale}
         names = ", ".join(r.name for r in msg.regions)
-        reply = self._commit(record, "prior", f"x{msg.scale:g} in {names}")
-        self.log.info("science prior applied (%s) -> version %d", reply.detail, reply.version)
+        reply = self._commit(
+            prior_from_wire(msg), "prior", f"prior {msg.prior_id} x{msg.scale:g} in {names}"
+        )
+        self.log.info("science %s -> version %d", reply.detail, reply.version)
         return reply
 
     async def _follow_uplink(self, uplink: Subscription[PriorUpdate]) -> None:
@@ -179,31 +209,32 @@ class MapServer(Service):
         dets = [(d.x, d.y, d.label) for d in self.state.detections if d.applied]
         return PhiCReply(version=self.state.version, phi=self.state.phi_c.copy(), detections=dets)
 
-    async def _dem_model(self) -> DEM:
+    async def _fetch_dem(self) -> None:
+        """The terrain model from the simulator bridge, retried in the background until it
+        comes; handlers that need it meanwhile answer ``unavailable`` at once."""
+        attempts = 0
+        while self._dem is None:
+            attempts += 1
+            try:
+                reply = await self.call("dem", Empty(), timeout=self.config.dem_retry_s)
+                self._dem = DEM(reply.heights, reply.size_m)
+            except (BusError, ValueError) as exc:
+                if attempts == 1 or attempts % 30 == 0:
+                    self.log.warning("waiting for the DEM (attempt %d): %s", attempts, exc)
+                await asyncio.sleep(self.config.dem_retry_s)
+        self.log.info("DEM %dx%d received (%d attempts)", self._dem.n, self._dem.n, attempts)
+
+    def _dem_or_unavailable(self) -> DEM:
         if self._dem is None:
-            deadline = asyncio.get_running_loop().time() + self.config.dem_timeout_s
-            while True:
-                try:
-                    reply = await self.call("dem", Empty(), timeout=10.0)
-                    break
-                except BusError as exc:
-                    if asyncio.get_running_loop().time() > deadline:
-                        raise RuntimeError(f"no DEM from the simulator bridge: {exc}") from exc
-                    self.log.warning("waiting for the DEM: %s", exc)
-                    await asyncio.sleep(1.0)
-            self._dem = DEM(reply.heights, reply.size_m)
+            raise Unavailable("the terrain model (DEM) has not arrived from the simulator yet")
         return self._dem
 
     async def _on_phi_f(self, req: SweepRequest) -> PhiFReply:
         if req.sweep_id != self.sweep_id or self.sweep is None:
-            pos = req.camera_position
-            rot = req.R_world_body
-            if pos.shape != (3,) or rot.shape != (3, 3):
-                raise ValueError("camera_position must be (3,) and R_world_body (3, 3)")
-            dem = await self._dem_model()
+            dem = self._dem_or_unavailable()
             phi_c = self.state.phi_c
             self.sweep = await asyncio.to_thread(
-                FineSweep.build, phi_c, dem, pos, rot, self.config.maps
+                FineSweep.build, phi_c, dem, req.camera_position, req.R_world_body, self.config.maps
             )
             self.sweep_id = req.sweep_id
         return PhiFReply(

@@ -127,7 +127,8 @@ async def test_mission_clock_follows_source(bus: Bus, bus_config) -> None:
 
 
 async def test_mission_clock_refuses_ticks_that_go_back_or_jump(bus: Bus, bus_config) -> None:
-    """Defence in depth behind the access rules: a forged ClockTick(1e12) does not stick."""
+    """Defence in depth behind the access rules: a forged jump does not stick (and a
+    ClockTick(1e12) of the security review does not even decode any more)."""
     keys = RoverKeys("clk2")
     clock = MissionClock(max_jump_s=100.0)
     clock.follow(bus.subscribe(keys.clock, ClockTick))
@@ -136,7 +137,7 @@ async def test_mission_clock_refuses_ticks_that_go_back_or_jump(bus: Bus, bus_co
         bus.declare_token("test/clk2/alive")
         await _ready(sim, "test/clk2/alive")
         await asyncio.sleep(0.2)
-        for t in (50.0, 1e12, 60.0, 40.0, 150.0):  # first tick taken, 1e12 and 40 refused
+        for t in (50.0, 1e8, 60.0, 40.0, 150.0):  # first tick taken, 1e8 and 40 refused
             sim.publish(keys.clock, ClockTick(mission_time_s=t))
         source.now = 150.0
         assert await asyncio.wait_for(clock.wait_until(150.0), 5) == 150.0

@@ -83,6 +83,7 @@ async def test_updates_recovery_and_bad_input(bus: Bus, start_service) -> None:
     proc = await _start(bus, start_service)
 
     prior = PriorUpdate(
+        prior_id="p1",
         regions=[
             Region(name="a", x_min=10, x_max=30, y_min=10, y_max=30),
             Region(name="b", x_min=60, x_max=80, y_min=60, y_max=90),
@@ -101,9 +102,10 @@ async def test_updates_recovery_and_bad_input(bus: Bus, start_service) -> None:
     assert before.phi[20, 20] > before.phi[50, 50] and before.phi[70, 40] > before.phi[50, 50]
 
     # malformed / out-of-range updates: error replies, nothing changes
-    with pytest.raises(RemoteError, match=r"x_min < x_max|region"):
-        bad = PriorUpdate(regions=[Region(name="z", x_min=30, x_max=10, y_min=0, y_max=5)])
-        await bus.request(KEYS.map_update, bad, MapUpdateReply)
+    region = {"name": "z", "x_min": 30, "x_max": 10, "y_min": 0, "y_max": 5}
+    bad = pack({"schema": "PriorUpdate", "v": 2, "body": {"prior_id": "p2", "regions": [region]}})
+    replies = list(bus.session.get(KEYS.map_update, payload=bad, timeout=5))
+    assert "x_min < x_max" in decode(replies[0].err.payload.to_bytes(), ErrorReply).reason
     with pytest.raises(RemoteError):
         await bus.request(
             KEYS.map_update, DetectionUpdate(detection=_detection(150, 40)), MapUpdateReply
@@ -140,8 +142,10 @@ async def test_updates_recovery_and_bad_input(bus: Bus, start_service) -> None:
 
 
 async def test_uplinked_prior_is_applied(bus: Bus, start_service) -> None:
-    await _start(bus, start_service)
-    prior = PriorUpdate(regions=[Region(name="a", x_min=0, x_max=20, y_min=0, y_max=20)])
+    await _start(bus, start_service, "--set", "dem_wait_s=0")  # no simulator, no DEM
+    prior = PriorUpdate(
+        prior_id="up1", regions=[Region(name="a", x_min=0, x_max=20, y_min=0, y_max=20)]
+    )
     bus.publish(KEYS.uplink_prior, prior)
     for _ in range(50):
         reply = await bus.request(KEYS.phi_c, PhiCRequest(), PhiCReply)

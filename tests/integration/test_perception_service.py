@@ -127,18 +127,19 @@ async def test_bad_input_gets_error_replies_and_the_service_survives(
                 setattr(msg, k, v)
         return msg
 
+    # refused by the contract itself (common/messages.py), before perception sees them
     cases = [
         (variant(rgb=good.rgb.astype(np.float32)), "dtype"),
         (variant(rgb=np.zeros((128, 128, 4), np.uint8)), "shape"),
-        (variant(rgb=good.rgb[:64]), "shape"),
-        (variant(rgb=np.zeros((0, 0, 3), np.uint8)), "empty"),
-        (variant(R_world_cam=2.0 * good.pose.R_world_cam), "orthonormal"),
-        (variant(R_world_cam=good.pose.R_world_cam @ np.diag([1.0, 1.0, -1.0])), "reflection"),
+        (variant(rgb=good.rgb[:64]), "intrinsics say 128x128"),
+        (variant(rgb=np.zeros((0, 0, 3), np.uint8)), "0x0 px"),
+        (variant(R_world_cam=2.0 * good.pose.R_world_cam), "not a rotation"),
+        (variant(R_world_cam=good.pose.R_world_cam @ np.diag([1.0, 1.0, -1.0])), "det R < 0"),
     ]
     for msg, match in cases:
         with pytest.raises(RemoteError, match=match) as err:
             await bus.request(keys.classify, msg, Classification)
-        assert err.value.code == "invalid"
+        assert err.value.code == "decode"
     no_pose = Image.model_construct(**{**dict(good), "pose": None})
     with pytest.raises(RemoteError, match="pose") as err:
         await bus.request(keys.classify, no_pose, Classification)

@@ -43,7 +43,9 @@ async def test_coarse_planner_service(bus: Bus, start_service) -> None:
         bad = phi.copy()
         bad[3, 3] = np.nan
         await bus.request(
-            KEYS.coarse_plan, CoarsePlanRequest(phi=bad, start=(50, 50, 0)), CoarsePlanReply
+            KEYS.coarse_plan,
+            CoarsePlanRequest.model_construct(phi=bad, start=(50, 50, 0), steps_executed=0),
+            CoarsePlanReply,
         )
     with pytest.raises(RemoteError, match=r"(?i)shape"):
         await bus.request(
@@ -77,6 +79,8 @@ async def test_fine_planner_service(bus: Bus, start_service) -> None:
     assert rest.states.shape == (3, 2)
     with pytest.raises(RemoteError):
         await bus.request(
-            KEYS.fine_plan, FinePlanRequest(phi=-phi_f, start=(0.0, 0.0)), FinePlanReply
+            KEYS.fine_plan,
+            FinePlanRequest.model_construct(phi=-phi_f, start=(0.0, 0.0), steps=5, visited=None),
+            FinePlanReply,
         )
     assert proc.proc.poll() is None

@@ -44,7 +44,7 @@ from common.messages import (
     encode,
 )
 from common.security import SecurityError, acl_config, ensure_pki, role_grants
-from common.wiring import KEYS, NODES, roles
+from common.wiring import KEYS, NODES, chunks_intersect, roles
 from tests.conftest import ServiceProcess, config_as
 
 RID = "sec1"
@@ -118,6 +118,7 @@ def _done(reason: str) -> MissionDone:
 
 def _prior(scale: float) -> PriorUpdate:
     return PriorUpdate(
+        prior_id=f"forged-{scale:g}",
         regions=[Region(name="forged", x_min=0, x_max=10, y_min=0, y_max=10)], scale=scale
     )
 
@@ -269,7 +270,7 @@ async def test_only_the_simulator_publishes_the_clock(as_role) -> None:
             K.clock,
             forgers,
             sim,
-            ClockTick(mission_time_s=1e12),
+            ClockTick(mission_time_s=1e8),
             ClockTick(mission_time_s=12.0),
             lambda a, b: a.mission_time_s == b.mission_time_s,
         )
@@ -293,7 +294,7 @@ async def test_only_the_executive_ends_the_mission(as_role) -> None:
 
 async def test_only_the_ground_uplinks_and_only_the_link_delivers(as_role) -> None:
     frame = LinkFrame(sent_s=-720.0, payload=encode(_prior(50.0)))
-    forged = LinkFrame(sent_s=-720.0, payload=encode(_prior(1e6)))
+    forged = LinkFrame(sent_s=-720.0, payload=encode(_prior(1e4)))
 
     def same(a: Message, b: Message) -> bool:
         return isinstance(a, LinkFrame) and isinstance(b, LinkFrame) and a.payload == b.payload
@@ -314,7 +315,7 @@ async def test_only_the_ground_uplinks_and_only_the_link_delivers(as_role) -> No
             K.uplink_prior,
             board_forgers,
             link,
-            _prior(1e6),
+            _prior(1e4),
             _prior(50.0),
             lambda a, b: a.scale == b.scale,
         )
@@ -407,7 +408,13 @@ def test_rules_cover_every_declared_port_and_nothing_else() -> None:
             assert any(expr == key for _f, _m, expr in granted), (name, port)
         allowed_keys = {K.alive_all if p.kind == "watch" else K.key(p.key) for p in role.ports}
         allowed_keys |= {K.alive(name), K.all, K.ground_root + "/**"}
-        assert {expr for _f, _m, expr in granted} <= allowed_keys, name  # ... and nothing else
+        published = [K.key(p.key) for p in role.ports if p.kind == "pub"]
+        for flow, message, expr in granted:  # ... and nothing else
+            if (flow, message) == ("egress", "declare_subscriber"):
+                # a publisher hears of the subscriptions that match what it publishes
+                assert any(chunks_intersect(expr, k) for k in published), (name, expr)
+            else:
+                assert expr in allowed_keys, (name, flow, message, expr)
 
 
 def test_each_key_has_one_writer() -> None:
