@@ -8,7 +8,9 @@ and classification, Sec. V).
 :class:`Simulation` owns one pybullet DIRECT client (TinyRenderer, never EGL) and offers
 blocking, mission-time-stamped primitives: :meth:`Simulation.drive_to`,
 :meth:`Simulation.point_camera`, :meth:`Simulation.capture`, :meth:`Simulation.advance`, plus
-ground truth and instant placement for dataset generation only.
+ground truth and instant placement for dataset generation only. The drive controller and the
+hazard detour are pure functions in `sim_bridge.drive_control`; :meth:`Simulation.drive_to` runs
+them against the physics.
 
 Time model. Mission time advances with physics while driving (``physics_hz`` steps, 120 Hz by
 default, run in batches of ``physics_hz / control_hz`` sub-steps per control tick). When the
@@ -43,6 +45,14 @@ from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from common.geometry import DEM, PinholeIntrinsics, camera_rotation
+from sim_bridge.drive_control import (
+    PursuitParams,
+    drive_legs,
+    pursuit,
+    slew_steering,
+    wheel_commands,
+    wrap_angle,
+)
 from sim_bridge.rover_urdf import (
     STEERED,
     WHEELS,
@@ -348,11 +358,6 @@ class Capture:
     rover: RoverState
 
 
-def _wrap(angle: float) -> float:
-    """Wrap an angle to [-pi, pi) [rad]."""
-    return (angle + math.pi) % (2.0 * math.pi) - math.pi
-
-
 def _finite(name: str, value: float) -> float:
     try:
         v = float(value)
@@ -361,6 +366,36 @@ def _finite(name: str, value: float) -> float:
     if not math.isfinite(v):
         raise ValueError(f"{name} must be finite, got {v}")
     return v
+
+
+class _Track:
+    """Path length and cross-track distances of a drive from ``start`` towards ``goal`` [m].
+
+    Cross-track: distance of the body centre from the straight start-goal line, one sample per
+    `step` (none for a zero-length drive).
+    """
+
+    def __init__(self, start: NDArray[np.float64], goal: NDArray[np.float64]) -> None:
+        self.start = self.prev = start
+        self.seg = goal - start
+        self.length = float(np.hypot(*self.seg))
+        self.distance = 0.0
+        self.cross: list[float] = []
+
+    def step(self, xy: NDArray[np.float64]) -> float:
+        """Record the body centre at ``xy``; returns the distance moved since the last [m]."""
+        moved = float(np.hypot(*(xy - self.prev)))
+        self.distance += moved
+        self.prev = xy.copy()
+        if self.length > 1e-9:
+            rel = xy - self.start
+            self.cross.append(abs(self.seg[0] * rel[1] - self.seg[1] * rel[0]) / self.length)
+        return moved
+
+    def cross_track(self) -> tuple[float, float]:
+        """Largest and mean cross-track distance [m] (0 without samples)."""
+        cross = np.array(self.cross) if self.cross else np.zeros(1)
+        return float(cross.max()), float(cross.mean())
 
 
 def projection_matrix(intr: PinholeIntrinsics, near: float, far: float) -> list[float]:
@@ -415,6 +450,16 @@ class Simulation:
         self._odometer = 0.0
         self._mast = (0.0, 0.0)  # commanded = achieved (kinematic) mast yaw, pitch [rad]
         self._steer = np.zeros(len(STEERED))  # current steering targets [rad]
+        self._rock_discs = [(r.x, r.y, 0.5 * r.size_m) for r in world.rocks]
+        self._pursuit = PursuitParams(
+            speed=cfg.drive_speed_m_s,
+            max_yaw_rate=math.radians(cfg.turn_rate_deg_s),
+            max_curvature=1.0 / cfg.min_turn_radius_m,
+            heading_gain=cfg.heading_gain,
+            turn_enter=math.radians(cfg.point_turn_enter_deg),
+            turn_exit=math.radians(cfg.point_turn_exit_deg),
+            slowdown_m=cfg.slowdown_distance_m,
+        )
         self.intrinsics = PinholeIntrinsics.from_fov(
             cfg.camera_width, cfg.camera_height, cfg.vfov_deg
         )
@@ -726,75 +771,24 @@ class Simulation:
     # Driving
     # ------------------------------------------------------------------------------------
 
-    def _wheel_commands(
-        self, v: float, omega: float
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Steering angles [rad] of the corner wheels and all six wheel rates [rad/s] that
-        realise the body twist (forward speed v [m/s], yaw rate omega [rad/s]).
-
-        Each wheel's contact point moves with (v - omega y_i, omega x_i); steered wheels point
-        along it (folded into [-90, 90] deg, reversing the wheel), fixed middle wheels take the
-        forward component. Covers Ackermann driving (v != 0) and point turns (v = 0).
-        """
-        vx = v - omega * self._wheel_xy[:, 1]
-        vy = omega * self._wheel_xy[:, 0]
-        angle = np.where(self._steered_mask, np.arctan2(vy, vx), 0.0)
-        speed = np.where(self._steered_mask, np.hypot(vx, vy), vx)
-        flip = np.abs(angle) > math.pi / 2
-        angle = np.where(flip, angle - np.sign(angle) * math.pi, angle)
-        speed = np.where(flip, -speed, speed)
-        still = np.hypot(vx, vy) < 1e-9
-        steer_all = np.where(still, 0.0, angle)
-        return steer_all[self._steered_mask], speed / self.spec.wheel_radius
-
-    def _outside_keep_outs(
-        self, start: NDArray[np.float64], goal: NDArray[np.float64]
-    ) -> tuple[float, float]:
-        """A goal inside a rock's keep-out moved to its edge, away from the rock [m]."""
-        for rock in self.world.rocks:
-            centre = np.array([rock.x, rock.y])
-            keep_out = 0.5 * rock.size_m + self.config.hazard_clearance_m
-            rel = goal - centre
-            dist = float(np.hypot(*rel))
-            if dist < keep_out:
-                if dist < 1e-6:
-                    rel = start - centre
-                    dist = max(float(np.hypot(*rel)), 1e-6)
-                goal = centre + rel / dist * keep_out
-        return float(goal[0]), float(goal[1])
-
-    def _hazard_detour(
-        self, start: NDArray[np.float64], goal: NDArray[np.float64]
-    ) -> list[tuple[float, float]]:
-        """Detour points around the rocks that block the straight drive start -> goal [m].
-
-        The rover's own hazard avoidance (as AutoNav, paper Sec. I), not the explorer's
-        knowledge: for each rock whose keep-out disc (radius + ``hazard_clearance_m``) the
-        segment crosses, in order along it, a point beside the rock on the side the segment
-        passes, a keep-out radius plus 0.3 m from its centre. A goal inside a keep-out was
-        already moved to its edge by `_outside_keep_outs`.
-        """
-        seg = goal - start
-        length = float(np.hypot(*seg))
-        if length < 1e-6:
-            return []
-        along_unit = seg / length
-        normal = np.array([-along_unit[1], along_unit[0]])
-        blocking = []
-        for rock in self.world.rocks:
-            centre = np.array([rock.x, rock.y])
-            keep_out = 0.5 * rock.size_m + self.config.hazard_clearance_m
-            rel = centre - start
-            along, side = float(rel @ along_unit), float(rel @ normal)
-            if 0.0 < along < length and abs(side) < keep_out:
-                blocking.append((along, side, centre, keep_out))
-        lo, hi = self.config.edge_margin_m, self.world.size_m - self.config.edge_margin_m
-        points = []
-        for _along, side, centre, keep_out in sorted(blocking, key=lambda b: b[0]):
-            away = -1.0 if side > 0 else 1.0  # pass on the side away from the rock centre
-            p = np.clip(centre + away * normal * (keep_out + 0.3), lo, hi)
-            points.append((float(p[0]), float(p[1])))
-        return points
+    def _drive_goal(
+        self, x: float, y: float, timeout_s: float | None, odometry_period_s: float
+    ) -> tuple[float, float, float | None, float]:
+        """`drive_to`'s arguments checked: the goal clamped inside the edge margin [m], the
+        timeout [s] (None: default) and the odometry period [s]. Raises ValueError."""
+        x, y = _finite("x", x), _finite("y", y)
+        odometry_period_s = _finite("odometry_period_s", odometry_period_s)
+        if odometry_period_s <= 0.0:
+            raise ValueError(f"odometry_period_s must be positive, got {odometry_period_s}")
+        size = self.world.size_m
+        if not (0.0 <= x <= size and 0.0 <= y <= size):
+            raise ValueError(f"waypoint ({x:.3f}, {y:.3f}) m is outside the square [0, {size}] m")
+        if timeout_s is not None:
+            timeout_s = _finite("timeout_s", timeout_s)
+            if timeout_s <= 0.0:
+                raise ValueError(f"timeout_s must be positive, got {timeout_s}")
+        m = self.config.edge_margin_m
+        return min(max(x, m), size - m), min(max(y, m), size - m), timeout_s, odometry_period_s
 
     def drive_to(
         self,
@@ -806,13 +800,14 @@ class Simulation:
     ) -> DriveResult:
         """Drive the rover on its wheels to (x, y) [m] and park it there.
 
-        A car-like low-level controller at ``control_hz``: pure-pursuit curvature
-        kappa = 2 sin(alpha) / d towards the goal (alpha heading error, d distance), corner
-        wheels steered for that curvature; when |alpha| exceeds ``point_turn_enter_deg`` the
-        rover turns on the spot until |alpha| < ``point_turn_exit_deg``. Speed ramps down over
-        the last ``slowdown_distance_m``. The drive ends on arrival (within
-        ``arrival_tolerance_m``), timeout, or when the body tilts past ``flip_limit_deg``; the
-        rover is then braked and settled.
+        The controller of `sim_bridge.drive_control` at ``control_hz``: with hazard avoidance
+        on, the goal is moved out of any rock's keep-out and detour points are put beside the
+        rocks in the way (`drive_legs`); towards each point in turn, pure-pursuit curvature
+        kappa = 2 sin(alpha) / d, or a point turn while |alpha| is large (`pursuit`), realised
+        by steered corner wheels (`wheel_commands`) whose servos slew at ``steer_rate_deg_s``
+        (`slew_steering`). A detour point counts as passed within ``via_tolerance_m``. The
+        drive ends on arrival (within ``arrival_tolerance_m``), timeout, or when the body
+        tilts past ``flip_limit_deg``; the rover is then braked and settled.
 
         Args:
             x, y: goal in the world [m], inside the square [0, size]. Goals closer than
@@ -832,61 +827,33 @@ class Simulation:
         """
         self._check_open()
         cfg = self.config
-        x, y = _finite("x", x), _finite("y", y)
-        odometry_period_s = _finite("odometry_period_s", odometry_period_s)
-        if odometry_period_s <= 0.0:
-            raise ValueError(f"odometry_period_s must be positive, got {odometry_period_s}")
-        size = self.world.size_m
-        if not (0.0 <= x <= size and 0.0 <= y <= size):
-            raise ValueError(f"waypoint ({x:.3f}, {y:.3f}) m is outside the square [0, {size}] m")
-        if timeout_s is not None:
-            timeout_s = _finite("timeout_s", timeout_s)
-            if timeout_s <= 0.0:
-                raise ValueError(f"timeout_s must be positive, got {timeout_s}")
-        m = cfg.edge_margin_m
-        gx, gy = min(max(x, m), size - m), min(max(y, m), size - m)
-
+        gx, gy, timeout_s, odometry_period_s = self._drive_goal(x, y, timeout_s, odometry_period_s)
         t0 = self.time_s
-        pos, R, _ = self._body_pose()
-        start = pos[:2].copy()
-        seg = np.array([gx, gy]) - start
-        seg_len = float(np.hypot(*seg))
+        start = self._body_pose()[0][:2].copy()
+        track = _Track(start, np.array([gx, gy]))
         if timeout_s is None:
-            timeout_s = cfg.timeout_factor * seg_len / cfg.drive_speed_m_s + cfg.timeout_margin_s
-        v_max = cfg.drive_speed_m_s
-        w_max = math.radians(cfg.turn_rate_deg_s)
-        k_max = 1.0 / cfg.min_turn_radius_m
-        enter, leave = math.radians(cfg.point_turn_enter_deg), math.radians(cfg.point_turn_exit_deg)
+            straight_s = cfg.timeout_factor * track.length / cfg.drive_speed_m_s
+            timeout_s = straight_s + cfg.timeout_margin_s
+        if cfg.hazard_avoidance:
+            bounds = (cfg.edge_margin_m, self.world.size_m - cfg.edge_margin_m)
+            legs = drive_legs(start, (gx, gy), self._rock_discs, cfg.hazard_clearance_m, bounds)
+        else:
+            legs = [(gx, gy)]
+        final_goal = legs[-1]
+        goal = legs.pop(0)
         steer_step = math.radians(cfg.steer_rate_deg_s) / cfg.control_hz
         align = math.radians(cfg.steer_align_deg)
         cos_flip = math.cos(math.radians(cfg.flip_limit_deg))
-
-        distance = 0.0
-        cross = []
-        reached = flipped = False
-        turning = False
-        prev = start
+        reached = flipped = turning = False
         next_odometry = t0 + odometry_period_s
-        if cfg.hazard_avoidance:
-            gx, gy = self._outside_keep_outs(start, np.array([gx, gy]))
-        legs = self._hazard_detour(start, np.array([gx, gy])) if cfg.hazard_avoidance else []
-        legs.append((gx, gy))
-        final_goal = legs[-1]
-        gx, gy = legs.pop(0)
         while True:
             pos, R, _ = self._body_pose()
             xy = pos[:2]
-            step = float(np.hypot(*(xy - prev)))
-            distance += step
-            self._odometer += step
-            prev = xy.copy()
-            if seg_len > 1e-9:
-                rel = xy - start
-                cross.append(abs(seg[0] * rel[1] - seg[1] * rel[0]) / seg_len)
-            dx, dy = gx - xy[0], gy - xy[1]
+            self._odometer += track.step(xy)
+            dx, dy = goal[0] - xy[0], goal[1] - xy[1]
             dist = math.hypot(dx, dy)
             if legs and dist <= cfg.via_tolerance_m:
-                gx, gy = legs.pop(0)  # detour point passed: on to the next leg
+                goal = legs.pop(0)  # detour point passed: on to the next leg
                 continue
             if dist <= cfg.arrival_tolerance_m:
                 reached = True
@@ -899,46 +866,31 @@ class Simulation:
             if on_odometry is not None and self.time_s >= next_odometry:
                 next_odometry += odometry_period_s
                 on_odometry(self.pose())
-
             heading = math.atan2(R[1, 0], R[0, 0])
-            alpha = _wrap(math.atan2(dy, dx) - heading)
-            if turning and abs(alpha) < leave:
-                turning = False
-            elif not turning and abs(alpha) > enter:
-                turning = True
-            if turning:
-                v = 0.0
-                omega = max(-w_max, min(w_max, cfg.heading_gain * alpha))
-            else:
-                v = v_max * min(1.0, max(0.25, dist / cfg.slowdown_distance_m))
-                kappa = 2.0 * math.sin(alpha) / max(dist, 0.5)  # pure pursuit
-                kappa = max(-k_max, min(k_max, kappa))
-                omega = max(-w_max, min(w_max, v * kappa))
-            steer_goal, rates = self._wheel_commands(v, omega)
-            # Steering servos slew; wheels wait until the corners are roughly aligned.
-            delta = np.clip(steer_goal - self._steer, -steer_step, steer_step)
-            self._steer = self._steer + delta
-            if np.max(np.abs(steer_goal - self._steer)) > align:
-                rates = np.zeros_like(rates)
+            twist = pursuit(wrap_angle(math.atan2(dy, dx) - heading), dist, turning, self._pursuit)
+            turning = twist.turning
+            steer_goal, rates = wheel_commands(
+                twist.v, twist.omega, self._wheel_xy, self._steered_mask, self.spec.wheel_radius
+            )
+            self._steer, rates = slew_steering(self._steer, steer_goal, rates, steer_step, align)
             self._command(self._steer, rates)
             self._tick()
 
         self._settle()
         final = self.pose()
         gx, gy = final_goal
-        err = math.hypot(gx - final.x, gy - final.y)
-        cross_arr = np.array(cross) if cross else np.zeros(1)
+        max_cross, mean_cross = track.cross_track()
         return DriveResult(
             final=final,
             target_x=gx,
             target_y=gy,
             reached=reached,
             flipped=flipped,
-            distance_m=distance,
+            distance_m=track.distance,
             elapsed_s=self.time_s - t0,
-            final_error_m=err,
-            max_cross_track_m=float(cross_arr.max()),
-            mean_cross_track_m=float(cross_arr.mean()),
+            final_error_m=math.hypot(gx - final.x, gy - final.y),
+            max_cross_track_m=max_cross,
+            mean_cross_track_m=mean_cross,
         )
 
     # ------------------------------------------------------------------------------------
