@@ -15,8 +15,8 @@ SEEDS = list(range(1000, 1004))
 
 
 def run() -> dict:
-    """Evaluate on `SEEDS`; see `services.perception.evaluate` for the fields."""
-    from services.perception.evaluate import evaluate
+    """Evaluate on `SEEDS`; see `services.perception.training.evaluate` for the fields."""
+    from services.perception.training.evaluate import evaluate
 
     out = evaluate(SEEDS)
     out["targets"] = {"accuracy": ">= 0.98", "latency_ms_p50": "<= 2.0 (paper: 139)"}

@@ -1,4 +1,7 @@
-"""``python -m services.perception`` runs the service; ``... train`` / ``... evaluate`` the CLIs."""
+"""``python -m services.perception`` runs the service.
+
+Training and evaluation are ``python -m services.perception.training {train,evaluate}``.
+"""
 
 from __future__ import annotations
 
@@ -7,14 +10,12 @@ import sys
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    if argv and argv[0] == "train":
-        from services.perception.train import main as train_main
-
-        return train_main(argv[1:])
-    if argv and argv[0] == "evaluate":
-        from services.perception.evaluate import main as evaluate_main
-
-        return evaluate_main(argv[1:])
+    if argv and argv[0] in ("train", "evaluate"):
+        print(
+            f"perception: {argv[0]} moved to python -m services.perception.training {argv[0]}",
+            file=sys.stderr,
+        )
+        return 2
     from common.service import run_service
     from services.perception.service import PerceptionService
 

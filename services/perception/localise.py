@@ -13,9 +13,9 @@ exploration space." Here in three pure steps:
    the ground, and the ray through the rock's centroid passes over its near half and meets the
    terrain behind it, while the ray through its lowest pixels meets the ground at its near
    base; a quantile in between lands near the centre (chosen on validation worlds, see
-   `evaluate`). With the segmentation model (`seg`) the map is not a CAM but its predicted
-   rock probability inside the blob it counted, at full resolution, so ``"cam"`` is that
-   predicted rock mask itself.
+   `training.evaluate`). With the segmentation model that ships (`rockseg`) the map is not a
+   CAM but its predicted rock probability inside the blob it counted, at full resolution, so
+   ``"cam"`` is that predicted rock mask itself.
 2. `project_pixel`: the pixel's ray through the pinhole model (`common.geometry.pixel_rays`)
    intersected with the terrain DEM (`DEM.ray_intersect`); None when it misses.
 3. `bearing_in_body`: the ray's direction in mast-angle space (yaw, pitch relative to the body),
@@ -42,7 +42,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from common.geometry import DEM, PinholeIntrinsics, pixel_rays
 from common.messages import ROCK_LABELS, Classification, Detection, Image
-from services.perception.model import AnyClassifier
+from services.perception.model import RockClassifier
 
 Method = Literal["peak", "cam", "colour"]
 
@@ -289,7 +289,7 @@ def validate_image(
 
 
 def perceive(
-    clf: AnyClassifier,
+    clf: RockClassifier,
     msg: Image,
     dem: DEM | None,
     threshold: float,

@@ -28,7 +28,7 @@ from common.bus import BusError
 from common.geometry import DEM
 from common.messages import Classification, DemReply, Detection, Empty, Image, ImageLabel
 from common.service import Port, Service, ServiceConfig
-from services.perception.model import WEIGHTS_DIR
+from services.perception.registry import WEIGHTS_DIR
 
 
 class PerceptionConfig(ServiceConfig):
@@ -78,7 +78,7 @@ class PerceptionService(Service):
         import torch
 
         from services.perception.localise import LocaliseParams
-        from services.perception.model import WeightsMismatchError, load_classifier
+        from services.perception.registry import WeightsMismatchError, load_classifier
 
         cfg = self.config
         torch.set_num_threads(cfg.torch_threads)

@@ -29,10 +29,10 @@ from common.messages import (
     ImageLabel,
     Intrinsics,
 )
-from services.perception.model import WEIGHTS_DIR
+from services.perception.registry import WEIGHTS_DIR
 
 pytestmark = pytest.mark.skipif(
-    not (WEIGHTS_DIR / "rocknet.json").exists(), reason="no committed weights"
+    not (WEIGHTS_DIR / "rockseg.json").exists(), reason="no committed weights"
 )
 WORLD_SEED = 1004  # a test seed (>= 1000): never seen in training
 
@@ -151,9 +151,9 @@ async def test_bad_input_gets_error_replies_and_the_service_survives(
 def test_mismatching_weights_are_refused(start_service, tmp_path: Path):
     bad = tmp_path / "weights"
     shutil.copytree(WEIGHTS_DIR, bad)
-    meta = json.loads((bad / "rocknet.json").read_text())
+    meta = json.loads((bad / "rockseg.json").read_text())
     meta["architecture_hash"] = "0000000000000000"
-    (bad / "rocknet.json").write_text(json.dumps(meta))
+    (bad / "rockseg.json").write_text(json.dumps(meta))
     proc = start_service("services.perception", "--set", f'weights_dir="{bad}"', rover_id="pc3")
     assert proc.wait(timeout=60) == 2, proc.log()
     assert "refusing weights" in proc.log() and "architecture hash" in proc.log()

@@ -1,4 +1,5 @@
-"""The rock CNN: shapes, seeded reproducibility, learning on a tiny set, weights metadata checks."""
+"""The rock classifiers (RockNet, RockSeg): shapes, seeded reproducibility, learning on a tiny
+set, the model registry and its weights metadata checks."""
 
 from __future__ import annotations
 
@@ -10,19 +11,17 @@ import numpy as np
 import pytest
 import torch
 
-from services.perception.model import (
-    CLASSES,
-    INPUT_SIZE,
+from services.perception.model import CLASSES, n_parameters, to_tensor
+from services.perception.registry import (
+    MODELS,
     WEIGHTS_DIR,
-    Classifier,
     WeightsMismatchError,
-    build_model,
     load_classifier,
-    n_parameters,
     save_weights,
-    to_tensor,
 )
-from services.perception.train import TrainConfig, accuracy, train_model
+from services.perception.rocknet import INPUT_SIZE, Classifier, build_model
+from services.perception.training.fit import TrainConfig
+from services.perception.training.rocknet import accuracy, train_model
 
 
 @pytest.fixture(autouse=True)
@@ -105,7 +104,7 @@ def test_weights_round_trip_and_mismatches_are_refused(tmp_path: Path):
     with pytest.raises(WeightsMismatchError, match="input size"):
         load_classifier(tmp_path, input_size=96)
 
-    meta_path = tmp_path / "rocknet.json"
+    meta_path = tmp_path / "rocknet.json"  # named after the model
     meta = json.loads(meta_path.read_text())
     for key, value, match in [
         ("architecture_hash", "0123456789abcdef", "architecture hash"),
@@ -122,20 +121,74 @@ def test_weights_round_trip_and_mismatches_are_refused(tmp_path: Path):
         load_classifier(tmp_path / "missing")
 
 
+@pytest.mark.parametrize("name", sorted(MODELS))
+def test_every_registered_model_round_trips_under_its_own_name(name: str, tmp_path: Path):
+    spec = MODELS[name]
+    size = 64 if name == "rocknet" else 128
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(0)
+        net = spec.network(spec.architecture(size)).eval()
+    save_weights(tmp_path, net, {"input_size": size})
+    assert sorted(p.name for p in tmp_path.iterdir()) == [f"{name}.json", f"{name}.pt"]
+    clf = load_classifier(tmp_path)
+    assert type(clf.model) is type(net) and clf.input_size == size
+    assert clf.metadata["architecture"]["name"] == name
+    x = to_tensor(np.full((1, size, size, 3), 90, np.uint8))
+    with torch.inference_mode():
+        for a, b in zip(torch.atleast_1d(clf.model(x)), torch.atleast_1d(net(x)), strict=True):
+            assert torch.equal(a, b)
+    assert clf.predict(np.full((128, 128, 3), 90, np.uint8)).label in CLASSES
+
+
+def test_registry_refuses_unknown_models_and_ambiguous_directories(tmp_path: Path):
+    save_weights(tmp_path, build_model(0), {"input_size": INPUT_SIZE})
+    meta = json.loads((tmp_path / "rocknet.json").read_text())
+    unknown = tmp_path / "unknown"
+    unknown.mkdir()
+    shutil.copy(tmp_path / "rocknet.pt", unknown / "rocknet.pt")
+    (unknown / "rocknet.json").write_text(json.dumps({**meta, "architecture": {"name": "vgg"}}))
+    with pytest.raises(WeightsMismatchError, match="unknown model 'vgg'"):
+        load_classifier(unknown)
+    from services.perception.rockseg import build_seg_model
+
+    save_weights(tmp_path, build_seg_model(0), {"input_size": 128})  # a second model beside
+    with pytest.raises(WeightsMismatchError, match="several models"):
+        load_classifier(tmp_path)
+    with pytest.raises(FileNotFoundError, match=r"rockseg\.json"):
+        load_classifier(tmp_path / "unknown" / "empty")
+
+
+def test_weights_under_the_old_file_name_still_load(tmp_path: Path):
+    """Before the registry every model was saved as rocknet.pt / rocknet.json; the metadata's
+    architecture name, not the file name, picks the model."""
+    from services.perception.rockseg import SegClassifier, build_seg_model
+
+    save_weights(tmp_path, build_seg_model(0), {"input_size": 128})
+    meta = json.loads((tmp_path / "rockseg.json").read_text())
+    old = tmp_path / "old"
+    old.mkdir()
+    shutil.copy(tmp_path / "rockseg.pt", old / "rocknet.pt")
+    (old / "rocknet.json").write_text(json.dumps({**meta, "weights_file": "rocknet.pt"}))
+    assert isinstance(load_classifier(old), SegClassifier)
+
+
 def test_committed_weights_load_and_match_the_model():
-    if not (WEIGHTS_DIR / "rocknet.json").exists():
-        pytest.skip("no committed weights yet")
     clf = load_classifier(WEIGHTS_DIR)
     meta = clf.metadata
     assert meta["architecture"]["name"] == "rockseg" and clf.input_size == 128
     assert tuple(meta["classes"]) == CLASSES
     assert all(s < 1000 for s in meta["train_world_seeds"] + meta["val_world_seeds"])
     assert not set(meta["train_world_seeds"]) & set(meta["val_world_seeds"])
-    assert (WEIGHTS_DIR / "rocknet.pt").stat().st_size < 5_000_000
+    assert (WEIGHTS_DIR / "rockseg.pt").stat().st_size < 5_000_000
+    assert sorted(p.name for p in WEIGHTS_DIR.iterdir()) == ["rockseg.json", "rockseg.pt"]
 
 
 def test_split_seed_checks():
-    from services.perception.dataset import check_split_seeds, check_texture_disjoint, parse_seeds
+    from services.perception.training.dataset import (
+        check_split_seeds,
+        check_texture_disjoint,
+        parse_seeds,
+    )
 
     assert parse_seeds("0-3,7, 10-11") == [0, 1, 2, 3, 7, 10, 11]
     check_split_seeds({"train": [0, 1], "val": [900], "test": [1000, 1001]})
@@ -151,7 +204,7 @@ def test_split_seed_checks():
 
 
 def test_rendered_views_follow_the_labelling_rule(tmp_path: Path):
-    from services.perception import dataset
+    from services.perception.training import dataset
     from sim_bridge.labels import MIN_VISIBLE_PIXELS
 
     cfg = dataset.DatasetConfig(full_views_per_rock=1, edge_views_per_rock=0, background_views=3)
@@ -170,7 +223,7 @@ def test_rendered_views_follow_the_labelling_rule(tmp_path: Path):
 
 
 # --------------------------------------------------------------------------------------------
-# The segmentation model (seg.py): mask, blob count, the rule's decision
+# The segmentation model (rockseg.py): mask, blob count, the rule's decision
 
 
 def _toy_seg(n: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -191,7 +244,7 @@ def _toy_seg(n: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def test_seg_model_shapes_size_and_fused_inference():
-    from services.perception.seg import SegClassifier, build_seg_model
+    from services.perception.rockseg import SegClassifier, build_seg_model
 
     model = build_seg_model(0).eval()
     assert 50_000 <= n_parameters(model) <= 200_000
@@ -210,7 +263,8 @@ def test_seg_model_shapes_size_and_fused_inference():
 
 
 def test_blob_count_takes_the_largest_blob_and_decide_applies_the_rule():
-    from services.perception.seg import blob_count, calibrate_threshold, decide
+    from services.perception.rockseg import blob_count, decide
+    from services.perception.training.rockseg import calibrate_threshold
 
     prob = np.zeros((128, 128), np.float32)
     prob[10:20, 10:20] = 0.9  # 100 px at 0.9: the larger blob, soft count 90
@@ -229,7 +283,8 @@ def test_blob_count_takes_the_largest_blob_and_decide_applies_the_rule():
 
 
 def test_seg_training_is_reproducible_and_learns_the_count():
-    from services.perception.seg import SegClassifier, rule_accuracy, train_seg_model
+    from services.perception.rockseg import SegClassifier
+    from services.perception.training.rockseg import rule_accuracy, train_seg_model
 
     x, m, y = _toy_seg(96, seed=1)
     vx, _, vy = _toy_seg(32, seed=2)
@@ -244,7 +299,7 @@ def test_seg_training_is_reproducible_and_learns_the_count():
 
 
 def test_seg_sedimentary_pixel_weight_acts_on_sedimentary_images_only():
-    from services.perception.seg import SegLoss, train_seg_model
+    from services.perception.training.rockseg import SegLoss, train_seg_model
 
     x, m, y = _toy_seg(32, seed=4)
     cfg = TrainConfig(seed=1, epochs=1, batch_size=16, threads=1, input_size=128, bn_images=32)
@@ -263,7 +318,7 @@ def test_seg_sedimentary_pixel_weight_acts_on_sedimentary_images_only():
 
 
 def test_seg_weights_round_trip_and_mismatch_is_refused(tmp_path: Path):
-    from services.perception.seg import SegClassifier, build_seg_model
+    from services.perception.rockseg import SegClassifier, build_seg_model
 
     model = build_seg_model(0).eval()
     save_weights(tmp_path, model, {"input_size": 128, "count_threshold": 148.0})
@@ -272,14 +327,14 @@ def test_seg_weights_round_trip_and_mismatch_is_refused(tmp_path: Path):
     x = to_tensor(_toy_seg(1, seed=4)[0])
     with torch.inference_mode():
         assert torch.equal(clf.model(x)[0], model(x)[0])
-    meta = json.loads((tmp_path / "rocknet.json").read_text())
+    meta = json.loads((tmp_path / "rockseg.json").read_text())
     bad = tmp_path / "bad"
     bad.mkdir()
-    shutil.copy(tmp_path / "rocknet.pt", bad / "rocknet.pt")
-    (bad / "rocknet.json").write_text(json.dumps({**meta, "architecture_hash": "0" * 16}))
+    shutil.copy(tmp_path / "rockseg.pt", bad / "rockseg.pt")
+    (bad / "rockseg.json").write_text(json.dumps({**meta, "architecture_hash": "0" * 16}))
     with pytest.raises(WeightsMismatchError, match="architecture hash"):
         load_classifier(bad)
     rocknet = {**meta, "architecture": {"name": "rocknet"}}  # seg weights, CNN metadata
-    (bad / "rocknet.json").write_text(json.dumps(rocknet))
+    (bad / "rockseg.json").write_text(json.dumps(rocknet))
     with pytest.raises(WeightsMismatchError):
         load_classifier(bad)

@@ -64,7 +64,7 @@ log = logging.getLogger("perception.dataset")
 DATASET_VERSION = 3
 ROCK_MAP = 16
 """Side of the stored rock-fraction map (share of rock pixels per image cell) [cells]."""
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[3]
 DEFAULT_CACHE = REPO / ".cache" / "perception"
 TRAIN_SEEDS = "0-99"
 VAL_SEEDS = "900-911"

@@ -1,8 +1,8 @@
 """Evaluate the committed classifier and gamma^-1 on worlds it has never seen.
 
-``python -m services.perception.evaluate --seeds 1000-1009 --json`` renders (or reuses from the
-cache) the views of the given world seeds exactly as `dataset` renders training data, balances
-the classes, and prints ONE JSON object:
+``python -m services.perception.training.evaluate --seeds 1000-1009 --json`` renders (or reuses
+from the cache) the views of the given world seeds exactly as `dataset` renders training data,
+balances the classes, and prints ONE JSON object:
 
 - ``accuracy``, per-class ``precision`` / ``recall``, ``confusion`` (rows = true class,
   columns = predicted, in ``classes`` order) and accuracy per view kind (full, edge, background);
@@ -41,17 +41,10 @@ import numpy as np
 import torch
 
 from common.geometry import PinholeIntrinsics
-from services.perception import dataset
 from services.perception.localise import LocaliseParams, localise
-from services.perception.model import (
-    CLASSES,
-    METADATA_FILE,
-    WEIGHTS_DIR,
-    AnyClassifier,
-    Prediction,
-    load_classifier,
-    resize_image,
-)
+from services.perception.model import CLASSES, Prediction, RockClassifier, resize_image
+from services.perception.registry import WEIGHTS_DIR, load_classifier, metadata_path
+from services.perception.training import dataset
 
 log = logging.getLogger("perception.evaluate")
 ROCK = (CLASSES.index("igneous"), CLASSES.index("sedimentary"))
@@ -149,7 +142,7 @@ def evaluate(
 
     params = params or LocaliseParams()
     torch.set_num_threads(1)
-    clf: AnyClassifier = load_classifier(weights)
+    clf: RockClassifier = load_classifier(weights)
     meta = clf.metadata
     trained = set(meta.get("train_world_seeds", [])) & set(seeds)
     if trained:
@@ -232,7 +225,7 @@ def record(weights: str | Path, result: dict[str, Any]) -> None:
 
     Only the JSON changes; its ``weights_sha256`` covers the weights file, which stays as is.
     """
-    path = Path(weights) / METADATA_FILE
+    path = metadata_path(weights)
     meta = json.loads(path.read_text())
     keys = (
         "seeds",
@@ -264,7 +257,7 @@ def _flush_c_stdout() -> None:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="python -m services.perception.evaluate",
+        prog="python -m services.perception.training.evaluate",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
