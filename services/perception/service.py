@@ -28,14 +28,15 @@ from common.bus import BusError
 from common.geometry import DEM
 from common.messages import Classification, DemReply, Empty, Image, ImageLabel
 from common.service import Service, ServiceConfig
-from services.perception.model import WEIGHTS_DIR
+from services.perception.registry import WEIGHTS_DIR
 
 
 class PerceptionConfig(ServiceConfig):
     """Parameters of the perception service."""
 
     weights_dir: str = Field(
-        str(WEIGHTS_DIR), description="directory with rocknet.pt + rocknet.json (committed)"
+        str(WEIGHTS_DIR),
+        description="directory with the weights, <model>.pt + <model>.json (default: committed)",
     )
     confidence_threshold: float = Field(
         0.6, ge=0.0, le=1.0, description="smallest rock probability that yields a detection [-]"
@@ -70,7 +71,7 @@ class PerceptionService(Service):
         import torch
 
         from services.perception.localise import LocaliseParams
-        from services.perception.model import WeightsMismatchError, load_classifier
+        from services.perception.registry import WeightsMismatchError, load_classifier
 
         cfg = self.config
         torch.set_num_threads(cfg.torch_threads)
