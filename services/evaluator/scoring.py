@@ -4,9 +4,11 @@
   locations of the rocks; if a spike in the information map falls within one of these circles,
   it indicates that the corresponding rock was identified." A rock is found when at least one
   detection's world position lies within ``radius_m`` (inclusive) of it in the ground plane
-  (x, y); each rock counts once however often it is seen. Note: under this rule one detection
-  between two close rocks finds both; `RockScore.found_one_to_one` also gives the stricter
-  count where each detection can find at most one rock (maximum bipartite matching).
+  (x, y); each rock counts once however often it is seen, from the mission time of its first
+  such detection (`RockScore.first_found_s`, the series of rocks found so far). Note: under
+  this rule one detection between two close rocks finds both; `RockScore.found_one_to_one`
+  also gives the stricter count where each detection can find at most one rock (maximum
+  bipartite matching).
 - **False detections**: detections farther than ``radius_m`` from every rock.
 - **Unlocalised detections**: detections with no world position (the ray missed the terrain);
   neither found nor false, reported apart.
@@ -81,6 +83,7 @@ class RockScore:
     found_one_to_one: int
     detections: list[DetectionScore]
     radius_m: float
+    first_found_s: dict[int, float] = field(default_factory=dict)  # rock id -> mission time [s]
 
     @property
     def rocks_found(self) -> int:
@@ -129,7 +132,7 @@ def score_rocks(
     """
     if radius_m <= 0.0:
         raise ValueError(f"radius_m = {radius_m} must be > 0")
-    found: set[int] = set()
+    first: dict[int, float] = {}
     scored: list[DetectionScore] = []
     adjacency: list[list[int]] = []
     index = {r.id: k for k, r in enumerate(rocks)}
@@ -144,15 +147,17 @@ def score_rocks(
             d_min = min((d for d, _ in near), default=None)
             scored.append(DetectionScore(det, "false", None, d_min))
             continue
-        found.update(r.id for _, r in inside)
+        for _, r in inside:
+            first[r.id] = min(first.get(r.id, math.inf), det.time_s)
         d, nearest = min(inside, key=lambda dr: dr[0])
         scored.append(DetectionScore(det, "found", nearest.id, d, det.label == nearest.kind))
     return RockScore(
         rocks_total=len(rocks),
-        found_ids=sorted(found),
+        found_ids=sorted(first),
         found_one_to_one=_max_matching(adjacency, len(rocks)),
         detections=scored,
         radius_m=radius_m,
+        first_found_s=first,
     )
 
 

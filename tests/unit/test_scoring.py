@@ -89,6 +89,21 @@ def test_no_rocks_and_no_detections() -> None:
         score_rocks(ROCKS, [], radius_m=0.0)
 
 
+def test_first_found_is_the_earliest_detection_within_the_radius() -> None:
+    # out of time order; the detection at t = 30 between rocks 0 and a neighbour finds both
+    rocks = [*ROCKS, Rock(3, 16.0, 10.0)]
+    dets = [
+        det(10.0, 11.0, t=50.0),  # rock 0, later
+        det(13.0, 10.0, t=30.0),  # 3 m from rock 0 and from rock 3
+        det(None, None, t=1.0),  # unlocalised: finds nothing
+        det(30.0, 30.0, t=2.0),  # false
+        det(50.0, 53.0, t=90.0),  # rock 1
+    ]
+    s = score_rocks(rocks, dets, 5.0)
+    assert s.first_found_s == {0: 30.0, 3: 30.0, 1: 90.0}
+    assert sorted(s.first_found_s) == s.found_ids
+
+
 @pytest.mark.parametrize("seed", range(10))
 def test_random_found_matches_brute_force(seed: int) -> None:
     rng = random.Random(seed)
@@ -96,7 +111,7 @@ def test_random_found_matches_brute_force(seed: int) -> None:
     dets = [det(rng.uniform(0, 100), rng.uniform(0, 100)) for _ in range(40)]
     s = score_rocks(rocks, dets, 5.0)
     expect = {r.id for r in rocks for d in dets if math.dist((r.x, r.y), (d.x, d.y)) <= 5.0}
-    assert set(s.found_ids) == expect
+    assert set(s.found_ids) == expect == set(s.first_found_s)
     n_false = sum(all(math.dist((r.x, r.y), (d.x, d.y)) > 5.0 for r in rocks) for d in dets)
     assert s.false_detections == n_false
     assert s.found_one_to_one <= min(s.rocks_found, len(dets) - n_false)

@@ -1,0 +1,291 @@
+"""Mission metrics over mission time (issue #17): what the evaluator records besides rocks found.
+
+- **Ground imaged within the identification range** (`footprint_cells`, `ImagedGround`): the
+  cells of a fine square grid (`Grid`, 0.25 m by default) whose centre's terrain point some
+  image showed within ``range_m`` of the camera (5 m, the range at which the paper found rocks
+  identifiable): the point projects inside the frame and the DEM does not hide it. Area = cells
+  x cell area [m^2]; a region of interest's coverage = share of the cells whose centre lies in
+  it. Note: cell centres are sampled forward, where the map server casts rays backward through
+  a pixel lattice (`services.map_server.maps.imaged_cells`). A union of ray-hit cells counts
+  every cell a ray touches, so it over-counts a footprint's border (measured on this camera:
+  +20 % at 0.25 m cells, +100 % at 1 m cells), and coarse rays leave holes at grazing range; a
+  centre is inside or not, which converges to the true area as cells shrink, and the cost is
+  bounded by the (2 range / cell)^2 candidate cells whatever the image size.
+- **Realised ergodic metric** (paper Eq. 3): E(x, Phi) = sum_k Lambda_k (c_k - phi_k)^2 with
+  c_k the average of F_k over the driven path up to t, resampled uniformly in mission time
+  (`resample_in_time`): Eq. 3's c_k is a time average, and the planners' c_k weights each
+  planned step (a fixed time step) alike; distance sampling would give no weight to where the
+  rover stood imaging, which is where a BL-ETO rover spends most of its time.
+- the series' time grid (`series_times`), the assembled series (`mission_series`) and the path
+  as the report stores it (`downsample_path`).
+
+Pure logic: no bus, no asyncio.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from common.ergodic import Basis, ergodic_metric, map_coefficients, validate_map
+from common.geometry import DEM, PinholeIntrinsics, project_points
+
+FloatArray = NDArray[np.float64]
+IndexArray = NDArray[np.intp]
+
+
+@dataclass(frozen=True)
+class Grid:
+    """Square grid over [0, size_m]^2; cell (i, j) covers x in [i c, (i+1) c), y in [j c,
+    (j+1) c) with c = ``cell_m`` [m]; flat index i * n + j (docs/conventions.md order)."""
+
+    size_m: float = 100.0
+    cell_m: float = 0.25
+
+    def __post_init__(self) -> None:
+        if not (self.size_m > 0.0 and self.cell_m > 0.0):
+            raise ValueError(f"size_m and cell_m must be > 0, got {self.size_m}, {self.cell_m}")
+        ratio = self.size_m / self.cell_m
+        if abs(ratio - round(ratio)) > 1e-9 * ratio:
+            raise ValueError(f"cell_m = {self.cell_m} must divide size_m = {self.size_m}")
+
+    @property
+    def n(self) -> int:
+        """Cells per side [-]."""
+        return round(self.size_m / self.cell_m)
+
+    @property
+    def cell_area_m2(self) -> float:
+        return self.cell_m**2
+
+    def centres(self) -> FloatArray:
+        """Cell-centre coordinates along either axis (n,) [m]."""
+        return (np.arange(self.n) + 0.5) * self.cell_m
+
+    def region_mask(self, x_min: float, x_max: float, y_min: float, y_max: float) -> NDArray:
+        """Cells whose centre lies in [x_min, x_max) x [y_min, y_max) [m] (the prior's rule,
+        `services.map_server.maps.CoarseMap.apply_prior`), as a flat (n * n,) bool array."""
+        c = self.centres()
+        in_x = (c >= x_min) & (c < x_max)
+        in_y = (c >= y_min) & (c < y_max)
+        return (in_x[:, None] & in_y[None, :]).ravel()
+
+
+def footprint_cells(
+    dem: DEM,
+    cam_pos: ArrayLike,
+    R_world_cam: ArrayLike,
+    intr: PinholeIntrinsics,
+    grid: Grid,
+    range_m: float = 5.0,
+    occlusion_tol_m: float = 0.25,
+) -> IndexArray:
+    """Flat indices of the grid cells whose centre's ground point w = (x, y, h(x, y)) the image
+    shows within ``range_m`` of the camera centre c.
+
+    A cell counts when |w - c| <= range_m, w projects inside the frame (depth > 0, 0 <= u <= W,
+    0 <= v <= H) and the terrain does not hide it: the ray from c towards w meets no ground
+    before |w - c| - occlusion_tol_m (the tolerance absorbs the ray caster's refinement error
+    where the ray grazes the ground at w). Rocks are not in the DEM and hide nothing.
+
+    :param dem: terrain (the orbital DEM)
+    :param cam_pos: camera centre in the world (3,) [m]
+    :param R_world_cam: (3, 3) camera axes as columns in the world
+    :param intr: pinhole intrinsics [px]
+    :param grid: the cells to test
+    :param range_m: identification range [m] (paper: rocks identifiable out to ~5 m)
+    :param occlusion_tol_m: ground this close before w does not hide it [m]
+    :return: sorted unique flat cell indices (i * n + j)
+    """
+    c = np.asarray(cam_pos, dtype=float).reshape(3)
+    if not (range_m > 0.0):
+        raise ValueError(f"range_m must be > 0, got {range_m}")
+    n, cell = grid.n, grid.cell_m
+    # candidate cells: the square of cells within range_m of c along x and y
+
+    def index(v: float) -> int:
+        return min(max(math.floor(v / cell), 0), n - 1)
+
+    i0, i1 = index(c[0] - range_m), index(c[0] + range_m)
+    j0, j1 = index(c[1] - range_m), index(c[1] + range_m)
+    ii, jj = np.meshgrid(np.arange(i0, i1 + 1), np.arange(j0, j1 + 1), indexing="ij")
+    ii, jj = ii.ravel(), jj.ravel()
+    x, y = (ii + 0.5) * cell, (jj + 0.5) * cell
+    pts = np.stack([x, y, dem.height_at(x, y)], -1)
+    dist = np.linalg.norm(pts - c, axis=1)
+    keep = np.flatnonzero(dist <= range_m)
+    uv, depth = project_points(intr, R_world_cam, c, pts[keep])
+    with np.errstate(invalid="ignore"):
+        in_frame = (
+            (depth > 0.0)
+            & (uv[:, 0] >= 0.0)
+            & (uv[:, 0] <= intr.width)
+            & (uv[:, 1] >= 0.0)
+            & (uv[:, 1] <= intr.height)
+        )
+    keep = keep[in_frame]
+    if keep.size == 0:
+        return np.zeros(0, dtype=np.intp)
+    d = dist[keep]
+    dirs = (pts[keep] - c) / np.maximum(d, 1e-12)[:, None]
+    hits, hit = dem.ray_intersect(c, dirs, range_m)
+    t_hit = np.linalg.norm(hits - c, axis=1)
+    with np.errstate(invalid="ignore"):
+        hidden = hit & (t_hit < d - occlusion_tol_m)
+    keep = keep[~hidden]
+    return np.sort(ii[keep] * n + jj[keep]).astype(np.intp)
+
+
+class ImagedGround:
+    """First mission time each grid cell was imaged [s] (inf: never); images may come in any
+    order, so the union up to any t is exact however the footprints were delivered."""
+
+    def __init__(self, grid: Grid) -> None:
+        self.grid = grid
+        self.first_s: FloatArray = np.full(grid.n * grid.n, np.inf)
+
+    def add(self, cells: ArrayLike, t_s: float) -> None:
+        """Cells (flat indices) shown by an image captured at mission time ``t_s`` [s]."""
+        idx = np.asarray(cells, dtype=np.intp)
+        self.first_s[idx] = np.minimum(self.first_s[idx], float(t_s))
+
+    def _counts(self, times: Sequence[float], mask: NDArray | None = None) -> NDArray:
+        first = self.first_s if mask is None else self.first_s[mask]
+        ordered = np.sort(first[np.isfinite(first)])
+        return np.searchsorted(ordered, np.asarray(times, dtype=float), side="right")
+
+    def area_m2(self, times: Sequence[float]) -> list[float]:
+        """Area imaged by mission time t [m^2], for each t in ``times`` [s]."""
+        return [float(k) * self.grid.cell_area_m2 for k in self._counts(times)]
+
+    def coverage(self, mask: NDArray, times: Sequence[float]) -> list[float]:
+        """Share of the cells in ``mask`` (flat bool) imaged by each t in ``times`` [-]."""
+        total = int(np.count_nonzero(mask))
+        if total == 0:
+            return [0.0 for _ in times]
+        return [float(k) / total for k in self._counts(times, mask)]
+
+    def as_array(self) -> FloatArray:
+        """(n, n) first-imaged times [s], ``[i, j]`` as the grid (inf: never imaged)."""
+        return self.first_s.reshape(self.grid.n, self.grid.n)
+
+
+# --------------------------------------------------------------------------------------------
+# Ergodic metric of the driven path
+
+
+def resample_in_time(
+    times: Sequence[float], xy: ArrayLike, dt_s: float, t_end: float
+) -> FloatArray:
+    """Positions (m, 2) [m] at t_0, t_0 + dt_s, ... <= t_end, t_0 the first sample's time:
+    linear between odometry samples (sorted by time), the last one held after it.
+
+    :param times: odometry sample times, non-decreasing [s]
+    :param xy: (N, 2) positions [m]
+    :param dt_s: sampling period [s]
+    :param t_end: last time to sample [s]
+    """
+    if not dt_s > 0.0:
+        raise ValueError(f"dt_s must be > 0, got {dt_s}")
+    t = np.asarray(times, dtype=float)
+    p = np.asarray(xy, dtype=float).reshape(-1, 2)
+    if t.size == 0 or t_end < t[0]:
+        return np.zeros((0, 2))
+    grid = t[0] + dt_s * np.arange(math.floor((t_end - t[0]) / dt_s + 1e-9) + 1)
+    return np.stack([np.interp(grid, t, p[:, 0]), np.interp(grid, t, p[:, 1])], -1)
+
+
+def reference_coefficients(basis: Basis, phi: ArrayLike) -> FloatArray:
+    """phi_k (K_0, K_1) of an information map (any positive grid ``phi[ix, iy]``, Eq. 3)."""
+    a = np.asarray(phi, dtype=float)
+    return map_coefficients(basis, validate_map(a, a.shape))
+
+
+def realised_ergodic_metric(basis: Basis, phi_k: FloatArray, positions: ArrayLike) -> float | None:
+    """E of the path's positions (equal weights) against phi_k (Eq. 3); None without positions."""
+    pts = np.asarray(positions, dtype=float).reshape(-1, 2)
+    return ergodic_metric(basis, pts, phi_k) if len(pts) else None
+
+
+# --------------------------------------------------------------------------------------------
+# Series and path as reported
+
+
+def series_times(end_s: float, period_s: float) -> list[float]:
+    """0, period, 2 period, ... <= end_s, then end_s itself unless it is on the grid [s]."""
+    if not period_s > 0.0:
+        raise ValueError(f"period_s must be > 0, got {period_s}")
+    k = math.floor(end_s / period_s + 1e-9) if end_s >= 0.0 else -1
+    times = [i * period_s for i in range(k + 1)]
+    if not times or end_s - times[-1] > 1e-6:
+        times.append(float(end_s))
+    return times
+
+
+def mission_series(
+    t_s: Sequence[float],
+    first_found_s: Iterable[float],
+    path_times: Sequence[float],
+    path_xy: ArrayLike,
+    basis: Basis,
+    phi_k: FloatArray,
+    imaged: ImagedGround,
+    regions: Mapping[str, NDArray],
+    dt_s: float = 1.0,
+) -> dict[str, Any]:
+    """The metrics at each mission time of ``t_s`` [s], as equal-length lists.
+
+    :param first_found_s: mission time each found rock was first found [s]
+    :param path_times: odometry times [s], non-decreasing, with ``path_xy`` (N, 2) [m]
+    :param basis: cosine basis of the workspace; ``phi_k`` the reference map's coefficients
+    :param imaged: first-imaged time of every cell; ``regions`` name -> flat cell mask
+    :param dt_s: path resampling period for c_k [s]
+    :return: ``t_s``, ``rocks_found``, ``ergodic_metric`` (None before the first odometry),
+        ``imaged_area_m2`` [m^2] and ``roi_coverage`` {region: [share]}
+    """
+    times = [float(t) for t in t_s]
+    found = sorted(first_found_s)
+    positions = resample_in_time(path_times, path_xy, dt_s, max(times, default=0.0))
+    t0 = float(path_times[0]) if len(path_times) else math.inf
+    ergodic: list[float | None] = []
+    for t in times:
+        m = math.floor((t - t0) / dt_s + 1e-9) + 1 if t >= t0 else 0
+        ergodic.append(realised_ergodic_metric(basis, phi_k, positions[:m]))
+    return {
+        "t_s": times,
+        "rocks_found": [int(np.searchsorted(found, t, side="right")) for t in times],
+        "ergodic_metric": ergodic,
+        "imaged_area_m2": imaged.area_m2(times),
+        "roi_coverage": {name: imaged.coverage(mask, times) for name, mask in regions.items()},
+    }
+
+
+def downsample_path(
+    times: Sequence[float], xy: ArrayLike, step_m: float = 0.5, dwell_s: float = 2.0
+) -> list[tuple[float, float, float]]:
+    """The path as (t [s], x [m], y [m]) for the report: the first and last samples, every sample
+    at least ``step_m`` from the last one kept and, before it, the last sample still at the kept
+    point (within step_m / 10) when the rover stood there longer than ``dwell_s`` [s], so a
+    redraw in mission time keeps the stops."""
+    p = np.asarray(xy, dtype=float).reshape(-1, 2)
+    t = [float(v) for v in times]
+    if not t:
+        return []
+    kept, still = [0], 0
+    for i in range(1, len(t)):
+        d = math.dist(p[i], p[kept[-1]])
+        if d >= step_m:
+            if still > kept[-1] and t[still] - t[kept[-1]] > dwell_s:
+                kept.append(still)
+            kept.append(i)
+            still = i
+        elif d <= 0.1 * step_m:
+            still = i
+    if kept[-1] != len(t) - 1:
+        kept.append(len(t) - 1)
+    return [(t[i], float(p[i, 0]), float(p[i, 1])) for i in kept]
