@@ -5,7 +5,8 @@ until each has raised its liveliness token (naming any that did not, with its la
 streams their logs with a name prefix, shows mission progress, and stops everything cleanly on
 Ctrl-C or when the mission ends. A service that dies is restarted according to its restart
 policy; the exit code is non-zero if one failed for good. Outputs go to ``runs/<timestamp>/``
-(or ``--out``): ``logs/``, and from the evaluator ``report.json`` and figures.
+(or ``--out``): ``config.json`` (the resolved configuration), ``run.json`` (what ran:
+`common.runinfo`), ``logs/``, and from the evaluator ``report.json`` and figures.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import time
 import tomllib
 from pathlib import Path
 
+from common import runinfo
 from common.bus import Bus, BusConfig
 from common.keys import RoverKeys
 from common.messages import MissionStatus
@@ -151,6 +153,8 @@ async def run(args: argparse.Namespace) -> int:
     except (ValueError, OSError, tomllib.TOMLDecodeError) as exc:
         log.error("configuration: %s", exc)
         return 2
+    doc = json.loads(config.read_text())
+    runinfo.write(out, runinfo.collect(doc, args.seed, args.method, args.minutes))
     subs = substitutions(args, out, endpoint, config)
     specs = [s for s in deployment.services if not args.only or s.name in args.only]
     unknown = set(args.only or []) - {s.name for s in deployment.services}
