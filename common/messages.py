@@ -253,12 +253,19 @@ class GroundTruth(Message):
 
 
 class ImageTruth(Message):
-    """EVALUATOR ONLY. The true label of a captured image by perception's labelling rule."""
+    """EVALUATOR ONLY. An image's true label (perception's labelling rule) and camera pose.
+
+    The pose and intrinsics let the evaluator map the ground each image showed."""
+
+    VERSION: ClassVar[int] = 2  # v2: time_s, pose, intrinsics
 
     image_id: str
     label: Label
     rock_id: int | None = None
     visible_pixels: int = 0
+    time_s: Finite = Field(description="mission time of the capture [s]")
+    pose: CameraPose = Field(description="camera pose at capture (as in the `Image`)")
+    intrinsics: Intrinsics = Field(description="pinhole intrinsics of the image [px]")
 
 
 # ---------------------------------------------------------------------------------------------

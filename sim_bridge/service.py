@@ -203,29 +203,33 @@ class SimBridge(Service):
         self.images += 1
         image_id = f"{self.config.rover_id}-img{self.images:05d}"
         label, rock_id, visible = label_from_segmentation(cap.segmentation, self.world.rock_kinds())
+        intr = cap.intrinsics
+        pose = CameraPose(
+            position=np.asarray(cap.camera_position, dtype=float),
+            R_world_cam=np.asarray(cap.R_world_cam, dtype=float),
+            yaw=cap.yaw,
+            pitch=cap.pitch,
+            body_heading=cap.rover.heading,
+            R_world_body=np.asarray(cap.rover.R_world_body, dtype=float),
+        )
+        intrinsics = Intrinsics(
+            width=intr.width, height=intr.height, fx=intr.fx, fy=intr.fy, cx=intr.cx, cy=intr.cy
+        )
         self.publish(
             "image_truth",
             ImageTruth(
-                image_id=image_id, label=label, rock_id=rock_id, visible_pixels=int(visible)
+                image_id=image_id,
+                label=label,
+                rock_id=rock_id,
+                visible_pixels=int(visible),
+                time_s=cap.time_s,
+                pose=pose,
+                intrinsics=intrinsics,
             ),
         )
         self._publish_time()
-        intr = cap.intrinsics
         return Image(
-            image_id=image_id,
-            time_s=cap.time_s,
-            rgb=cap.rgb,
-            pose=CameraPose(
-                position=np.asarray(cap.camera_position, dtype=float),
-                R_world_cam=np.asarray(cap.R_world_cam, dtype=float),
-                yaw=cap.yaw,
-                pitch=cap.pitch,
-                body_heading=cap.rover.heading,
-                R_world_body=np.asarray(cap.rover.R_world_body, dtype=float),
-            ),
-            intrinsics=Intrinsics(
-                width=intr.width, height=intr.height, fx=intr.fx, fy=intr.fy, cx=intr.cx, cy=intr.cy
-            ),
+            image_id=image_id, time_s=cap.time_s, rgb=cap.rgb, pose=pose, intrinsics=intrinsics
         )
 
     async def _pose(self, _: Empty) -> RoverState:

@@ -1,40 +1,64 @@
-"""Top-down mission figures in the style of the paper's Fig. 4 (OpenCV only).
+"""Mission figures from data (matplotlib, Agg): the paper's Fig. 4 and the metric series.
 
-Each figure shows, over the 100 m x 100 m workspace (x east to the right, y north up):
-Phi_c in grey scale (log scale, darker = denser, as in the paper where "dark regions ...
-correspond with the true location of rocks"), the regions of interest outlined, the path so
-far, the true rocks as red X with their found-radius circles (black, 5 m), and the detections
-as dots, green when they found a rock and orange when false. Axis ticks are in metres.
+A map figure shows, over the workspace (x east to the right, y north up, ticks in metres):
+Phi_c in grey (log scale, darker = denser, as in the paper where "dark regions ... correspond
+with the true location of rocks"), the regions of interest outlined, the path so far (start
+and current position marked), the true rocks as red X with their found-radius circles (black,
+5 m) and the detections as dots, green when they found a rock and orange when false. The
+series figure plots every list of ``report["series"]`` over mission minutes.
 
-Pure logic: `render` returns a BGR image; `write_png` stores it.
+Everything is drawn from what the evaluator writes: ``report.json`` (rocks, regions,
+detections, path, series, snapshot marks) and one ``<name>.npz`` per snapshot beside it
+(Phi_c at that mark). ``python -m services.evaluator.figures <out dir>`` redraws every figure
+with the same functions the evaluator calls during the mission. Each figure is written as PNG
+and SVG.
 """
 
 from __future__ import annotations
 
+import argparse
+import itertools
+import json
 import math
-from collections.abc import Sequence
+import sys
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
-import cv2
+import matplotlib
 import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+from matplotlib.patches import Circle, Patch, Rectangle
 
-# colours (BGR)
-PATH = (200, 90, 0)
-ROCK = (0, 0, 220)
-CIRCLE = (0, 0, 0)
-FOUND = (0, 170, 0)
-FALSE = (0, 140, 255)
-REGION = (200, 0, 200)
-TEXT = (20, 20, 20)
-WHITE = (255, 255, 255)
+matplotlib.use("Agg")  # headless; nothing here touches pyplot's global state anyway
 
-FONT = cv2.FONT_HERSHEY_SIMPLEX
+PATH = "#005ac8"
+ROCK = "#dc0000"
+CIRCLE = "#000000"
+FOUND = "#00aa00"
+FALSE = "#ff8c00"
+REGION = "#c800c8"
+DPI = 100
+FORMATS = ("png", "svg")
+PANELS = "fig_panels"
+SERIES = "fig_series"
+FINAL = "fig_final"
+
+SERIES_LABELS = {
+    "rocks_found": "rocks found",
+    "ergodic_metric": "ergodic metric E of the path",
+    "imaged_area_m2": "ground imaged within 5 m [m²]",
+    "roi_coverage": "region of interest imaged [-]",
+}
 
 
 @dataclass
 class FigureData:
-    """Everything one figure shows; positions in world metres."""
+    """Everything one map figure shows; positions in world metres."""
 
     title: str
     size_m: float = 100.0
@@ -48,163 +72,309 @@ class FigureData:
 
 
 def phi_to_grey(phi: np.ndarray) -> np.ndarray:
-    """Phi_c (any positive array, ``phi[ix, iy]``) -> uint8 image, rows = y from the top.
+    """Phi_c (any positive array, ``phi[ix, iy]``) -> grey levels in [0.15, 1], ``[iy, ix]``.
 
-    Log scale between the map's min and max; the densest cell is black, the emptiest white.
+    Log scale between the map's min and max; the densest cell is darkest (0.15, keeping it
+    grey so marks stay visible), the emptiest white (1).
     """
     p = np.asarray(phi, dtype=np.float64)
     p = np.log(np.clip(p, max(float(p.max()) * 1e-12, 1e-300), None))
     lo, hi = float(p.min()), float(p.max())
     v = (p - lo) / (hi - lo) if hi > lo else np.zeros_like(p)
-    grey = (255.0 * (1.0 - 0.85 * v)).astype(np.uint8)  # keep the densest cells dark grey
-    return grey.T[::-1, :]
+    return (1.0 - 0.85 * v).T
 
 
-class _Frame:
-    def __init__(self, px: int, size_m: float) -> None:
-        self.px, self.size_m = px, size_m
-        self.left, self.top, self.bottom, self.right = 64, 44, 52, 230
-        self.w = self.left + px + self.right
-        self.h = self.top + px + self.bottom
-
-    def uv(self, x: float, y: float) -> tuple[int, int]:
-        s = self.px / self.size_m
-        return (round(self.left + x * s), round(self.top + (self.size_m - y) * s))
-
-    def metres(self, d: float) -> int:
-        return max(1, round(d * self.px / self.size_m))
+# --------------------------------------------------------------------------------------------
+# Drawing
 
 
-def _text(
-    img: np.ndarray,
-    s: str,
-    org: tuple[int, int],
-    scale: float = 0.45,
-    colour: tuple[int, int, int] = TEXT,
-    thick: int = 1,
-) -> None:
-    cv2.putText(img, s, org, FONT, scale, colour, thick, cv2.LINE_AA)
-
-
-def _x_marker(
-    img: np.ndarray, c: tuple[int, int], r: int, colour: tuple[int, int, int], thick: int = 2
-) -> None:
-    cv2.line(img, (c[0] - r, c[1] - r), (c[0] + r, c[1] + r), colour, thick, cv2.LINE_AA)
-    cv2.line(img, (c[0] - r, c[1] + r), (c[0] + r, c[1] - r), colour, thick, cv2.LINE_AA)
-
-
-def render(data: FigureData, px: int = 640) -> np.ndarray:
-    """Draw one figure; returns a BGR uint8 image of about ``(px + 96) x (px + 294)``.
-
-    :param data: what to draw (world metres)
-    :param px: side of the square plot area [px]
-    """
-    f = _Frame(px, data.size_m)
-    img = np.full((f.h, f.w, 3), 255, np.uint8)
-    x0, y0 = f.left, f.top
+def _draw_map(ax: Axes, data: FigureData) -> None:
+    s = data.size_m
     if data.phi is not None:
-        grey = cv2.resize(phi_to_grey(data.phi), (px, px), interpolation=cv2.INTER_NEAREST)
-        img[y0 : y0 + px, x0 : x0 + px] = grey[:, :, None]
+        ax.imshow(
+            phi_to_grey(data.phi),
+            cmap="gray",
+            vmin=0.0,
+            vmax=1.0,
+            origin="lower",
+            extent=(0.0, s, 0.0, s),
+            interpolation="nearest",
+        )
     else:
-        img[y0 : y0 + px, x0 : x0 + px] = 235
-
+        ax.set_facecolor("#ebebeb")
     for xa, xb, ya, yb in data.regions:
-        cv2.rectangle(img, f.uv(xa, yb), f.uv(xb, ya), REGION, 2, cv2.LINE_AA)
+        ax.add_patch(Rectangle((xa, ya), xb - xa, yb - ya, fill=False, ec=REGION, lw=1.8))
     for x, y in data.rocks:
-        cv2.circle(img, f.uv(x, y), f.metres(data.radius_m), CIRCLE, 1, cv2.LINE_AA)
+        ax.add_patch(Circle((x, y), data.radius_m, fill=False, ec=CIRCLE, lw=0.8))
     if len(data.path) >= 2:
-        pts = np.array([f.uv(x, y) for x, y in data.path], np.int32).reshape(-1, 1, 2)
-        cv2.polylines(img, [pts], False, PATH, 2, cv2.LINE_AA)
+        xs, ys = zip(*data.path, strict=True)
+        ax.plot(xs, ys, color=PATH, lw=1.6, solid_joinstyle="round")
     if data.path:
-        cv2.circle(img, f.uv(*data.path[0]), 6, WHITE, -1, cv2.LINE_AA)
-        cv2.circle(img, f.uv(*data.path[0]), 6, PATH, 2, cv2.LINE_AA)
-        cv2.circle(img, f.uv(*data.path[-1]), 6, PATH, -1, cv2.LINE_AA)
-    for x, y in data.rocks:
-        _x_marker(img, f.uv(x, y), 6, ROCK)
-    for x, y, found in data.detections:
-        cv2.circle(img, f.uv(x, y), 4, FOUND if found else FALSE, -1, cv2.LINE_AA)
-        cv2.circle(img, f.uv(x, y), 4, TEXT, 1, cv2.LINE_AA)
-
-    # clip what left the workspace, then frame, ticks [m], labels
-    img[:y0], img[y0 + px :] = 255, 255
-    img[:, :x0], img[:, x0 + px :] = 255, 255
-    cv2.rectangle(img, (x0, y0), (x0 + px, y0 + px), TEXT, 1)
-    step = _tick_step(data.size_m)
-    for k in range(math.floor(data.size_m / step) + 1):
-        m = k * step
-        u, _ = f.uv(m, 0.0)
-        _, v = f.uv(0.0, m)
-        cv2.line(img, (u, y0 + px), (u, y0 + px + 5), TEXT, 1)
-        cv2.line(img, (x0 - 5, v), (x0, v), TEXT, 1)
-        label = f"{m:g}"
-        (tw, th), _ = cv2.getTextSize(label, FONT, 0.4, 1)
-        _text(img, label, (u - tw // 2, y0 + px + 8 + th), 0.4)
-        _text(img, label, (x0 - 8 - tw, v + th // 2), 0.4)
-    _text(img, "x [m]", (x0 + px // 2 - 18, y0 + px + 42), 0.45)
-    _text(img, "y [m]", (4, y0 - 12), 0.45)
-    _text(img, data.title, (x0, 26), 0.6, thick=1)
-    _legend(img, f, data.lines)
-    return img
+        (x0, y0), (x1, y1) = data.path[0], data.path[-1]
+        ax.plot([x0], [y0], "o", ms=9, mfc="white", mec=PATH, mew=2)
+        ax.plot([x1], [y1], "o", ms=9, mfc=PATH, mec=PATH)
+    if data.rocks:
+        rx, ry = zip(*data.rocks, strict=True)
+        ax.plot(rx, ry, "x", ms=8, mew=2, color=ROCK, ls="none")
+    for found in (True, False):
+        pts = [(x, y) for x, y, f in data.detections if f is found]
+        if pts:
+            dx, dy = zip(*pts, strict=True)
+            ax.plot(
+                dx,
+                dy,
+                "o",
+                ms=6,
+                mfc=FOUND if found else FALSE,
+                mec="#141414",
+                mew=0.8,
+                ls="none",
+            )
+    ax.set_xlim(0.0, s)
+    ax.set_ylim(0.0, s)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(data.title, fontsize=10, loc="left")
 
 
-def _tick_step(size_m: float) -> float:
-    for step in (1.0, 2.0, 5.0, 10.0, 20.0, 25.0, 50.0, 100.0, 200.0, 500.0):
-        if size_m / step <= 6:
-            return step
-    return size_m / 5.0
-
-
-def _legend(img: np.ndarray, f: _Frame, lines: list[str]) -> None:
-    x, y = f.left + f.px + 18, f.top + 12
-    entries = [
-        ("path", "line"),
-        ("start / now", "start"),
-        ("true rock", "x"),
-        ("found radius", "circle"),
-        ("detection: found", "found"),
-        ("detection: false", "false"),
-        ("region of interest", "region"),
-        ("Phi_c (dark = dense)", "phi"),
+def _legend_handles() -> list[Any]:
+    return [
+        Line2D([], [], color=PATH, lw=1.6, label="path"),
+        Line2D([], [], marker="o", ms=8, mfc="white", mec=PATH, mew=2, ls="none", label="start"),
+        Line2D([], [], marker="o", ms=8, mfc=PATH, mec=PATH, ls="none", label="now"),
+        Line2D([], [], marker="x", ms=8, mew=2, color=ROCK, ls="none", label="true rock"),
+        Line2D([], [], marker="o", ms=12, mfc="none", mec=CIRCLE, ls="none", label="found radius"),
+        Line2D(
+            [], [], marker="o", ms=6, mfc=FOUND, mec="#141414", ls="none", label="detection: found"
+        ),
+        Line2D(
+            [], [], marker="o", ms=6, mfc=FALSE, mec="#141414", ls="none", label="detection: false"
+        ),
+        Patch(fill=False, ec=REGION, lw=1.8, label="region of interest"),
+        Patch(fc="#404040", label="Phi_c (dark = dense)"),
     ]
-    for k, (name, glyph) in enumerate(entries):
-        cy = y + 22 * k
-        c = (x + 10, cy)
-        if glyph == "line":
-            cv2.line(img, (x, cy), (x + 20, cy), PATH, 2, cv2.LINE_AA)
-        elif glyph == "start":
-            cv2.circle(img, (x + 4, cy), 5, PATH, 2, cv2.LINE_AA)
-            cv2.circle(img, (x + 16, cy), 5, PATH, -1, cv2.LINE_AA)
-        elif glyph == "x":
-            _x_marker(img, c, 6, ROCK)
-        elif glyph == "circle":
-            cv2.circle(img, c, 8, CIRCLE, 1, cv2.LINE_AA)
-        elif glyph in ("found", "false"):
-            cv2.circle(img, c, 4, FOUND if glyph == "found" else FALSE, -1, cv2.LINE_AA)
-            cv2.circle(img, c, 4, TEXT, 1, cv2.LINE_AA)
-        elif glyph == "region":
-            cv2.rectangle(img, (x, cy - 6), (x + 20, cy + 6), REGION, 2)
-        else:
-            bar = np.linspace(255, 38, 20).astype(np.uint8)
-            img[cy - 5 : cy + 5, x : x + 20] = bar[None, :, None]
-        _text(img, name, (x + 30, cy + 5), 0.42)
-    for k, line in enumerate(lines):
-        _text(img, line, (x, y + 22 * len(entries) + 18 + 20 * k), 0.42)
 
 
-def side_by_side(images: Sequence[np.ndarray]) -> np.ndarray:
-    """Panels next to each other (like Fig. 4's 30 / 60 / 90 min), padded to one height."""
-    h = max(i.shape[0] for i in images)
-    padded = [
-        cv2.copyMakeBorder(i, 0, h - i.shape[0], 0, 0, cv2.BORDER_CONSTANT, value=WHITE)
-        for i in images
-    ]
-    return cv2.hconcat(padded)
+def _new_figure(width_px: float, height_px: float) -> Figure:
+    fig = Figure(figsize=(width_px / DPI, height_px / DPI), dpi=DPI)
+    FigureCanvasAgg(fig)
+    return fig
 
 
-def write_png(path: str | Path, img: np.ndarray) -> Path:
-    """Write ``img`` as PNG (directories created); raises OSError if OpenCV cannot."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(path), img):
-        raise OSError(f"could not write {path}")
+def render(data: FigureData, px: int = 640) -> Figure:
+    """One map figure; the plot area is about ``px`` x ``px`` [px] at 100 dpi."""
+    return render_panels([data], px)
+
+
+def render_panels(panels: Sequence[FigureData], px: int = 640) -> Figure:
+    """Map figures side by side (as Fig. 4's 30 / 60 / 90 min), one legend at the right."""
+    n = max(1, len(panels))
+    left, gap, right, bottom, top = 70.0, 80.0, 250.0, 55.0, 40.0
+    w = left + n * px + (n - 1) * gap + right
+    h = bottom + px + top
+    fig = _new_figure(w, h)
+    for k, data in enumerate(panels):
+        ax = fig.add_axes(((left + k * (px + gap)) / w, bottom / h, px / w, px / h))
+        _draw_map(ax, data)
+        if data.lines:
+            ax.text(
+                1.0 + 30.0 / px if k == n - 1 else 0.02,
+                0.0 if k == n - 1 else 0.98,
+                "\n".join(data.lines),
+                transform=ax.transAxes,
+                fontsize=9,
+                va="bottom" if k == n - 1 else "top",
+                bbox=None if k == n - 1 else {"fc": "white", "ec": "none", "alpha": 0.8},
+            )
+    fig.legend(
+        handles=_legend_handles(),
+        loc="upper left",
+        frameon=False,
+        fontsize=9,
+        bbox_to_anchor=((w - right + 20.0) / w, (bottom + px) / h),
+    )
+    return fig
+
+
+def render_series(series: Mapping[str, Any], title: str = "") -> Figure:
+    """Every list in ``series`` (a dict of lists: one line each) against ``t_s`` in minutes."""
+    t_min = np.asarray(series.get("t_s", []), dtype=float) / 60.0
+    keys = [k for k in series if k != "t_s"]
+    cols = 2 if len(keys) > 1 else 1
+    rows = max(1, math.ceil(len(keys) / cols))
+    fig = _new_figure(520 * cols, 330 * rows + 40)
+    for k, key in enumerate(keys):
+        ax = fig.add_subplot(rows, cols, k + 1)
+        value = series[key]
+        lines = value.items() if isinstance(value, Mapping) else [(None, value)]
+        for name, ys in lines:
+            y = np.array([np.nan if v is None else v for v in ys], dtype=float)
+            ax.plot(t_min[: len(y)], y, marker=".", ms=3, lw=1.4, label=name)
+        if isinstance(value, Mapping) and value:
+            ax.legend(fontsize=8, frameon=False)
+        ax.set_title(SERIES_LABELS.get(key, key), fontsize=10)
+        ax.set_xlabel("mission time [min]")
+        ax.grid(alpha=0.3)
+    if title:
+        fig.suptitle(title, fontsize=11)
+    fig.tight_layout()
+    return fig
+
+
+def save(fig: Figure, out: str | Path, stem: str) -> list[Path]:
+    """Write ``<out>/<stem>.png`` and ``.svg`` (directories created); returns the paths."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for fmt in FORMATS:
+        path = out / f"{stem}.{fmt}"
+        fig.savefig(path, format=fmt, dpi=DPI)
+        paths.append(path)
+    return paths
+
+
+# --------------------------------------------------------------------------------------------
+# From data: the report's view of the mission and the Phi_c snapshots
+
+
+def save_snapshot(
+    out: str | Path, name: str, t_s: float, phi: np.ndarray | None, phi_version: int | None
+) -> Path:
+    """Phi_c at a figure mark as ``<out>/<name>.npz`` (``phi`` absent when unavailable)."""
+    path = Path(out) / f"{name}.npz"
+    arrays: dict[str, Any] = {"t_s": np.float64(t_s)}
+    if phi is not None:
+        arrays["phi"] = np.asarray(phi, dtype=np.float64)
+        arrays["phi_version"] = np.int64(-1 if phi_version is None else phi_version)
+    np.savez_compressed(path, **arrays)
     return path
+
+
+def load_snapshot(path: str | Path) -> tuple[np.ndarray | None, int | None]:
+    """``(phi, phi_version)`` of a snapshot file; ``(None, None)`` if it has no Phi_c."""
+    with np.load(path, allow_pickle=False) as z:
+        if "phi" not in z:
+            return None, None
+        version = int(z["phi_version"])
+        return np.array(z["phi"]), (None if version < 0 else version)
+
+
+def path_until(path: Mapping[str, Sequence[float]], t_s: float) -> list[tuple[float, float]]:
+    """The report's path (``{"t_s", "x", "y"}``) up to mission time ``t_s``, ending at the
+    position interpolated at ``t_s`` when the path goes on past it [m]."""
+    ts, xs, ys = path.get("t_s", []), path.get("x", []), path.get("y", [])
+    k = int(np.searchsorted(np.asarray(ts, dtype=float), t_s, side="right"))
+    pts = list(zip(xs[:k], ys[:k], strict=True))
+    if 0 < k < len(ts) and ts[k - 1] < t_s:
+        pts.append((float(np.interp(t_s, ts, xs)), float(np.interp(t_s, ts, ys))))
+    return pts
+
+
+def figure_data(
+    view: Mapping[str, Any],
+    t_s: float,
+    minute: float,
+    phi: np.ndarray | None,
+    phi_version: int | None,
+) -> FigureData:
+    """The map figure at mission time ``t_s`` [s] from a report (or the evaluator's live view
+    with the same keys: method, seed, size_m, found_radius_m, rocks, regions, detections,
+    path)."""
+    rocks = view.get("rocks", [])
+    dets = [d for d in view.get("detections", []) if d["time_s"] <= t_s and d["x"] is not None]
+    found = sum(
+        1 for r in rocks if r.get("first_found_s") is not None and r["first_found_s"] <= t_s
+    )
+    false = sum(1 for d in dets if d["status"] == "false")
+    path = path_until(view.get("path", {}), t_s)
+    length = sum(math.dist(a, b) for a, b in itertools.pairwise(path))
+    total = len(rocks)
+    return FigureData(
+        title=f"t = {minute:.3g} min   {view.get('method')}   seed {view.get('seed')}",
+        size_m=float(view.get("size_m", 100.0)),
+        phi=phi,
+        path=path,
+        rocks=[(r["x"], r["y"]) for r in rocks],
+        radius_m=float(view.get("found_radius_m", 5.0)),
+        detections=[(d["x"], d["y"], d["status"] == "found") for d in dets],
+        regions=[(r["x_min"], r["x_max"], r["y_min"], r["y_max"]) for r in view.get("regions", [])],
+        lines=[
+            f"found {found}/{total} ({100.0 * found / total:.0f} %)" if total else "no rocks",
+            f"false detections {false}",
+            f"path {length:.1f} m",
+            f"Phi_c v{phi_version}" if phi is not None else "Phi_c unavailable",
+        ],
+    )
+
+
+def panel_marks(snapshots: Sequence[Mapping[str, Any]]) -> list[Mapping[str, Any]]:
+    """The snapshots of the side-by-side figure: the marks, and the final one when it comes
+    more than a minute after the last mark (a mission that ended at 90 min shows 30/60/90)."""
+    marks = [s for s in snapshots if s["name"] != FINAL]
+    final = [s for s in snapshots if s["name"] == FINAL]
+    last = max((s["t_s"] for s in marks), default=None)
+    if final and (last is None or final[0]["t_s"] - last > 60.0):
+        marks += final
+    return marks
+
+
+def draw_snapshot(
+    view: Mapping[str, Any], snap: Mapping[str, Any], out: str | Path, px: int = 640
+) -> list[str]:
+    """Draw one snapshot's map figure from ``<out>/<name>.npz``; returns the file names."""
+    out = Path(out)
+    phi, version = load_snapshot(out / f"{snap['name']}.npz")
+    fig = render(figure_data(view, snap["t_s"], snap["minute"], phi, version), px)
+    return [p.name for p in save(fig, out, snap["name"])]
+
+
+def draw_all(
+    report: Mapping[str, Any], out: str | Path, px: int = 640, skip: Sequence[str] = ()
+) -> list[str]:
+    """Every figure of a report: one per snapshot (except those named in ``skip``), the panels
+    and the series; returns the names of the files written."""
+    out = Path(out)
+    snaps = report.get("snapshots", [])
+    written: list[str] = []
+    for snap in snaps:
+        if snap["name"] not in skip:
+            written += draw_snapshot(report, snap, out, px)
+    marks = panel_marks(snaps)
+    if marks:
+        panels = []
+        for snap in marks:
+            phi, version = load_snapshot(out / f"{snap['name']}.npz")
+            panels.append(figure_data(report, snap["t_s"], snap["minute"], phi, version))
+        written += [p.name for p in save(render_panels(panels, px), out, PANELS)]
+    if report.get("series"):
+        title = f"{report.get('method')}   seed {report.get('seed')}"
+        written += [p.name for p in save(render_series(report["series"], title), out, SERIES)]
+    return written
+
+
+def redraw(out: str | Path, px: int = 640) -> list[str]:
+    """Redraw every figure of a finished run from ``<out>/report.json`` and its snapshots."""
+    report = json.loads((Path(out) / "report.json").read_text())
+    return draw_all(report, out, px)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m services.evaluator.figures",
+        description="Redraw a run's figures (PNG and SVG) from its report.json and snapshots.",
+    )
+    parser.add_argument("out", type=Path, help="the run's output directory")
+    parser.add_argument("--px", type=int, default=640, help="side of a map plot [px]")
+    args = parser.parse_args(argv)
+    try:
+        names = redraw(args.out, args.px)
+    except (OSError, ValueError, KeyError) as exc:
+        print(f"cannot redraw {args.out}: {exc}", file=sys.stderr)
+        return 1
+    print("\n".join(str(args.out / n) for n in names))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

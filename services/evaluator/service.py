@@ -1,11 +1,14 @@
 """Evaluator: ``python -m services.evaluator``.
 
 Outside the autonomy loop and the ONLY reader of ground truth (``truth`` queryable,
-``image_truth`` topic). It listens to the mission (odometry, detections, image labels, status),
-draws Fig. 4-style figures when mission time crosses each of ``figure_minutes`` (querying Phi_c
-from the map server at that moment) and at the end, and on `MissionDone` writes
-``<out>/report.json`` (scoring in `services.evaluator.scoring`) and exits 0. If it is stopped
-before the mission ends it writes ``<out>/report_partial.json`` instead.
+``image_truth`` topic). It listens to the mission (odometry, detections, image labels and
+poses, status, the uplinked science prior), maps the ground each image showed on the DEM (off
+the event loop), saves Phi_c and draws a Fig. 4-style figure when mission time crosses each of
+``figure_minutes`` (querying Phi_c from the map server at that moment), and on `MissionDone`
+writes ``<out>/report.json`` (scoring in `services.evaluator.scoring`, metrics over mission time
+in `services.evaluator.metrics`, the run's metadata from ``<out>/run.json``), draws the final
+figures (`services.evaluator.figures`) and exits 0. If it is stopped before the mission ends it
+writes ``<out>/report_partial.json`` instead.
 """
 
 from __future__ import annotations
@@ -20,23 +23,38 @@ from typing import Any, ClassVar, Literal
 import numpy as np
 from pydantic import Field
 
+from common import runinfo
 from common.bus import BusError
+from common.ergodic import Basis
+from common.geometry import DEM, PinholeIntrinsics
 from common.messages import (
+    DemReply,
     Detection,
     Empty,
     GroundTruth,
     ImageLabel,
     ImageTruth,
     MapEvent,
+    Message,
     MissionDone,
     MissionStatus,
     PhiCReply,
     PhiCRequest,
     PlanEvent,
+    PriorUpdate,
     RoverState,
 )
 from common.service import Port, Service, ServiceConfig
 from services.evaluator import figures
+from services.evaluator.metrics import (
+    Grid,
+    ImagedGround,
+    downsample_path,
+    footprint_cells,
+    mission_series,
+    reference_coefficients,
+    series_times,
+)
 from services.evaluator.scoring import (
     DetectionPoint,
     PathIntegrator,
@@ -47,6 +65,7 @@ from services.evaluator.scoring import (
     rocks_from_truth,
     score_rocks,
 )
+from services.map_server.maps import CoarseMap, MapConfig
 
 
 class EvaluatorConfig(ServiceConfig):
@@ -60,31 +79,76 @@ class EvaluatorConfig(ServiceConfig):
         description="mission minutes to draw a figure at (those inside the mission) [min]",
     )
     figure_px: int = Field(640, ge=200, le=4000, description="side of a figure's plot [px]")
-    truth_timeout_s: float = Field(
-        120.0, gt=0.0, description="wall time to keep asking for ground truth [s]"
+    series_period_s: float = Field(
+        60.0, gt=0.0, description="mission-time period of the metric series (plus the end) [s]"
     )
-    request_timeout_s: float = Field(10.0, gt=0.0, description="per truth/phi_c query [s]")
+    identification_range_m: float = Field(
+        5.0, gt=0.0, description="ground counts as imaged within this of the camera [m]"
+    )
+    footprint_cell_m: float = Field(
+        0.25, gt=0.0, description="cell of the imaged-ground grid (must divide the world) [m]"
+    )
+    ergodic_modes: int = Field(
+        10,
+        ge=1,
+        description="Fourier modes per axis of the realised ergodic metric (as the "
+        "coarse planner's n_modes) [-]",
+    )
+    ergodic_dt_s: float = Field(
+        1.0, gt=0.0, description="the path is resampled at this mission-time period for c_k [s]"
+    )
+    path_step_m: float = Field(
+        0.5, gt=0.0, description="the report's path keeps odometry samples this far apart [m]"
+    )
+    truth_timeout_s: float = Field(
+        120.0, gt=0.0, description="wall time to keep asking for ground truth and the DEM [s]"
+    )
+    request_timeout_s: float = Field(10.0, gt=0.0, description="per truth/phi_c/dem query [s]")
     settle_s: float = Field(
         0.5, ge=0.0, description="wall time to let in-flight messages land after MissionDone [s]"
+    )
+    footprint_wait_s: float = Field(
+        60.0, gt=0.0, description="wall time to wait for the last image footprints at the end [s]"
     )
 
 
 @dataclass
 class Snapshot:
-    """The mission as it stood when mission time crossed a figure mark."""
+    """Phi_c as it stood when mission time crossed a figure mark (or at the end)."""
 
     name: str
     minute: float
     t_s: float
     phi: np.ndarray | None
     phi_version: int | None
-    path: list[tuple[float, float]]
-    detections: list[DetectionPoint]
+
+    def entry(self) -> dict[str, Any]:
+        """The report's record of it (its Phi_c is in ``<name>.npz``)."""
+        return {
+            "name": self.name,
+            "minute": self.minute,
+            "t_s": self.t_s,
+            "data": f"{self.name}.npz",
+        }
+
+
+@dataclass(frozen=True)
+class PendingImage:
+    """An image whose footprint is still to be mapped."""
+
+    time_s: float
+    position: np.ndarray
+    R_world_cam: np.ndarray
+    intrinsics: PinholeIntrinsics
 
 
 def figure_name(minute: float) -> str:
     """``30`` -> ``fig_030min``; ``7.5`` -> ``fig_007.5min``."""
     return f"fig_{minute:03.0f}min" if float(minute).is_integer() else f"fig_{minute:05.1f}min"
+
+
+def _rounded(values: list[float], digits: int = 3) -> list[float]:
+    return [round(float(v), digits) for v in values]
 
 
 class EvaluatorService(Service):
@@ -95,6 +159,7 @@ class EvaluatorService(Service):
     ports: ClassVar = (
         Port("call", "truth", Empty, GroundTruth),
         Port("call", "phi_c", PhiCRequest, PhiCReply),
+        Port("call", "dem", Empty, DemReply),
         Port("sub", "odometry", RoverState),
         Port("sub", "detections", Detection),
         Port("sub", "image_truth", ImageTruth),
@@ -103,6 +168,7 @@ class EvaluatorService(Service):
         Port("sub", "plan_events", PlanEvent),
         Port("sub", "map_events", MapEvent),
         Port("sub", "mission_done", MissionDone),
+        Port("sub", "uplink_prior", PriorUpdate),
     )
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
@@ -118,13 +184,17 @@ class EvaluatorService(Service):
         self.status: MissionStatus | None = None
         self.plan_events: list[str] = []
         self.map_events: dict[str, int] = {}
+        self.prior: PriorUpdate | None = None
         self.truth: GroundTruth | None = None
         self.done: MissionDone | None = None
         self._done = asyncio.Event()
         self.snapshots: list[Snapshot] = []
         self.figures: list[str] = []
-        self._images: dict[str, np.ndarray] = {}
         self._snap_lock = asyncio.Lock()  # a mark's snapshot completes before the final one
+        self.imaged: ImagedGround | None = None
+        self._pending: asyncio.Queue[PendingImage] = asyncio.Queue()
+        self.footprint_cpu_s = 0.0
+        self.footprints_mapped = 0
 
     # -- wiring ------------------------------------------------------------------------------
     async def start(self) -> None:
@@ -138,9 +208,11 @@ class EvaluatorService(Service):
             ("plan_events", self._on_plan),
             ("map_events", self._on_map_event),
             ("mission_done", self._on_done),
+            ("uplink_prior", self._on_prior),
         ):
             self.spawn(self._consume(self.subscribe(attr), handler), f"{attr} listener")
         self.spawn(self._fetch_truth(), "ground truth")
+        self.spawn(self._map_footprints(), "image footprints")
         self.spawn(self._figure_marks(), "figure marks")
 
     @staticmethod
@@ -157,6 +229,8 @@ class EvaluatorService(Service):
 
     def _on_image_truth(self, m: ImageTruth) -> None:
         self.image_truth[m.image_id] = m.label
+        intr = PinholeIntrinsics.from_dict(m.intrinsics.model_dump())
+        self._pending.put_nowait(PendingImage(m.time_s, m.pose.position, m.pose.R_world_cam, intr))
 
     def _on_image_label(self, m: ImageLabel) -> None:
         self.image_labels[m.image_id] = m.label
@@ -170,6 +244,10 @@ class EvaluatorService(Service):
     def _on_map_event(self, m: MapEvent) -> None:
         self.map_events[m.kind] = self.map_events.get(m.kind, 0) + 1
 
+    def _on_prior(self, m: PriorUpdate) -> None:
+        if self.prior is None:  # version 1 of Phi_c is the first prior on board
+            self.prior = m
+
     def _on_done(self, m: MissionDone) -> None:
         if self.done is None:
             self.done = m
@@ -177,25 +255,29 @@ class EvaluatorService(Service):
             self._done.set()
 
     # -- queries -----------------------------------------------------------------------------
-    async def _fetch_truth(self) -> GroundTruth | None:
+    async def _call_until(self, key: str, what: str) -> Message | None:
+        """Ask ``key`` until it answers or ``truth_timeout_s`` of wall time has passed."""
         deadline = time.monotonic() + self.cfg.truth_timeout_s
         delay = 0.2
-        while self.truth is None:
+        while True:
             try:
-                self.truth = await self.call("truth", Empty(), self.cfg.request_timeout_s)
+                return await self.call(key, Empty(), self.cfg.request_timeout_s)
+            except BusError as exc:
+                if time.monotonic() > deadline:
+                    self.log.error("no %s after %.0f s: %s", what, self.cfg.truth_timeout_s, exc)
+                    return None
+                await asyncio.sleep(delay)
+                delay = min(2.0 * delay, 2.0)
+
+    async def _fetch_truth(self) -> GroundTruth | None:
+        if self.truth is None:
+            self.truth = await self._call_until("truth", "ground truth")  # type: ignore[assignment]
+            if self.truth is not None:
                 self.log.info(
                     "ground truth: %d rocks, %d regions",
                     len(self.truth.rocks),
                     len(self.truth.regions),
                 )
-            except BusError as exc:
-                if time.monotonic() > deadline:
-                    self.log.error(
-                        "no ground truth after %.0f s: %s", self.cfg.truth_timeout_s, exc
-                    )
-                    return None
-                await asyncio.sleep(delay)
-                delay = min(2.0 * delay, 2.0)
         return self.truth
 
     async def _phi_c(self) -> PhiCReply | None:
@@ -205,83 +287,225 @@ class EvaluatorService(Service):
             self.log.warning("no Phi_c for the figure (%s): drawing without it", exc)
             return None
 
-    async def _snapshot(self, name: str, minute: float) -> Snapshot:
-        t = minute * 60.0
+    # -- image footprints --------------------------------------------------------------------
+    async def _map_footprints(self) -> None:
+        """Map every image's footprint on the DEM, in batches, in a worker thread."""
+        reply = await self._call_until("dem", "DEM")
+        dem: DEM | None = None
+        if reply is None:
+            self.log.error("no DEM: the imaged-ground metrics will be missing")
+        else:
+            dem = DEM(reply.heights, reply.size_m)  # type: ignore[attr-defined]
+            self.imaged = ImagedGround(Grid(dem.size_m, self.cfg.footprint_cell_m))
+        while True:
+            batch = [await self._pending.get()]
+            while not self._pending.empty():
+                batch.append(self._pending.get_nowait())
+            try:
+                if dem is not None:
+                    await asyncio.to_thread(self._add_footprints, dem, batch)
+            finally:
+                for _ in batch:
+                    self._pending.task_done()
+
+    def _add_footprints(self, dem: DEM, batch: list[PendingImage]) -> None:
+        """Worker thread: footprints of ``batch`` into `imaged` (its CPU time is measured)."""
+        assert self.imaged is not None
+        t0 = time.thread_time()
+        for img in batch:
+            cells = footprint_cells(
+                dem,
+                img.position,
+                img.R_world_cam,
+                img.intrinsics,
+                self.imaged.grid,
+                self.cfg.identification_range_m,
+            )
+            self.imaged.add(cells, img.time_s)
+        self.footprint_cpu_s += time.thread_time() - t0
+        self.footprints_mapped += len(batch)
+
+    async def _footprints_done(self) -> None:
+        try:
+            await asyncio.wait_for(self._pending.join(), self.cfg.footprint_wait_s)
+        except TimeoutError:
+            self.log.error(
+                "%d image footprints still unmapped after %.0f s",
+                self._pending.qsize(),
+                self.cfg.footprint_wait_s,
+            )
+
+    # -- figures -----------------------------------------------------------------------------
+    async def _snapshot(self, name: str, minute: float, t_s: float) -> Snapshot:
         phi = await self._phi_c()
-        return Snapshot(
+        snap = Snapshot(
             name=name,
             minute=minute,
-            t_s=t,
+            t_s=t_s,
             phi=None if phi is None else phi.phi,
             phi_version=None if phi is None else phi.version,
-            path=self.path.until(t),
-            detections=[d for d in self.detections if d.time_s <= t],
         )
+        figures.save_snapshot(self.out, name, t_s, snap.phi, snap.phi_version)
+        return snap
 
     async def _figure_marks(self) -> None:
         marks = sorted(m for m in self.cfg.figure_minutes if 0.0 < m <= self.cfg.minutes)
         for m in marks:
             await self.clock.wait_until(m * 60.0)
+            # the lock also keeps the drawing ahead of the final figures (one render at a time)
             async with self._snap_lock:
                 if self.done is not None:
                     return
-                snap = await self._snapshot(figure_name(m), m)
+                snap = await self._snapshot(figure_name(m), m, m * 60.0)
                 self.snapshots.append(snap)
-            self.log.info("mission time crossed %g min: snapshot %s", m, snap.name)
-            if self.truth is not None:
-                try:
-                    self._draw(snap)
-                except Exception:
-                    self.log.exception("could not draw %s", snap.name)
+                self.log.info("mission time crossed %g min: snapshot %s", m, snap.name)
+                if self.truth is not None:
+                    await self._draw_mark(snap)
 
-    # -- figures and report ------------------------------------------------------------------
-    def _draw(self, snap: Snapshot) -> np.ndarray:
-        assert self.truth is not None
-        rocks = rocks_from_truth(self.truth)
-        score = score_rocks(rocks, snap.detections, self.cfg.found_radius_m)
-        dets = [
-            (d.detection.x, d.detection.y, d.status == "found")
-            for d in score.detections
-            if d.status != "unlocalised"
-        ]
-        length = PathIntegrator()
-        for x, y in snap.path:
-            length.add(0.0, x, y)
-        data = figures.FigureData(
-            title=f"t = {snap.minute:.3g} min   {self.cfg.method}   seed {self.cfg.seed}",
-            size_m=self.truth.size_m,
-            phi=snap.phi,
-            path=snap.path,
-            rocks=[(r.x, r.y) for r in rocks],
-            radius_m=self.cfg.found_radius_m,
-            detections=dets,
-            regions=[(r.x_min, r.x_max, r.y_min, r.y_max) for r in self.truth.regions],
-            lines=[
-                f"found {score.rocks_found}/{score.rocks_total} "
-                f"({100.0 * score.fraction_found:.0f} %)",
-                f"false detections {score.false_detections}",
-                f"path {length.length_m:.1f} m",
-                f"Phi_c v{snap.phi_version}" if snap.phi is not None else "Phi_c unavailable",
-            ],
-        )
-        img = figures.render(data, self.cfg.figure_px)
-        path = figures.write_png(self.out / f"{snap.name}.png", img)
-        self.figures.append(path.name)
-        self._images[snap.name] = img
-        return img
-
-    def _write_panels(self) -> None:
-        imgs = self._images
-        names = [s.name for s in self.snapshots if s.name in imgs and s.name != "fig_final"]
-        final = next((s for s in self.snapshots if s.name == "fig_final"), None)
-        last_mark = max((s.t_s for s in self.snapshots if s.name != "fig_final"), default=None)
-        if final is not None and (last_mark is None or final.t_s - last_mark > 60.0):
-            names.append("fig_final")
-        if names:
-            path = figures.write_png(
-                self.out / "fig_panels.png", figures.side_by_side([imgs[n] for n in names])
+    async def _draw_mark(self, snap: Snapshot) -> None:
+        view = self._view(self._score())
+        try:
+            self.figures += await asyncio.to_thread(
+                figures.draw_snapshot, view, snap.entry(), self.out, self.cfg.figure_px
             )
-            self.figures.append(path.name)
+        except Exception:
+            self.log.exception("could not draw %s", snap.name)
+
+    # -- report ------------------------------------------------------------------------------
+    def _score(self) -> RockScore | None:
+        if self.truth is None:
+            return None
+        return score_rocks(rocks_from_truth(self.truth), self.detections, self.cfg.found_radius_m)
+
+    def _view(self, score: RockScore | None) -> dict[str, Any]:
+        """What the figures show, as the report holds it (`figures.figure_data` reads both)."""
+        truth, cfg = self.truth, self.cfg
+        first = score.first_found_s if score else {}
+        path = downsample_path(self.path.times, self.path.xy, cfg.path_step_m)
+        return {
+            "method": self.done.method if self.done is not None else cfg.method,
+            "seed": cfg.seed,
+            "size_m": truth.size_m if truth else None,
+            "found_radius_m": cfg.found_radius_m,
+            "regions": [
+                {
+                    "name": r.name,
+                    "x_min": r.x_min,
+                    "x_max": r.x_max,
+                    "y_min": r.y_min,
+                    "y_max": r.y_max,
+                }
+                for r in (truth.regions if truth else [])
+            ],
+            "path": {
+                "t_s": _rounded([p[0] for p in path]),
+                "x": _rounded([p[1] for p in path]),
+                "y": _rounded([p[2] for p in path]),
+            },
+            "detections": [
+                {
+                    "image_id": d.detection.image_id,
+                    "time_s": d.detection.time_s,
+                    "label": d.detection.label,
+                    "confidence": d.detection.confidence,
+                    "x": d.detection.x,
+                    "y": d.detection.y,
+                    "status": d.status,
+                    "rock_id": d.rock_id,
+                    "distance_m": d.distance_m,
+                    "label_correct": d.label_correct,
+                }
+                for d in (score.detections if score else [])
+            ],
+            "rocks": [
+                {
+                    "id": r.id,
+                    "x": r.x,
+                    "y": r.y,
+                    "kind": r.kind,
+                    "found": r.id in first,
+                    "first_found_s": first.get(r.id),
+                }
+                for r in (rocks_from_truth(truth) if truth else [])
+            ],
+        }
+
+    def _series(self, score: RockScore | None, end_s: float) -> tuple[dict, dict]:
+        """The metrics over mission time and how they were measured."""
+        cfg, truth = self.cfg, self.truth
+        if truth is None:
+            return {}, {"error": "no ground truth"}
+        size = truth.size_m
+        basis = Basis.for_box((size, size), cfg.ergodic_modes)
+        if self.prior is not None:
+            prior_map = CoarseMap(MapConfig(size_m=size))
+            prior_map.apply_prior(
+                [(r.x_min, r.x_max, r.y_min, r.y_max) for r in self.prior.regions],
+                self.prior.scale,
+            )
+            phi = prior_map.phi_c
+            reference = f"science prior (Phi_c version 1): x{self.prior.scale:g} in " + ", ".join(
+                r.name for r in self.prior.regions
+            )
+        else:
+            phi = np.ones((100, 100))
+            reference = "uniform (no science prior was heard)"
+        imaged = self.imaged or ImagedGround(Grid(size, cfg.footprint_cell_m))
+        regions = {
+            r.name: imaged.grid.region_mask(r.x_min, r.x_max, r.y_min, r.y_max)
+            for r in truth.regions
+        }
+        t0 = time.thread_time()
+        series = mission_series(
+            series_times(end_s, cfg.series_period_s),
+            (score.first_found_s if score else {}).values(),
+            self.path.times,
+            self.path.xy,
+            basis,
+            reference_coefficients(basis, phi),
+            imaged,
+            regions,
+            cfg.ergodic_dt_s,
+        )
+        self.log.info(
+            "metrics: %d image footprints in %.2f s CPU (%.2f ms each), series of %d samples "
+            "in %.3f s",
+            self.footprints_mapped,
+            self.footprint_cpu_s,
+            1e3 * self.footprint_cpu_s / max(1, self.footprints_mapped),
+            len(series["t_s"]),
+            time.thread_time() - t0,
+        )
+        if self.imaged is None:  # no DEM: no footprint was mapped
+            series["imaged_area_m2"] = [None] * len(series["t_s"])
+            series["roi_coverage"] = {k: [None] * len(series["t_s"]) for k in regions}
+        info = {
+            "period_s": cfg.series_period_s,
+            "rocks_found": f"rocks with a detection within {cfg.found_radius_m:g} m by t",
+            "ergodic_metric": {
+                "map": reference,
+                "path": f"odometry resampled every {cfg.ergodic_dt_s:g} s of mission time "
+                "(uniform in time, linear between samples)",
+                "modes": cfg.ergodic_modes,
+            },
+            "imaged": {
+                "range_m": cfg.identification_range_m,
+                "cell_m": cfg.footprint_cell_m,
+                "rule": "grid cells whose centre's terrain point an image showed within range "
+                "(in the frame, not hidden by the DEM)",
+                "images_mapped": self.footprints_mapped if self.imaged is not None else 0,
+            },
+            "path": f"odometry samples at least {cfg.path_step_m:g} m apart, the last sample "
+            "before leaving a stop, first and last",
+        }
+        return series, info
+
+    def _run_info(self) -> dict[str, Any]:
+        info = runinfo.read(self.out)
+        if info is None:  # not started by deploy/up.py: what the evaluator can tell
+            info = runinfo.collect(None, self.cfg.seed, self.cfg.method, self.cfg.minutes)
+            info["note"] = f"no {runinfo.RUN_FILE} in the output directory: collected here"
+        return info
 
     def report(self, score: RockScore | None, complete: bool) -> dict[str, Any]:
         """The mission report (see the keys below); ``score`` is None without ground truth."""
@@ -308,6 +532,8 @@ class EvaluatorService(Service):
         imaging_s = images * tm.capture_classify_s
         driving_s = self.path.length_m / tm.drive_speed_m_s
         other = mission_s - driving_s - imaging_s - planning_s if planning_s is not None else None
+        view = self._view(score)
+        series, series_info = self._series(score, mission_s)
         rep: dict[str, Any] = {
             "complete": complete,
             "method": method,
@@ -352,33 +578,20 @@ class EvaluatorService(Service):
                 "planning": planning_s,
                 "other": other,
             },
+            "ergodic_metric": (series.get("ergodic_metric") or [None])[-1],
+            "imaged_area_m2": (series.get("imaged_area_m2") or [None])[-1],
+            "roi_coverage": {k: v[-1] for k, v in series.get("roi_coverage", {}).items()},
             "wall_s": time.monotonic() - self._t0,
             "figures": list(self.figures),
-            "detections": [
-                {
-                    "image_id": d.detection.image_id,
-                    "time_s": d.detection.time_s,
-                    "label": d.detection.label,
-                    "confidence": d.detection.confidence,
-                    "x": d.detection.x,
-                    "y": d.detection.y,
-                    "status": d.status,
-                    "rock_id": d.rock_id,
-                    "distance_m": d.distance_m,
-                    "label_correct": d.label_correct,
-                }
-                for d in (score.detections if score else [])
-            ],
-            "rocks": [
-                {
-                    "id": r.id,
-                    "x": r.x,
-                    "y": r.y,
-                    "kind": r.kind,
-                    "found": bool(score and r.id in score.found_ids),
-                }
-                for r in (rocks_from_truth(self.truth) if self.truth else [])
-            ],
+            "snapshots": [s.entry() for s in self.snapshots],
+            "size_m": view["size_m"],
+            "regions": view["regions"],
+            "detections": view["detections"],
+            "rocks": view["rocks"],
+            "path": view["path"],
+            "series": series,
+            "series_info": series_info,
+            "run": self._run_info(),
         }
         return rep
 
@@ -398,18 +611,20 @@ class EvaluatorService(Service):
             raise RuntimeError("no ground truth: cannot score the mission")
         end_s = max(self.done.time_s if self.done else 0.0, self.clock.now)
         async with self._snap_lock:
-            final = await self._snapshot("fig_final", end_s / 60.0)
-            final.path, final.detections = list(self.path.xy), list(self.detections)
-            self.snapshots.append(final)
+            self.snapshots.append(await self._snapshot(figures.FINAL, end_s / 60.0, end_s))
+        await self._footprints_done()
+        score = self._score()
+        assert score is not None
+        report = self.report(score, complete=True)
+        drawn = [n.rsplit(".", 1)[0] for n in self.figures]
         try:  # figures must never cost the report
-            for snap in self.snapshots:
-                if snap.name not in self._images:
-                    self._draw(snap)
-            self._write_panels()
+            self.figures += await asyncio.to_thread(
+                figures.draw_all, report, self.out, self.cfg.figure_px, drawn
+            )
         except Exception:
             self.log.exception("could not draw the figures")
-        score = score_rocks(rocks_from_truth(truth), self.detections, self.cfg.found_radius_m)
-        path = self._write_json("report.json", self.report(score, complete=True))
+        report["figures"] = list(self.figures)
+        path = self._write_json("report.json", report)
         self.log.info(
             "found %d/%d rocks, %d false detections, path %.1f m -> %s",
             score.rocks_found,
@@ -421,10 +636,5 @@ class EvaluatorService(Service):
 
     async def shutdown(self) -> None:
         if self.done is None:  # stopped before the end
-            score = None
-            if self.truth is not None:
-                score = score_rocks(
-                    rocks_from_truth(self.truth), self.detections, self.cfg.found_radius_m
-                )
-            self._write_json("report_partial.json", self.report(score, complete=False))
+            self._write_json("report_partial.json", self.report(self._score(), complete=False))
             self.log.info("stopped before MissionDone: wrote report_partial.json")

@@ -1,31 +1,39 @@
-"""The evaluator as a process: fake truth / Phi_c responders, a scripted mission on a real bus."""
+"""The evaluator as a process: fake truth / Phi_c / DEM responders, a scripted mission on a real
+bus; the report's scores, metric series, path, run metadata and figures."""
 
 from __future__ import annotations
 
 import asyncio
 import json
+import math
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from common import runinfo
 from common.bus import Bus
 from common.clock import ClockSource
+from common.geometry import camera_rotation
 from common.keys import RoverKeys
 from common.messages import (
     CameraPose,
+    DemReply,
     Detection,
     Empty,
     GroundTruth,
     ImageLabel,
     ImageTruth,
+    Intrinsics,
     MissionDone,
     PhiCReply,
     PhiCRequest,
+    PriorUpdate,
     Region,
     RockTruth,
     RoverState,
 )
+from services.evaluator import figures
 
 WAIT = 20.0
 
@@ -45,6 +53,30 @@ def detection(image_id: str, t: float, xy: tuple[float, float] | None) -> Detect
         bearing_pitch=-0.5,
         pose=pose,
     )
+
+
+# A camera looking straight down from 1 / tan(22.5 deg) m with a 45 deg square frame shows
+# the 2 m x 2 m of ground under it: 4 m^2 (tests/unit/test_metrics.py).
+DOWN_H = 1.0 / math.tan(math.radians(22.5))
+INTRINSICS = Intrinsics(
+    width=128,
+    height=128,
+    fx=64 / math.tan(math.radians(22.5)),
+    fy=64 / math.tan(math.radians(22.5)),
+    cx=64.0,
+    cy=64.0,
+)
+
+
+def image_truth(image_id: str, label: str, t: float, xy: tuple[float, float]) -> ImageTruth:
+    pose = CameraPose(
+        position=np.array([xy[0], xy[1], DOWN_H]),
+        R_world_cam=camera_rotation(np.eye(3), 0.0, -math.pi / 2),
+        yaw=0.0,
+        pitch=-math.pi / 2,
+        body_heading=0.0,
+    )
+    return ImageTruth(image_id=image_id, label=label, time_s=t, pose=pose, intrinsics=INTRINSICS)
 
 
 async def test_evaluator_scores_a_scripted_mission(bus: Bus, start_service, tmp_path: Path) -> None:
@@ -70,8 +102,14 @@ async def test_evaluator_scores_a_scripted_mission(bus: Bus, start_service, tmp_
         phi_marks.put_nowait(clock.now)
         return PhiCReply(version=len(phi_calls), phi=phi)
 
+    async def dem(_: Empty) -> DemReply:
+        return DemReply(heights=np.zeros((101, 101)), size_m=100.0)
+
     bus.serve(keys.truth, truth, Empty)
     bus.serve(keys.phi_c, phi_c, PhiCRequest)
+    bus.serve(keys.dem, dem, Empty)
+    out.mkdir()
+    runinfo.write(out, {"seed": 7, "written_by": "the test, as deploy/up.py would"})
     proc = start_service(
         "services.evaluator",
         "--set",
@@ -91,6 +129,7 @@ async def test_evaluator_scores_a_scripted_mission(bus: Bus, start_service, tmp_
         rover_id="ev1",
     )
     assert not await bus.wait_alive([keys.alive("evaluator")], timeout=WAIT), proc.log()
+    bus.publish(keys.uplink_prior, PriorUpdate(regions=regions, scale=50.0))
 
     # drive (10,10) -> (40,10) -> (40,50): 30 m + 40 m, odometry every 10 s of mission time
     path = [(10.0 + 3.0 * i, 10.0) for i in range(11)] + [
@@ -123,15 +162,16 @@ async def test_evaluator_scores_a_scripted_mission(bus: Bus, start_service, tmp_
     clock.set(200.0)
     assert await asyncio.wait_for(phi_marks.get(), WAIT) >= 120.0  # the 2-min mark
 
+    # (time, ground under the camera): img1/img1b over rock 0 in region a, img4 out of it
     truth_labels = {
-        "img1": "igneous",
-        "img1b": "igneous",
-        "img2": "background",
-        "img3": "igneous",
-        "img4": "background",
+        "img1": ("igneous", 50.0, (20.0, 20.0)),
+        "img1b": ("igneous", 50.0, (20.0, 20.0)),
+        "img2": ("background", 70.0, (40.0, 40.0)),
+        "img3": ("igneous", 130.0, (40.0, 40.0)),
+        "img4": ("background", 150.0, (60.0, 80.0)),
     }
-    for image_id, label in truth_labels.items():
-        bus.publish(keys.image_truth, ImageTruth(image_id=image_id, label=label))
+    for image_id, (label, t, xy) in truth_labels.items():
+        bus.publish(keys.image_truth, image_truth(image_id, label, t, xy))
     predicted = {"img1": "igneous", "img1b": "igneous", "img2": "igneous", "img3": "igneous"}
     for image_id, label in predicted.items():
         bus.publish(
@@ -168,12 +208,38 @@ async def test_evaluator_scores_a_scripted_mission(bus: Bus, start_service, tmp_
     assert rep["wall_s"] > 0.0
     assert [d["status"] for d in rep["detections"]] == ["found", "found", "false", "unlocalised"]
     assert [r["found"] for r in rep["rocks"]] == [True, False, False]
+    assert [r["first_found_s"] for r in rep["rocks"]] == [50.0, None, None]
+
+    # metrics over mission time: every 60 s and the end
+    series = rep["series"]
+    assert series["t_s"] == [0.0, 60.0, 120.0, 180.0, 200.0]
+    assert series["rocks_found"] == [0, 1, 1, 1, 1]
+    assert series["imaged_area_m2"] == [0.0, 4.0, 8.0, 12.0, 12.0]  # (40, 40) twice: once
+    assert series["roi_coverage"] == {"a": [0.0, 0.01, 0.01, 0.01, 0.01]}  # 4 of 400 m^2
+    assert len(series["ergodic_metric"]) == 5 and all(e > 0 for e in series["ergodic_metric"])
+    assert rep["ergodic_metric"] == series["ergodic_metric"][-1]
+    assert rep["imaged_area_m2"] == 12.0 and rep["roi_coverage"] == {"a": 0.01}
+    assert rep["series_info"]["ergodic_metric"]["map"].startswith("science prior")
+    assert rep["series_info"]["imaged"]["images_mapped"] == 5
+    # the path, thinned to 0.5 m steps: here every sample (3 m and 4 m apart)
+    assert rep["path"]["t_s"] == [10.0 * i for i in range(21)]
+    assert list(zip(rep["path"]["x"], rep["path"]["y"], strict=True)) == path
+    assert rep["regions"] == [
+        {"name": "a", "x_min": 10.0, "x_max": 30.0, "y_min": 10.0, "y_max": 30.0}
+    ]
+    assert rep["run"] == {"seed": 7, "written_by": "the test, as deploy/up.py would"}
+    assert [s["name"] for s in rep["snapshots"]] == ["fig_001min", "fig_002min", "fig_final"]
 
     assert len(phi_calls) == 3  # 1 min, 2 min (9 min is outside the mission), final
-    for name in ("fig_001min", "fig_002min", "fig_final", "fig_panels"):
+    stems = ("fig_001min", "fig_002min", "fig_final", "fig_panels", "fig_series")
+    for name in stems:
         img = cv2.imread(str(out / f"{name}.png"))
         assert img is not None and img.shape[0] > 300, name
+        assert (out / f"{name}.svg").stat().st_size > 10_000, name
     assert not (out / "fig_009min.png").exists()
-    assert sorted(rep["figures"]) == sorted(
-        ["fig_001min.png", "fig_002min.png", "fig_final.png", "fig_panels.png"]
-    )
+    assert sorted(rep["figures"]) == sorted(f"{s}.{f}" for s in stems for f in ("png", "svg"))
+    # what the figures need is beside the report: the command redraws them all
+    before = cv2.imread(str(out / "fig_panels.png"))
+    (out / "fig_panels.png").unlink()
+    assert figures.main([str(out), "--px", "300"]) == 0
+    assert np.array_equal(cv2.imread(str(out / "fig_panels.png")), before)

@@ -58,6 +58,10 @@ async def test_sim_bridge_serves_the_rover(bus: Bus, start_service) -> None:
     assert np.allclose(pose.camera_position, image.pose.position, atol=1e-6)
     _k, truth = await truths.__anext__()
     assert truth.image_id == image.image_id
+    # the evaluator's copy of the capture geometry is the image's own
+    assert truth.time_s == image.time_s and truth.intrinsics == image.intrinsics
+    assert np.array_equal(truth.pose.position, image.pose.position)
+    assert np.array_equal(truth.pose.R_world_cam, image.pose.R_world_cam)
 
     # drive 5 m ahead on the wheels: odometer and clock advance
     goal = (pose.x + 5 * math.cos(pose.heading), pose.y + 5 * math.sin(pose.heading))
