@@ -180,23 +180,29 @@ class ImagedGround:
 
 
 def resample_in_time(
-    times: Sequence[float], xy: ArrayLike, dt_s: float, t_end: float
+    times: Sequence[float],
+    xy: ArrayLike,
+    dt_s: float,
+    t_end: float,
+    t_start: float | None = None,
 ) -> FloatArray:
-    """Positions (m, 2) [m] at t_0, t_0 + dt_s, ... <= t_end, t_0 the first sample's time:
-    linear between odometry samples (sorted by time), the last one held after it.
+    """Positions (m, 2) [m] at t_start, t_start + dt_s, ... <= t_end: linear between odometry
+    samples (sorted by time), the first one held before it and the last one after it.
 
     :param times: odometry sample times, non-decreasing [s]
     :param xy: (N, 2) positions [m]
     :param dt_s: sampling period [s]
     :param t_end: last time to sample [s]
+    :param t_start: first time to sample [s]; default the first sample's time
     """
     if not dt_s > 0.0:
         raise ValueError(f"dt_s must be > 0, got {dt_s}")
     t = np.asarray(times, dtype=float)
     p = np.asarray(xy, dtype=float).reshape(-1, 2)
-    if t.size == 0 or t_end < t[0]:
+    start = float(t[0]) if t.size and t_start is None else t_start
+    if t.size == 0 or start is None or t_end < start:
         return np.zeros((0, 2))
-    grid = t[0] + dt_s * np.arange(math.floor((t_end - t[0]) / dt_s + 1e-9) + 1)
+    grid = start + dt_s * np.arange(math.floor((t_end - start) / dt_s + 1e-9) + 1)
     return np.stack([np.interp(grid, t, p[:, 0]), np.interp(grid, t, p[:, 1])], -1)
 
 
@@ -245,13 +251,16 @@ def mission_series(
     :param basis: cosine basis of the workspace; ``phi_k`` the reference map's coefficients
     :param imaged: first-imaged time of every cell; ``regions`` name -> flat cell mask
     :param dt_s: path resampling period for c_k [s]
-    :return: ``t_s``, ``rocks_found``, ``ergodic_metric`` (None before the first odometry),
+    :return: ``t_s``, ``rocks_found``, ``ergodic_metric`` (of the path since t = 0; None
+        without odometry),
         ``imaged_area_m2`` [m^2] and ``roi_coverage`` {region: [share]}
     """
     times = [float(t) for t in t_s]
     found = sorted(first_found_s)
-    positions = resample_in_time(path_times, path_xy, dt_s, max(times, default=0.0))
-    t0 = float(path_times[0]) if len(path_times) else math.inf
+    # from mission start: nothing moves the rover before its first request, so the first
+    # odometry sample's position holds back to t = 0
+    t0 = min(0.0, float(path_times[0])) if len(path_times) else 0.0
+    positions = resample_in_time(path_times, path_xy, dt_s, max(times, default=0.0), t0)
     ergodic: list[float | None] = []
     for t in times:
         m = math.floor((t - t0) / dt_s + 1e-9) + 1 if t >= t0 else 0

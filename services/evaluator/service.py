@@ -485,7 +485,7 @@ class EvaluatorService(Service):
             "ergodic_metric": {
                 "map": reference,
                 "path": f"odometry resampled every {cfg.ergodic_dt_s:g} s of mission time "
-                "(uniform in time, linear between samples)",
+                "from t = 0 (uniform in time, linear between samples)",
                 "modes": cfg.ergodic_modes,
             },
             "imaged": {

@@ -175,6 +175,8 @@ def test_resample_in_time_interpolates_and_holds() -> None:
     p = resample_in_time([10.0, 12.0], [(0.0, 0.0), (2.0, 4.0)], 0.5, 13.0)
     assert p.tolist() == [[0, 0], [0.5, 1], [1, 2], [1.5, 3], [2, 4], [2, 4], [2, 4]]
     assert resample_in_time([10.0], [(1.0, 1.0)], 1.0, 5.0).shape == (0, 2)
+    held = resample_in_time([10.0, 12.0], [(0.0, 0.0), (2.0, 4.0)], 5.0, 12.0, t_start=0.0)
+    assert held.tolist() == [[0, 0], [0, 0], [0, 0]]  # t = 0, 5, 10: the first sample held
     with pytest.raises(ValueError):
         resample_in_time([0.0], [(0.0, 0.0)], 0.0, 1.0)
 
@@ -209,7 +211,11 @@ def test_mission_series_lists_have_equal_lengths() -> None:
     assert s["imaged_area_m2"] == [0.0, 10.0, 10.0, 10.0]
     assert s["roi_coverage"] == {"a": [0.0, 0.5, 0.5, 0.5]}
     e = s["ergodic_metric"]
-    assert e[0] is None and all(v > 0 for v in e[1:])
+    # before its first odometry (t = 30 s) the rover stood where that sample puts it
+    assert e[0] == realised_ergodic_metric(BASIS, UNIFORM_K, [(0.0, 50.0)])
+    assert all(v > 0 for v in e)
+    no_path = mission_series(t, [], [], np.zeros((0, 2)), BASIS, UNIFORM_K, imaged, {})
+    assert no_path["ergodic_metric"] == [None] * 4
     assert {len(v) for k, v in s.items() if k != "roi_coverage"} == {4}
 
 
