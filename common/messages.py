@@ -455,12 +455,19 @@ class GroundTruth(Message):
 
 
 class ImageTruth(Message):
-    """EVALUATOR ONLY. The true label of a captured image by perception's labelling rule."""
+    """EVALUATOR ONLY. An image's true label (perception's labelling rule) and camera pose.
+
+    The pose and intrinsics let the evaluator map the ground each image showed."""
+
+    VERSION: ClassVar[int] = 2  # v2: time_s, pose, intrinsics
 
     image_id: Name
     label: Label
     rock_id: Count | None = None
     visible_pixels: Count = Field(0, le=MAX_IMAGE_SIDE**2)
+    time_s: MissionTime = Field(description="mission time of the capture [s]")
+    pose: CameraPose = Field(description="camera pose at capture (as in the `Image`)")
+    intrinsics: Intrinsics = Field(description="pinhole intrinsics of the image [px]")
 
 
 # ---------------------------------------------------------------------------------------------

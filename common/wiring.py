@@ -242,6 +242,8 @@ NODES: dict[str, tuple[Port, ...]] = {
         CLOCK,
         call("truth", Empty, GroundTruth),
         call("phi_c", PhiCRequest, PhiCReply),
+        call("dem", Empty, DemReply),
+        sub("uplink_prior", PriorUpdate),
         sub("odometry", RoverState),
         sub("detections", Detection),
         sub("image_truth", ImageTruth),
