@@ -2,235 +2,30 @@
 
 from __future__ import annotations
 
+import json
 import math
 from collections import Counter
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from common.messages import (
-    AdvanceReply,
-    CameraPose,
-    Classification,
-    CoarsePlanReply,
-    Detection,
-    DriveReply,
-    FinePlanReply,
-    Image,
-    Intrinsics,
-    MapUpdateReply,
-    MissionStatus,
-    PhiCReply,
-    PhiFReply,
-    PlanEvent,
-    PointCameraReply,
-    RoverState,
-)
 from common.service import ServiceConfig, load_config
 from common.time_model import TimeModel
 from services.executive.schedule import Mission, MissionConfig, RoverError, ServiceGone
 from services.executive.service import ExecutiveConfig
+from tests.support import schedule_trace
+from tests.support.fake_rover import FakeRover
 
-POINT_S, CAPTURE_S, DRIVE_S = 1.0, 1.5, 10.0
-PLAN_STEPS = 4  # body waypoints per coarse plan of the fake planner
+TRACES = Path(__file__).parent / "data" / "schedule_traces.json"
 
-
-def camera_pose() -> CameraPose:
-    return CameraPose(
-        position=np.zeros(3), R_world_cam=np.eye(3), yaw=0.0, pitch=0.0, body_heading=0.0
-    )
-
-
-class FakeRover:
-    """A rover whose clock advances with drive, advance, point and capture.
-
-    ``rocks``: indices (0-based, over the whole mission) of the images that show a rock.
-    ``failing``: operation -> number of calls that fail before it works (-1: always fails).
-    ``steps``: after this many drives the clock jumps past any end time.
-    """
-
-    def __init__(
-        self,
-        rocks: set[int] = frozenset(),
-        failing: dict[str, int] | None = None,
-        steps: int | None = None,
-        applied: bool = True,
-        fine_applied: bool | None = None,
-    ) -> None:
-        self.t = 0.0
-        self.x, self.y, self.heading = 50.0, 50.0, 0.0
-        self.yaw, self.pitch = 0.0, 0.0
-        self.rocks = set(rocks)
-        self.failing = dict(failing or {})
-        self.steps = steps
-        self.tracks: list[np.ndarray] = []  # `visited` of every coarse_plan call
-        self.applied = applied  # the map server changed Phi_c ...
-        self.fine_applied = applied if fine_applied is None else fine_applied  # ... and Phi_f
-        self.calls: list[tuple] = []
-        self.call_times: list[float] = []
-        self.images = 0
-        self.drives = 0
-        self.plans: list[PlanEvent] = []
-        self.statuses: list[MissionStatus] = []
-
-    def _enter(self, op: str, *args: object) -> None:
-        self.calls.append((op, *args))
-        self.call_times.append(self.t)
-        left = self.failing.get(op, 0)
-        if left != 0:
-            self.failing[op] = left - 1 if left > 0 else -1
-            raise RoverError(op, "scripted failure")
-
-    def kinds(self) -> list[str]:
-        return [c[0] for c in self.calls]
-
-    def state(self) -> RoverState:
-        return RoverState(
-            time_s=self.t,
-            x=self.x,
-            y=self.y,
-            z=0.3,
-            heading=self.heading,
-            mast_yaw=self.yaw,
-            mast_pitch=self.pitch,
-            camera_position=np.array([self.x, self.y, 1.05]),
-        )
-
-    def now(self) -> float:
-        return self.t
-
-    async def pose(self) -> RoverState:
-        self._enter("pose")
-        return self.state()
-
-    async def phi_c(self) -> PhiCReply:
-        self._enter("phi_c")
-        return PhiCReply(version=0, phi=np.ones((100, 100)))
-
-    async def coarse_plan(self, phi, start, steps_executed, visited=None) -> CoarsePlanReply:
-        self._enter("coarse_plan", start, steps_executed)
-        self.tracks.append(np.asarray(visited))
-        x, y, h = start
-        k = np.arange(PLAN_STEPS + 1, dtype=float)
-        states = np.stack([x + k, np.full_like(k, y), np.full_like(k, h)], axis=1)
-        return CoarsePlanReply(
-            states=states,
-            controls=np.zeros((PLAN_STEPS, 2)),
-            ergodic_metric=0.05,
-            status="Solve_Succeeded",
-            iterations=10,
-            solve_ms=40.0,
-        )
-
-    async def phi_f(self, sweep_id, camera_position, R_world_body) -> PhiFReply:
-        self._enter("phi_f", sweep_id, tuple(camera_position))
-        return PhiFReply(sweep_id=sweep_id, phi=np.ones((270, 180)), phi_c_version=0)
-
-    async def fine_plan(self, phi, start, steps, visited) -> FinePlanReply:
-        self._enter("fine_plan", steps, None if visited is None else len(visited))
-        yaw = np.linspace(-1.0, 1.0, steps)
-        return FinePlanReply(
-            states=np.stack([yaw, np.full(steps, -0.4)], axis=1),
-            ergodic_metric=0.1,
-            status="Solve_Succeeded",
-            solve_ms=20.0,
-        )
-
-    async def point(self, yaw, pitch) -> PointCameraReply:
-        self._enter("point", yaw, pitch)
-        self.t += POINT_S
-        self.yaw, self.pitch = yaw, pitch
-        return PointCameraReply(
-            yaw=yaw, pitch=pitch, error_rad=0.0, elapsed_s=POINT_S, time_s=self.t
-        )
-
-    async def capture(self) -> Image:
-        self._enter("capture")
-        self.t += CAPTURE_S
-        image = Image(
-            image_id=f"img{self.images}",
-            time_s=self.t,
-            rgb=np.zeros((2, 2, 3), np.uint8),
-            pose=camera_pose(),
-            intrinsics=Intrinsics(width=2, height=2, fx=1, fy=1, cx=1, cy=1),
-        )
-        self.images += 1
-        return image
-
-    async def classify(self, image: Image) -> Classification:
-        self._enter("classify", image.image_id)
-        if int(image.image_id[3:]) not in self.rocks:
-            return Classification(
-                image_id=image.image_id,
-                label="background",
-                confidence=0.9,
-                probabilities=[0.05, 0.05, 0.9],
-            )
-        det = Detection(
-            image_id=image.image_id,
-            time_s=self.t,
-            label="igneous",
-            confidence=0.9,
-            pixel=(1.0, 1.0),
-            position=(self.x + 3, self.y, 0.0),
-            bearing_yaw=self.yaw,
-            bearing_pitch=self.pitch,
-            pose=camera_pose(),
-        )
-        return Classification(
-            image_id=image.image_id,
-            label="igneous",
-            confidence=0.9,
-            probabilities=[0.9, 0.05, 0.05],
-            detection=det,
-        )
-
-    async def update(self, detection, sweep_id) -> MapUpdateReply:
-        self._enter("update", sweep_id)
-        return MapUpdateReply(version=1, applied=self.applied, fine_applied=self.fine_applied)
-
-    async def imaged(self, image) -> MapUpdateReply:
-        self._enter("imaged", image.image_id)
-        return MapUpdateReply(version=1, applied=True)
-
-    async def drive(self, x, y, timeout_s) -> DriveReply:
-        self._enter("drive", x, y, timeout_s)
-        self.drives += 1
-        d = math.hypot(x - self.x, y - self.y)
-        self.x, self.y = x, y
-        self.t += DRIVE_S
-        if self.steps is not None and self.drives >= self.steps:
-            self.t = 1e9
-        return DriveReply(state=self.state(), reached=True, distance_m=d, elapsed_s=DRIVE_S)
-
-    async def advance(self, seconds, reason) -> AdvanceReply:
-        self._enter("advance", seconds, reason)
-        self.t += seconds
-        return AdvanceReply(time_s=self.t)
-
-    def plan_adopted(self, event: PlanEvent) -> None:
-        self.plans.append(event)
-
-    def status(self, status: MissionStatus) -> None:
-        self.statuses.append(status)
+PLAN_STEPS = 4  # body waypoints per coarse plan of the fake planner (FakeRover's default)
 
 
 async def fly(rover: FakeRover, **config) -> tuple[Mission, object]:
     mission = Mission(rover, MissionConfig(**config), TimeModel())
     done = await mission.run()
     return mission, done
-
-
-def images_per_step(rover: FakeRover) -> list[int]:
-    """Number of captures between consecutive drives."""
-    counts, n = [], 0
-    for kind in rover.kinds():
-        if kind == "capture":
-            n += 1
-        elif kind == "drive":
-            counts.append(n)
-            n = 0
-    return counts
 
 
 # --------------------------------------------------------------------------------------------
@@ -240,8 +35,8 @@ def images_per_step(rover: FakeRover) -> list[int]:
 async def test_sweeps_without_detections_take_five_images_and_one_fine_plan() -> None:
     rover = FakeRover(steps=3)
     _, done = await fly(rover)
-    assert images_per_step(rover) == [5, 5, 5]
-    assert [c[1:] for c in rover.calls if c[0] == "fine_plan"] == [(5, None)] * 3
+    assert rover.images_per_step() == [5, 5, 5]
+    assert [c[1:3] for c in rover.calls if c[0] == "fine_plan"] == [(5, None)] * 3
     assert done.fine_replans == 0 and done.coarse_replans == 0
     assert done.images == 15 and done.coarse_steps == 3
     # Algorithm 1 order: plan the body, then per step: Phi_f, fine plan, 5 x image, drive;
@@ -261,10 +56,10 @@ async def test_detection_replans_camera_for_remaining_steps_then_body() -> None:
     kinds = rover.kinds()
     k = kinds.index("update")
     assert kinds[k - 2 : k] == ["classify", "imaged"]
-    fine = [c[1:] for c in rover.calls if c[0] == "fine_plan"]
+    fine = [c[1:3] for c in rover.calls if c[0] == "fine_plan"]
     # T=5; rock at camera step s=2 -> T - s - 1 = 2 steps left, 3 poses visited so far
     assert fine[:2] == [(5, None), (2, 3)]
-    assert images_per_step(rover) == [5, 5]
+    assert rover.images_per_step() == [5, 5]
     assert done.fine_replans == 1 and done.detections == 1
     # Phi_f of the same sweep fetched again after the detection, then the update carried its id
     sweeps = [c[1] for c in rover.calls if c[0] == "phi_f"]
@@ -286,21 +81,21 @@ async def test_detection_at_last_camera_step_replans_only_the_body() -> None:
     rover = FakeRover(rocks={4}, steps=1)
     _, done = await fly(rover)
     assert done.fine_replans == 0 and done.coarse_replans == 1
-    assert images_per_step(rover) == [5]
+    assert rover.images_per_step() == [5]
 
 
 async def test_detection_clipped_in_phi_c_only_replans_camera_but_not_body() -> None:
     rover = FakeRover(rocks={0}, steps=1, applied=False, fine_applied=True)
     _, done = await fly(rover)
     assert done.fine_replans == 1 and done.coarse_replans == 0
-    assert images_per_step(rover) == [5]
+    assert rover.images_per_step() == [5]
 
 
 async def test_known_rock_clipped_in_both_maps_replans_nothing() -> None:
     rover = FakeRover(rocks={0}, steps=1, applied=False)
     _, done = await fly(rover)
     assert done.fine_replans == 0 and done.coarse_replans == 0
-    assert done.detections == 1 and images_per_step(rover) == [5]
+    assert done.detections == 1 and rover.images_per_step() == [5]
 
 
 async def test_warm_start_counts_steps_of_the_previous_plan() -> None:
@@ -318,8 +113,9 @@ async def test_coarse_plans_get_the_body_track_so_far() -> None:
     await fly(rover)
     # positions at every coarse step so far, the current one included (oldest first); none
     # before the first step
-    assert [len(t) for t in rover.tracks] == [0, 1 + PLAN_STEPS, 3 + PLAN_STEPS]
-    last = rover.tracks[-1]
+    tracks = [c[3] for c in rover.calls if c[0] == "coarse_plan"]
+    assert [len(t) for t in tracks] == [0, 1 + PLAN_STEPS, 3 + PLAN_STEPS]
+    last = tracks[-1]
     assert last.shape[1] == 2 and tuple(last[0]) == (50.0, 50.0)
     np.testing.assert_allclose(np.diff(last[:, 0]), 1.0)  # the fake plan's 1 m steps
 
@@ -331,7 +127,7 @@ async def test_coarse_plans_get_the_body_track_so_far() -> None:
 async def test_fixed_camera_one_image_per_step_no_fine_planning() -> None:
     rover = FakeRover(rocks={1}, steps=4)
     _, done = await fly(rover, method="fixed", fixed_pitch_deg=-25.0)
-    assert images_per_step(rover) == [1, 1, 1, 1]
+    assert rover.images_per_step() == [1, 1, 1, 1]
     assert "phi_f" not in rover.kinds() and "fine_plan" not in rover.kinds()
     points = [c[1:] for c in rover.calls if c[0] == "point"]
     assert points == [(0.0, pytest.approx(math.radians(-25.0)))]  # pointed once, then stays
@@ -342,7 +138,7 @@ async def test_fixed_camera_one_image_per_step_no_fine_planning() -> None:
 async def test_random_camera_five_images_reproducible_within_bounds() -> None:
     rover = FakeRover(steps=3)
     _, done = await fly(rover, method="random", seed=7)
-    assert images_per_step(rover) == [5, 5, 5]
+    assert rover.images_per_step() == [5, 5, 5]
     assert "phi_f" not in rover.kinds() and "fine_plan" not in rover.kinds()
     assert done.fine_replans == 0
     points = np.array([c[1:] for c in rover.calls if c[0] == "point"])
@@ -373,17 +169,19 @@ def test_random_targets_respect_configured_pitch_bounds() -> None:
 
 async def test_stops_at_the_mission_end_time() -> None:
     rover = FakeRover()
-    _, done = await fly(rover, minutes=2.0)
-    assert done.reason == "end of mission" and done.time_s >= 120.0
+    _, done = await fly(rover, minutes=2.1)  # the end falls inside an image
+    end_s = 126.0
+    assert done.reason == "end of mission" and done.time_s >= end_s
     # no new camera step, plan or drive starts at or after the end (an image in progress ends)
     starts = {"point", "phi_f", "fine_plan", "coarse_plan", "drive"}
-    late = [c for c, t in zip(rover.calls, rover.call_times, strict=True) if t >= 120.0]
+    late = [c for c, t in zip(rover.calls, rover.call_times, strict=True) if t >= end_s]
     assert late and not [c for c in late if c[0] in starts]
     assert rover.statuses[-1].phase == "done"
     assert len([s for s in rover.statuses if s.phase == "exploring"]) == done.coarse_steps
     drives = [c for c in rover.calls if c[0] == "drive"]
-    assert all(c[3] <= 120.0 for c in drives)  # drive budget capped to the time left
-    assert rover.t < 120.0 + DRIVE_S + 6.0 + 3.0
+    assert all(c[3] <= end_s for c in drives)  # drive budget capped to the time left
+    # what was under way at the end: at most a drive (1 m), a coarse and a fine plan charge
+    assert rover.t < end_s + 1.0 / 0.3 + 6.0 + 3.0
 
 
 async def test_start_delay_advances_the_parked_rover() -> None:
@@ -504,3 +302,21 @@ def test_executive_config_defaults_and_overrides() -> None:
         assert ExecutiveConfig.model_fields[name].description, f"{name} has no description"
     with pytest.raises(ValueError):
         load_config(ExecutiveConfig, "executive", None, ['method="greedy"'])
+
+
+# --------------------------------------------------------------------------------------------
+# behaviour held fixed
+
+
+@pytest.mark.parametrize("scenario", sorted(schedule_trace.SCENARIOS))
+def test_call_trace_matches_the_recorded_schedule(scenario: str) -> None:
+    """Every call (operation, mission time, arguments), plan event, status and the summary of
+    a scripted mission per method are those recorded from the schedule before its refactor
+    (tests/support/schedule_trace.py)."""
+    expected = json.loads(TRACES.read_text())[scenario]
+    got = schedule_trace.trace(scenario)
+    for key in ("calls", "plans", "statuses"):
+        for i, (a, b) in enumerate(zip(got[key], expected[key], strict=False)):
+            assert a == b, f"{key}[{i}]"
+        assert len(got[key]) == len(expected[key]), key
+    assert got["done"] == expected["done"]
