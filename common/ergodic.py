@@ -35,10 +35,12 @@ trajectories), never with per-cell or per-mode loops.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any
 
 import casadi as ca
 import numpy as np
+
+from common.messages import PlannerStatus
 
 #: Sobolev exponent -(v + 1) / 2 for v = 2 dimensions (Mathew & Mezic 2011).
 SOBOLEV_EXPONENT = -1.5
@@ -473,8 +475,8 @@ class ErgodicHessianCallback(ca.Callback):
         return 0
 
 
-SolveStatus = Literal["solved", "acceptable", "max_iter", "failed"]
-"""Outcome of an IPOPT solve as both planners report it."""
+SolveStatus = PlannerStatus
+"""Outcome of an IPOPT solve as both planners report it (on the wire too)."""
 
 _IPOPT_STATUS: dict[str, SolveStatus] = {
     "Solve_Succeeded": "solved",

@@ -387,11 +387,18 @@ class CoarsePlanRequest(Message):
     )
 
 
+PlannerStatus = Literal["solved", "acceptable", "max_iter", "failed"]
+"""Outcome of a planner's IPOPT solve (`common.ergodic.solve_status`); on "max_iter" and
+"failed" the plan is the planner's best feasible one."""
+
+
 class CoarsePlanReply(Message):
+    VERSION: ClassVar[int] = 2  # v2: status is a PlannerStatus
+
     states: NDArray = Field(description="(T+1, 3) x, y, heading")
     controls: NDArray = Field(description="(T, 2) speed [m/step], turn [rad/step]")
     ergodic_metric: Finite
-    status: str
+    status: PlannerStatus
     iterations: int
     solve_ms: Finite
 
@@ -404,9 +411,11 @@ class FinePlanRequest(Message):
 
 
 class FinePlanReply(Message):
+    VERSION: ClassVar[int] = 2  # v2: status is a PlannerStatus
+
     states: NDArray = Field(description="(steps, 2) yaw, pitch [rad] to image at")
     ergodic_metric: Finite
-    status: str
+    status: PlannerStatus
     solve_ms: Finite
 
 

@@ -43,6 +43,7 @@ from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from common.geometry import DEM, PinholeIntrinsics, camera_rotation
+from common.mast import PITCH_LIMIT, YAW_LIMIT  # the mast range; the rest of the yaw is the body
 from sim_bridge.rover_urdf import (
     STEERED,
     WHEELS,
@@ -90,8 +91,6 @@ with quiet_stdout(include_stderr=True):
 
 
 MARS_GRAVITY = 3.71  # [m/s^2]
-YAW_LIMIT = math.radians(135.0)  # mast pan range (conventions.md): the rest is the body
-PITCH_LIMIT = math.radians(90.0)
 
 
 class SimulationError(RuntimeError):

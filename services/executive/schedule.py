@@ -9,22 +9,12 @@ Algorithm 1 and Sec. IV-B/C. One coarse step of `Mission.run`:
 4. drive to the next waypoint of the body plan (the simulator drives the wheels);
 5. publish a `MissionStatus`.
 
-until the mission clock reaches ``minutes``. Methods (paper Sec. V-B, Table I), same stack:
-
-- ``bl-eto``: Phi_f for the sweep from the map server, a fine plan of T = ``images_per_sweep``
-  camera poses, one image each (point, capture, classify, map update). After a rock seen at
-  camera step s (0-based) changed the sweep's Phi_f, Phi_f is fetched again and the camera
-  replanned for the T - s - 1 steps left, so a sweep always spends T image slots (Sec. IV-C).
-  A sighting the map server clipped (Phi_f unchanged) needs no replan: the rest of the plan
-  is already the optimum of the remaining steps on that map.
-- ``fixed``: the camera looks straight ahead (yaw 0, pitch ``fixed_pitch_deg``); one image per
-  body step, no fine planning.
-- ``random``: T camera poses drawn uniformly over the non-occluded range (yaw in
-  (-``random_yaw_limit_deg``, +``random_yaw_limit_deg``), pitch in [``random_pitch_min_deg``,
-  ``random_pitch_max_deg``]) from a generator seeded by (``seed``, coarse step), so a mission
-  is reproducible. Note: the paper only says "a random trajectory" limited to the non-occluded
-  set; independent uniform points are the simplest reading of "the set of potential
-  coordinates chosen". The simulator charges the (longer) slews, as for every method.
+until the mission clock reaches ``minutes``. The camera sweep is the method's (paper Sec. V-B,
+Table I; one module each in `services.executive.methods`): ``bl-eto`` plans T =
+``images_per_sweep`` camera poses on Phi_f and replans after a detection, ``fixed`` takes one
+image straight ahead, ``random`` T images at random poses. Each image is one `Mission.image_at`
+(point, capture, classify, imaged ground, map update), which returns an `ImageOutcome` and
+counts it; `Counters` builds the mission's `MissionStatus` and `MissionDone`.
 
 Body replanning after detections applies to all three methods (same ETO body planner), and
 so does the imaged-ground report: every classified image of every method is sent to the map
@@ -58,132 +48,37 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Awaitable, Callable
-from dataclasses import dataclass
-from typing import Literal, Protocol, TypeVar
+from dataclasses import dataclass, replace
+from typing import Literal, TypeVar
 
 import numpy as np
-from pydantic import BaseModel, Field, model_validator
+from pydantic import BaseModel, Field, field_validator, model_validator
 
+from common.mast import PITCH_MAX_DEG, PITCH_MIN_DEG, YAW_MAX_DEG, clamp_to_mast
 from common.messages import (
-    AdvanceReply,
-    Classification,
     CoarsePlanReply,
-    Detection,
-    DriveReply,
     FinePlanReply,
     Image,
-    MapUpdateReply,
     MissionDone,
     MissionStatus,
-    PhiCReply,
-    PhiFReply,
     PlanEvent,
-    PointCameraReply,
+    PlannerStatus,
     RoverState,
 )
 from common.time_model import TimeModel
+from services.executive.methods import METHODS, CameraMethod
+from services.executive.rover import Rover, RoverError, ServiceGone
 
 log = logging.getLogger("executive.schedule")
 
 T = TypeVar("T")
 
-Method = Literal["bl-eto", "fixed", "random"]
 PlanReason = Literal["initial", "detection", "exhausted", "failed-fallback"]
 
-#: Mast range of the angle-space map (docs/conventions.md) [deg].
-YAW_LIMIT_DEG = 135.0
-PITCH_MIN_DEG, PITCH_MAX_DEG = -90.0, 90.0
-#: Planner statuses whose (best feasible) plan is used with a warning (coarse_planner.planner).
-DEGRADED_STATUS = ("failed", "max_iter")
+#: Planner statuses whose (best feasible) plan is used with a warning.
+DEGRADED_STATUS: tuple[PlannerStatus, ...] = ("failed", "max_iter")
 #: Largest single `advance` the simulator accepts (AdvanceRequest.seconds) [s].
 MAX_ADVANCE_S = 3600.0
-
-
-# --------------------------------------------------------------------------------------------
-# Errors and the rover interface
-# --------------------------------------------------------------------------------------------
-
-
-class RoverError(Exception):
-    """A rover operation failed (timeout, remote error, bad reply); the mission goes on.
-
-    Attributes:
-        op: the operation, e.g. ``"capture"``
-        reason: what went wrong, for the operator
-        retryable: whether trying again can help (False e.g. for a rejected request)
-    """
-
-    def __init__(self, op: str, reason: str, retryable: bool = True) -> None:
-        super().__init__(f"{op}: {reason}")
-        self.op, self.reason, self.retryable = op, reason, retryable
-
-
-class ServiceGone(RoverError):
-    """A required service has no responder and did not come back in time: stop the mission."""
-
-    def __init__(self, op: str, service: str, reason: str) -> None:
-        super().__init__(op, reason, retryable=False)
-        self.service = service
-
-
-class Rover(Protocol):
-    """What the schedule needs from the rover and its services; every call may raise RoverError.
-
-    The service shell implements it over the bus, tests with in-memory fakes. Angles [rad],
-    positions [m], times [s] of mission time.
-    """
-
-    def now(self) -> float:
-        """Current mission time [s]."""
-        ...
-
-    async def pose(self) -> RoverState: ...
-
-    async def phi_c(self) -> PhiCReply: ...
-
-    async def coarse_plan(
-        self,
-        phi: np.ndarray,
-        start: tuple[float, float, float],
-        steps_executed: int,
-        visited: np.ndarray | None = None,
-    ) -> CoarsePlanReply: ...
-
-    async def phi_f(
-        self, sweep_id: str, camera_position: np.ndarray, R_world_body: np.ndarray
-    ) -> PhiFReply: ...
-
-    async def fine_plan(
-        self,
-        phi: np.ndarray,
-        start: tuple[float, float],
-        steps: int,
-        visited: np.ndarray | None,
-    ) -> FinePlanReply: ...
-
-    async def point(self, yaw: float, pitch: float) -> PointCameraReply: ...
-
-    async def capture(self) -> Image: ...
-
-    async def classify(self, image: Image) -> Classification: ...
-
-    async def update(self, detection: Detection, sweep_id: str | None) -> MapUpdateReply: ...
-
-    async def imaged(self, image: Image) -> MapUpdateReply:
-        """Tell the map server which ground ``image`` showed (before its detection)."""
-        ...
-
-    async def drive(self, x: float, y: float, timeout_s: float) -> DriveReply: ...
-
-    async def advance(self, seconds: float, reason: str) -> AdvanceReply: ...
-
-    def plan_adopted(self, event: PlanEvent) -> None:
-        """A body plan was adopted (published on ``plan_events``)."""
-        ...
-
-    def status(self, status: MissionStatus) -> None:
-        """Mission status after a coarse step (published and downlinked)."""
-        ...
 
 
 # --------------------------------------------------------------------------------------------
@@ -194,8 +89,10 @@ class Rover(Protocol):
 class MissionConfig(BaseModel):
     """Parameters of the schedule (the executive's config adds the bus timeouts)."""
 
-    method: Method = Field(
-        "bl-eto", description="bl-eto (fine ergodic camera), fixed (camera ahead) or random"
+    method: str = Field(
+        "bl-eto",
+        description="camera method (services/executive/methods): bl-eto (fine ergodic camera), "
+        "fixed (camera ahead) or random",
     )
     minutes: float = Field(90.0, gt=0.0, description="mission end time [mission min]")
     seed: int = Field(0, ge=0, description="seed of the random camera path, with the coarse step")
@@ -209,9 +106,9 @@ class MissionConfig(BaseModel):
         -25.0, ge=PITCH_MIN_DEG, le=PITCH_MAX_DEG, description="pitch of the fixed camera [deg]"
     )
     random_yaw_limit_deg: float = Field(
-        YAW_LIMIT_DEG,
+        YAW_MAX_DEG,
         gt=0.0,
-        le=YAW_LIMIT_DEG,
+        le=YAW_MAX_DEG,
         description="random camera yaw in (-limit, limit): the non-occluded range [deg]",
     )
     random_pitch_min_deg: float = Field(
@@ -240,12 +137,19 @@ class MissionConfig(BaseModel):
     fallback_fan_deg: float = Field(
         90.0,
         ge=0.0,
-        le=YAW_LIMIT_DEG,
+        le=YAW_MAX_DEG,
         description="camera fan +-yaw when no fine plan exists (pitch = fixed_pitch_deg) [deg]",
     )
     max_stalled_steps: int = Field(
         5, ge=1, description="coarse steps without mission-time progress before giving up [-]"
     )
+
+    @field_validator("method")
+    @classmethod
+    def _known_method(cls, method: str) -> str:
+        if method not in METHODS:
+            raise ValueError(f"unknown method {method!r}; known: {', '.join(METHODS)}")
+        return method
 
     @model_validator(mode="after")
     def _pitch_ordered(self) -> MissionConfig:
@@ -264,9 +168,21 @@ class MissionConfig(BaseModel):
 # --------------------------------------------------------------------------------------------
 
 
+@dataclass(frozen=True)
+class ImageOutcome:
+    """What one camera step gave (`Mission.image_at`); all False: no image (skipped)."""
+
+    captured: bool = False  # an image was taken (pointing and capture worked)
+    classified: bool = False  # ... and classified
+    ground_lowered: bool = False  # ... and its ground lowered Phi_c (imaged-ground update)
+    detection: bool = False  # ... and it showed a rock
+    phi_c_changed: bool = False  # ... whose update raised Phi_c (not clipped)
+    phi_f_changed: bool = False  # ... and raised the sweep's Phi_f (not clipped there)
+
+
 @dataclass
 class Counters:
-    """What the mission did so far (reported in MissionStatus / MissionDone)."""
+    """What the mission did so far; the one source of its MissionStatus and MissionDone."""
 
     coarse_steps: int = 0  # body steps attempted (sweep + drive)
     images: int = 0  # images captured
@@ -281,6 +197,59 @@ class Counters:
     skipped_images: int = 0  # camera steps without an image (point or capture failed)
     unclassified_images: int = 0  # images whose classification failed
 
+    def add_image(self, outcome: ImageOutcome) -> None:
+        """Count one camera step."""
+        if not outcome.captured:
+            self.skipped_images += 1
+            return
+        self.images += 1
+        self.unclassified_images += not outcome.classified
+        self.imaged_applied += outcome.ground_lowered
+        self.detections += outcome.detection
+        self.detections_applied += outcome.phi_c_changed
+
+    def add_plan(self, kind: Literal["coarse", "fine"], replan: bool) -> None:
+        """Count one adopted plan (``replan``: not the first of the mission / of the sweep)."""
+        if kind == "coarse":
+            self.coarse_plans += 1
+            self.coarse_replans += replan
+        else:
+            self.fine_plans += 1
+            self.fine_replans += replan
+
+    def _reported(self) -> dict[str, int]:
+        return {
+            "images": self.images,
+            "detections": self.detections,
+            "coarse_replans": self.coarse_replans,
+            "fine_replans": self.fine_replans,
+        }
+
+    def status(
+        self, time_s: float, method: str, phase: str, state: RoverState | None
+    ) -> MissionStatus:
+        """The mission's status after a coarse step (``phase`` "exploring") or at its end."""
+        return MissionStatus(
+            time_s=time_s,
+            method=method,
+            phase=phase,
+            coarse_step=self.coarse_steps,
+            odometer_m=state.odometer_m if state else 0.0,
+            x=state.x if state else 0.0,
+            y=state.y if state else 0.0,
+            **self._reported(),
+        )
+
+    def done(self, time_s: float, method: str, reason: str) -> MissionDone:
+        """The mission's summary when it ends (for whatever ``reason``)."""
+        return MissionDone(
+            time_s=time_s,
+            method=method,
+            reason=reason,
+            coarse_steps=self.coarse_steps,
+            **self._reported(),
+        )
+
 
 class MissionStopped(Exception):
     """The mission cannot go on (clock stalled, cannot start); carries the reason."""
@@ -293,6 +262,7 @@ class Mission:
         self.rover = rover
         self.config = config
         self.time_model = time_model
+        self.camera: CameraMethod = METHODS[config.method](config)
         self.count = Counters()
         self.state: RoverState | None = None
         self.mast: tuple[float, float] | None = None
@@ -311,7 +281,7 @@ class Mission:
             await self._wait_for_start()
             await self._refresh_pose()
             await self._replan("initial")
-            while not self._over():
+            while not self.over():
                 await self._coarse_step()
         except MissionStopped as exc:
             reason = str(exc)
@@ -319,7 +289,7 @@ class Mission:
         except ServiceGone as exc:
             reason = f"service {exc.service} gone: {exc.reason}"
             log.error("mission stopped: %s", reason)
-        self.rover.status(self.mission_status("done"))
+        self._report("done")
         c = self.count
         log.info(
             "mission over at %.1f min (%s): %d steps, %d images, %d detections (%d applied), "
@@ -335,16 +305,7 @@ class Mission:
             c.fine_replans,
             c.fallbacks,
         )
-        return MissionDone(
-            time_s=self.rover.now(),
-            method=self.config.method,
-            reason=reason,
-            images=c.images,
-            detections=c.detections,
-            coarse_replans=c.coarse_replans,
-            fine_replans=c.fine_replans,
-            coarse_steps=c.coarse_steps,
-        )
+        return c.done(self.rover.now(), self.config.method, reason)
 
     async def _coarse_step(self) -> None:
         """One iteration of the coarse loop: sweep, maybe replan, drive, report."""
@@ -354,7 +315,7 @@ class Mission:
         if self._steps_left() == 0:
             await self._replan("exhausted")
         applied = await self._sweep()
-        if self._over():
+        if self.over():
             return
         if applied:
             await self._refresh_pose()
@@ -373,10 +334,16 @@ class Mission:
             self.count.detections,
             self.count.detections - detections0,
         )
-        self.rover.status(self.mission_status("exploring"))
+        self._report("exploring")
         self._check_progress(t0)
 
-    def _over(self) -> bool:
+    def _report(self, phase: str) -> None:
+        """Publish the mission's status (`Rover.status`)."""
+        status = self.count.status(self.rover.now(), self.config.method, phase, self.state)
+        self.rover.status(status)
+
+    def over(self) -> bool:
+        """The mission's end time has come."""
         return self.rover.now() >= self.config.end_s
 
     def _check_progress(self, t0: float) -> None:
@@ -401,28 +368,15 @@ class Mission:
             self.config.method,
         )
 
-    # status ----------------------------------------------------------------------------
-    def mission_status(self, phase: str) -> MissionStatus:
-        x, y = self._position()
-        c = self.count
-        return MissionStatus(
-            time_s=self.rover.now(),
-            method=self.config.method,
-            phase=phase,
-            coarse_step=c.coarse_steps,
-            images=c.images,
-            detections=c.detections,
-            coarse_replans=c.coarse_replans,
-            fine_replans=c.fine_replans,
-            odometer_m=self.state.odometer_m if self.state else 0.0,
-            x=x,
-            y=y,
-        )
-
     def _position(self) -> tuple[float, float]:
         return (self.state.x, self.state.y) if self.state else (0.0, 0.0)
 
-    # retries ---------------------------------------------------------------------------
+    # retries and fallbacks -------------------------------------------------------------
+    def fallback(self, message: str, *args: object) -> None:
+        """A plan replaced by a fallback or a waypoint skipped: counted and logged."""
+        self.count.fallbacks += 1
+        log.warning(message, *args)
+
     async def _attempt(self, what: str, op: Callable[[], Awaitable[T]]) -> T | None:
         """Run ``op`` with up to ``retries`` retries; None if it kept failing.
 
@@ -500,9 +454,7 @@ class Mission:
                 log.warning(
                     "coarse planner status %s: adopting its best feasible plan", reply.status
                 )
-            self.count.coarse_plans += 1
-            if reason != "initial":
-                self.count.coarse_replans += 1
+            self.count.add_plan("coarse", replan=reason != "initial")
             self._adopt(np.asarray(reply.states, dtype=float), reply.ergodic_metric, reason)
             self.steps_since_planner = 0
             log.info(
@@ -515,16 +467,15 @@ class Mission:
                 reply.solve_ms,
             )
             return
-        self.count.fallbacks += 1
         if self._steps_left() > 0:
-            log.warning(
+            self.fallback(
                 "coarse plan (%s) failed: keeping the %d steps left of the previous plan",
                 reason,
                 self._steps_left(),
             )
             self._publish_plan(self.plan[self.next_index - 1 :], math.nan, "failed-fallback")
             return
-        log.warning(
+        self.fallback(
             "coarse plan (%s) failed and no plan left: one straight step of %.1f m",
             reason,
             self.config.fallback_step_m,
@@ -575,8 +526,7 @@ class Mission:
         self.steps_since_planner += 1
         reply = await self._attempt("drive", lambda: self.rover.drive(float(x), float(y), budget))
         if reply is None:
-            self.count.fallbacks += 1
-            log.warning("drive to (%.1f, %.1f) m failed: waypoint skipped", x, y)
+            self.fallback("drive to (%.1f, %.1f) m failed: waypoint skipped", x, y)
             return
         self._set_state(reply.state)
         if not reply.reached:
@@ -589,29 +539,12 @@ class Mission:
                 reply.state.y,
             )
 
-    # camera ----------------------------------------------------------------------------
+    # camera: what a method's sweep uses ------------------------------------------------
     async def _sweep(self) -> bool:
         """The camera sweep of this coarse step; True if a detection changed Phi_c."""
         applied0 = self.count.detections_applied
-        if self.config.method == "bl-eto":
-            await self._sweep_bl_eto()
-        elif self.config.method == "fixed":
-            await self._image_at(0.0, math.radians(self.config.fixed_pitch_deg), None)
-        else:
-            for yaw, pitch in self.random_targets(self.count.coarse_steps):
-                if self._over():
-                    break
-                await self._image_at(yaw, pitch, None)
+        await self.camera.sweep(self)
         return self.count.detections_applied > applied0
-
-    def random_targets(self, step: int) -> np.ndarray:
-        """(T, 2) yaw, pitch [rad] of the random camera path at coarse step ``step``."""
-        c = self.config
-        rng = np.random.default_rng([c.seed, step])
-        n = c.images_per_sweep
-        yaw = rng.uniform(-c.random_yaw_limit_deg, c.random_yaw_limit_deg, n)
-        pitch = rng.uniform(c.random_pitch_min_deg, c.random_pitch_max_deg, n)
-        return np.radians(np.stack([yaw, pitch], axis=1))
 
     def fan_targets(self, n: int) -> np.ndarray:
         """(n, 2) fallback camera poses: yaw over +-fallback_fan_deg at the fixed pitch [rad]."""
@@ -625,61 +558,24 @@ class Mission:
         assert self.state is not None
         return np.asarray(self.state.camera_position, dtype=float)
 
-    async def _sweep_bl_eto(self) -> None:
-        """Fine loop of Algorithm 1: plan T camera steps on Phi_f, replan after a detection."""
+    async def phi_f(self, sweep_id: str) -> np.ndarray | None:
+        """Phi_f of sweep ``sweep_id`` from the current body pose; None on failure."""
         assert self.state is not None
-        T_f = self.config.images_per_sweep
-        sweep_id = f"s{self.count.coarse_steps:05d}-t{self.rover.now():.1f}"
         position, R_wb = self.camera_position(), np.asarray(self.state.R_world_body)
-        visited: list[tuple[float, float]] = []
-        phi_f = await self._attempt(
+        reply = await self._attempt(
             f"phi_f {sweep_id}", lambda: self.rover.phi_f(sweep_id, position, R_wb)
         )
-        targets = None
-        if phi_f is not None:
-            targets = await self._fine_plan(phi_f.phi, T_f, visited)
-        if targets is None:
-            self.count.fallbacks += 1
-            log.warning(
-                "sweep %s: no fine plan, imaging a fan at %.0f deg pitch",
-                sweep_id,
-                self.config.fixed_pitch_deg,
-            )
-            targets = self.fan_targets(T_f)
-        j = 0
-        for s in range(T_f):
-            if self._over():
-                return
-            if j >= len(targets):  # a short plan: finish the sweep with the fan
-                targets, j = self.fan_targets(T_f - s), 0
-            yaw, pitch = targets[j]
-            j += 1
-            imaged, rock, phi_f_changed = await self._image_at(float(yaw), float(pitch), sweep_id)
-            if imaged and self.mast is not None:
-                visited.append(self.mast)
-            left = T_f - s - 1
-            if not (rock and phi_f_changed and left > 0):
-                continue
-            log.info(
-                "sweep %s: rock seen at camera step %d, fine replan for %d steps", sweep_id, s, left
-            )
-            fresh = await self._attempt(
-                f"phi_f {sweep_id}", lambda: self.rover.phi_f(sweep_id, position, R_wb)
-            )
-            replanned = None if fresh is None else await self._fine_plan(fresh.phi, left, visited)
-            if replanned is None:
-                self.count.fallbacks += 1
-                log.warning(
-                    "sweep %s: fine replan failed, keeping the current camera plan", sweep_id
-                )
-                continue
-            self.count.fine_replans += 1
-            targets, j = replanned, 0
+        return None if reply is None else reply.phi
 
-    async def _fine_plan(
-        self, phi: np.ndarray, steps: int, visited: list[tuple[float, float]]
+    async def fine_plan(
+        self,
+        phi: np.ndarray,
+        steps: int,
+        visited: list[tuple[float, float]],
+        replan: bool = False,
     ) -> np.ndarray | None:
-        """ergodicFinePlanner(theta, psi, Phi_f) for ``steps`` poses, charged; None on failure."""
+        """ergodicFinePlanner(theta, psi, Phi_f) for ``steps`` poses, charged and counted
+        (``replan``: after a detection in the sweep); (<= steps, 2) [rad], None on failure."""
         start = self.mast or (0.0, 0.0)
         seen = np.array(visited, dtype=float).reshape(-1, 2) if visited else None
 
@@ -700,52 +596,49 @@ class Mission:
             return None
         if reply.status in DEGRADED_STATUS:
             log.warning("fine planner status %s: using its best plan", reply.status)
-        self.count.fine_plans += 1
+        self.count.add_plan("fine", replan)
         return states[:steps]
 
-    async def _image_at(
-        self, yaw: float, pitch: float, sweep_id: str | None
-    ) -> tuple[bool, bool, bool]:
-        """Point, capture, classify, update the maps.
+    async def image_at(self, yaw: float, pitch: float, sweep_id: str | None = None) -> ImageOutcome:
+        """Point, capture, classify, report the imaged ground, apply a detection; counted.
 
-        Returns:
-            (imaged, rock, phi_f_changed): an image was captured; it showed a rock; the map
-            server raised the sweep's Phi_f with it.
+        ``sweep_id`` names the sweep whose Phi_f a detection raises (bl-eto), None for none.
         """
-        yaw = float(np.clip(yaw, -math.radians(YAW_LIMIT_DEG), math.radians(YAW_LIMIT_DEG)))
-        pitch = float(np.clip(pitch, math.radians(PITCH_MIN_DEG), math.radians(PITCH_MAX_DEG)))
+        outcome = await self._take_image(yaw, pitch, sweep_id)
+        self.count.add_image(outcome)
+        return outcome
+
+    async def _take_image(self, yaw: float, pitch: float, sweep_id: str | None) -> ImageOutcome:
+        yaw, pitch = clamp_to_mast(yaw, pitch)
         if self.mast is None or max(abs(self.mast[0] - yaw), abs(self.mast[1] - pitch)) > 1e-4:
             pointed = await self._attempt("point camera", lambda: self.rover.point(yaw, pitch))
             if pointed is None:
                 self.mast = None
-                self.count.skipped_images += 1
                 log.warning(
                     "camera step at (%.0f, %.0f) deg skipped: could not point",
                     math.degrees(yaw),
                     math.degrees(pitch),
                 )
-                return False, False, False
+                return ImageOutcome()
             self.mast = (pointed.yaw, pointed.pitch)
         image = await self._attempt("capture", self.rover.capture)
         if image is None:
-            self.count.skipped_images += 1
             log.warning(
                 "camera step at (%.0f, %.0f) deg skipped: no image",
                 math.degrees(yaw),
                 math.degrees(pitch),
             )
-            return False, False, False
-        self.count.images += 1
+            return ImageOutcome()
         label = await self._attempt(
             f"classify {image.image_id}", lambda: self.rover.classify(image)
         )
         if label is None:
-            self.count.unclassified_images += 1
-            return True, False, False
-        await self._report_imaged(image)
+            return ImageOutcome(captured=True)
+        seen = ImageOutcome(
+            captured=True, classified=True, ground_lowered=await self._report_imaged(image)
+        )
         if label.detection is None:
-            return True, False, False
-        self.count.detections += 1
+            return seen
         det = label.detection
         where = "off-terrain"
         if det.position is not None:
@@ -757,9 +650,7 @@ class Mission:
             log.warning(
                 "detection %s (%s at %s) not applied to the maps", image.image_id, det.label, where
             )
-            return True, True, False
-        if update.applied:
-            self.count.detections_applied += 1
+            return replace(seen, detection=True)
         log.info(
             "detection %s: %s (%.2f) at %s, %s",
             image.image_id,
@@ -768,13 +659,18 @@ class Mission:
             where,
             f"Phi_c v{update.version}" if update.applied else f"clipped ({update.detail})",
         )
-        return True, True, update.fine_applied
+        return replace(
+            seen,
+            detection=True,
+            phi_c_changed=update.applied,
+            phi_f_changed=update.fine_applied,
+        )
 
-    async def _report_imaged(self, image: Image) -> None:
-        """The image's ground has been seen (Phi_c lowers there), before its detection."""
+    async def _report_imaged(self, image: Image) -> bool:
+        """The image's ground has been seen (Phi_c lowers there), before its detection;
+        True if the map server applied it."""
         reply = await self._attempt(f"imaged {image.image_id}", lambda: self.rover.imaged(image))
-        if reply is not None and reply.applied:
-            self.count.imaged_applied += 1
+        return reply is not None and reply.applied
 
 
 def _check_coarse_plan(states: np.ndarray) -> None:

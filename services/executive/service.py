@@ -51,7 +51,8 @@ from common.messages import (
     SweepRequest,
 )
 from common.service import Port, Service, ServiceConfig
-from services.executive.schedule import Mission, MissionConfig, RoverError, ServiceGone
+from services.executive.rover import RoverError, ServiceGone
+from services.executive.schedule import Counters, Mission, MissionConfig
 
 
 class CallTimeouts(BaseModel):
@@ -120,7 +121,7 @@ class ExecutiveConfig(ServiceConfig, MissionConfig):
 
 
 class BusRover:
-    """`schedule.Rover` over the bus: one request per operation, bus errors as RoverError."""
+    """`rover.Rover` over the bus: one request per operation, bus errors as RoverError."""
 
     def __init__(self, service: ExecutiveService) -> None:
         self.svc = service
@@ -324,16 +325,7 @@ class ExecutiveService(Service):
                 service_from_alive_key(k) for k in missing
             )
             self.log.error("mission not started: %s", reason)
-            done = MissionDone(
-                time_s=self.clock.now,
-                method=config.method,
-                reason=reason,
-                images=0,
-                detections=0,
-                coarse_replans=0,
-                fine_replans=0,
-                coarse_steps=0,
-            )
+            done = Counters().done(self.clock.now, config.method, reason)
         else:
             await self._wait_for_prior(config.prior_wait_s)
             self.log.info(

@@ -49,6 +49,7 @@ from common.ergodic import (
     validate_map,
     validate_points,
 )
+from common.mast import FINE_SHAPE, PITCH_MAX_DEG, PITCH_MIN_DEG, YAW_MAX_DEG, YAW_MIN_DEG
 
 #: Feasibility tolerance for bounds and slew limits [rad].
 _FEAS_TOL = 1e-6
@@ -62,13 +63,13 @@ class FinePlannerConfig(BaseModel):
     horizon: int = Field(5, ge=1, description="images per sweep T [steps] (paper: 5)")
     n_modes: int = Field(10, ge=1, description="Fourier modes per axis K [-]")
     map_shape: tuple[int, int] = Field(
-        (270, 180), description="shape of the angle-space map Phi_f [cells] (1 deg cells)"
+        FINE_SHAPE, description="shape of the angle-space map Phi_f [cells] (1 deg cells)"
     )
     yaw_range_deg: tuple[float, float] = Field(
-        (-135.0, 135.0), description="yaw extent of Phi_f, occlusion-free range [deg]"
+        (YAW_MIN_DEG, YAW_MAX_DEG), description="yaw extent of Phi_f, occlusion-free range [deg]"
     )
     pitch_range_deg: tuple[float, float] = Field(
-        (-90.0, 90.0), description="pitch extent of Phi_f [deg]"
+        (PITCH_MIN_DEG, PITCH_MAX_DEG), description="pitch extent of Phi_f [deg]"
     )
     yaw_margin_deg: float = Field(
         1.0, gt=0, description="yaw stays this far inside yaw_range_deg (strict bound) [deg]"

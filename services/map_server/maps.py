@@ -33,21 +33,20 @@ from numpy.typing import ArrayLike, NDArray
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, field_validator, model_validator
 
 from common.geometry import DEM, PinholeIntrinsics, pixel_rays, rotation_z
+from common.mast import (  # the fine map's grid (conventions.md "Grids"), re-exported here
+    FINE_CELL_AREA_RAD2,
+    FINE_PITCH,
+    FINE_SHAPE,
+    FINE_YAW,
+    PITCH_MAX_DEG,
+    PITCH_MIN_DEG,
+    YAW_MAX_DEG,
+    YAW_MIN_DEG,
+)
 
 log = logging.getLogger(__name__)
 
 FloatArray = NDArray[np.float64]
-
-# Fine map grid (conventions.md "Grids"): fixed by the paper's 1 deg cells (Sec. IV-C).
-YAW_MIN_DEG = -135.0
-YAW_MAX_DEG = 135.0
-PITCH_MIN_DEG = -90.0
-PITCH_MAX_DEG = 90.0
-FINE_SHAPE = (270, 180)
-FINE_CELL_AREA_RAD2 = math.radians(1.0) ** 2
-#: Cell-centre angles [rad] of Phi_f along its two axes.
-FINE_YAW = np.radians(YAW_MIN_DEG + np.arange(FINE_SHAPE[0]) + 0.5)
-FINE_PITCH = np.radians(PITCH_MIN_DEG + np.arange(FINE_SHAPE[1]) + 0.5)
 
 
 class MapUpdateError(ValueError):

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import asyncio
 import logging
-import math
 from typing import ClassVar
 
 import numpy as np
@@ -18,6 +17,7 @@ from pydantic import Field
 
 from common.bus import BusError, Subscription
 from common.geometry import DEM, PinholeIntrinsics
+from common.mast import fine_cell_bearing
 from common.messages import (
     DemReply,
     DetectionUpdate,
@@ -35,10 +35,6 @@ from common.messages import (
 from common.service import Port, Service, ServiceConfig
 from services.map_server.journal import Journal
 from services.map_server.maps import (
-    PITCH_MAX_DEG,
-    PITCH_MIN_DEG,
-    YAW_MAX_DEG,
-    YAW_MIN_DEG,
     FineSweep,
     MapConfig,
     MapState,
@@ -46,20 +42,6 @@ from services.map_server.maps import (
 )
 
 log = logging.getLogger("map_server")
-
-
-_HALF_CELL = math.radians(0.5)
-
-
-def fine_cell_bearing(yaw: float, pitch: float) -> tuple[float, float]:
-    """A detection ray's (yaw, pitch) [rad] moved into the Phi_f grid.
-
-    A rock at the edge of an image taken near the mast's yaw limit can lie a few degrees
-    beyond the grid's +-135 deg; it raises the edge cells instead of being dropped.
-    """
-    y_lo, y_hi = math.radians(YAW_MIN_DEG) + _HALF_CELL, math.radians(YAW_MAX_DEG) - _HALF_CELL
-    p_lo, p_hi = math.radians(PITCH_MIN_DEG) + _HALF_CELL, math.radians(PITCH_MAX_DEG) - _HALF_CELL
-    return min(max(yaw, y_lo), y_hi), min(max(pitch, p_lo), p_hi)
 
 
 class MapServerConfig(ServiceConfig):

@@ -57,6 +57,7 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field
 
+from common.mast import YAW_MAX_DEG
 from services.perception.model import CLASSES, resize_image
 
 log = logging.getLogger("perception.dataset")
@@ -88,7 +89,7 @@ class DatasetConfig(BaseModel):
     background_pitch_deg: tuple[float, float] = Field(
         (-90.0, 30.0), description="mast pitch range of the background views [deg]"
     )
-    yaw_deg: float = Field(130.0, gt=0.0, le=135.0, description="largest |mast yaw| [deg]")
+    yaw_deg: float = Field(130.0, gt=0.0, le=YAW_MAX_DEG, description="largest |mast yaw| [deg]")
     centre_offset: float = Field(0.4, ge=0.0, description="full views: offset / half FOV [-]")
     edge_offset: tuple[float, float] = Field((0.7, 1.0), description="edge offset / half FOV [-]")
     rover_clearance_m: float = Field(0.6, ge=0.0, description="body centre to rock edge [m]")

@@ -1,6 +1,6 @@
 """One scripted rover for the executive's tests: in memory (unit) or served over a real bus.
 
-`FakeRover` implements `services.executive.schedule.Rover` with a deterministic little world:
+`FakeRover` implements `services.executive.rover.Rover` with a deterministic little world:
 mission time advances as the simulator's does (slews at ``SLEW_RATE_DEG_S`` per axis,
 ``CAPTURE_S`` per image, driving at ``DRIVE_SPEED_M_S``, `advance` by its seconds); the
 coarse planner plans straight lines, the fine planner a yaw fan that depends on its inputs,
@@ -49,7 +49,7 @@ from common.messages import (
     RoverState,
     SweepRequest,
 )
-from services.executive.schedule import RoverError
+from services.executive.rover import RoverError
 
 SLEW_RATE_DEG_S = 30.0  # mast slew per axis [deg/s]
 CAPTURE_S = 1.5  # per image [s]
@@ -170,7 +170,7 @@ class FakeRover:
             camera_position=np.array([self.x, self.y, 1.05]),
         )
 
-    # schedule.Rover --------------------------------------------------------------------
+    # rover.Rover --------------------------------------------------------------------
     def now(self) -> float:
         return self.t
 

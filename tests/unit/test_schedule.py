@@ -6,13 +6,20 @@ import json
 import math
 from collections import Counter
 from pathlib import Path
+from typing import get_args
 
 import numpy as np
 import pytest
+from pydantic import ValidationError
 
+from common.ergodic import solve_status
+from common.messages import FinePlanReply, MissionDone, MissionStatus, PlannerStatus
 from common.service import ServiceConfig, load_config
 from common.time_model import TimeModel
-from services.executive.schedule import Mission, MissionConfig, RoverError, ServiceGone
+from services.executive.methods import METHODS
+from services.executive.methods.random import random_targets
+from services.executive.rover import RoverError, ServiceGone
+from services.executive.schedule import Mission, MissionConfig
 from services.executive.service import ExecutiveConfig
 from tests.support import schedule_trace
 from tests.support.fake_rover import FakeRover
@@ -156,9 +163,8 @@ async def test_random_camera_five_images_reproducible_within_bounds() -> None:
 
 def test_random_targets_respect_configured_pitch_bounds() -> None:
     config = MissionConfig(method="random", random_pitch_min_deg=-60, random_pitch_max_deg=-10)
-    mission = Mission(FakeRover(), config, TimeModel())
     for step in range(10):
-        t = np.degrees(mission.random_targets(step))
+        t = np.degrees(random_targets(config, step))
         assert t.shape == (5, 2)
         assert np.all((t[:, 1] >= -60) & (t[:, 1] <= -10)) and np.all(np.abs(t[:, 0]) < 135)
 
@@ -285,6 +291,29 @@ async def test_degraded_planner_status_still_adopts_the_plan() -> None:
     rover.coarse_plan = max_iter  # type: ignore[method-assign]
     mission, _ = await fly(rover)
     assert [p.reason for p in rover.plans] == ["initial"] and mission.count.fallbacks == 0
+
+
+def test_every_camera_method_has_a_module_and_a_name_on_the_wire() -> None:
+    assert set(METHODS) == {"bl-eto", "fixed", "random"}
+    for message in (MissionStatus, MissionDone):  # the wire's method names are the registry's
+        assert set(get_args(message.model_fields["method"].annotation)) == set(METHODS)
+    for name, method in METHODS.items():
+        assert method.name == name and method.__module__.startswith("services.executive.methods.")
+
+
+def test_planner_status_on_the_wire_is_what_the_planners_return() -> None:
+    ipopt = (
+        "Solve_Succeeded",
+        "Solved_To_Acceptable_Level",
+        "Maximum_Iterations_Exceeded",
+        "Infeasible_Problem_Detected",
+    )
+    statuses = {solve_status({"return_status": s}) for s in ipopt}
+    assert statuses == set(get_args(PlannerStatus))
+    with pytest.raises(ValidationError):  # IPOPT's own words are not a status
+        FinePlanReply(
+            states=np.zeros((5, 2)), ergodic_metric=0.1, status="Solve_Succeeded", solve_ms=1.0
+        )
 
 
 def test_executive_config_defaults_and_overrides() -> None:
