@@ -104,7 +104,7 @@ class SimBridge(Service):
         sim_config = self.config.sim.model_copy(
             update={
                 "drive_speed_m_s": tm.drive_speed_m_s,
-                "slew_rate_deg_s": tm.slew_rate_deg_s,
+                "slew_rate_deg_s": tm.charged_slew_rate_deg_s(),
                 "capture_cost_s": tm.capture_classify_s,
             }
         )

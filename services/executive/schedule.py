@@ -105,6 +105,11 @@ class MissionConfig(BaseModel):
     fixed_pitch_deg: float = Field(
         -25.0, ge=PITCH_MIN_DEG, le=PITCH_MAX_DEG, description="pitch of the fixed camera [deg]"
     )
+    random_camera: Literal["uniform", "sphere", "walk"] = Field(
+        "uniform",
+        description="random camera poses (methods/random.py): independent, uniform in yaw and "
+        "pitch; independent, uniform over the sphere (equal solid angle); or a random walk",
+    )
     random_yaw_limit_deg: float = Field(
         YAW_MAX_DEG,
         gt=0.0,
@@ -115,13 +120,20 @@ class MissionConfig(BaseModel):
         PITCH_MIN_DEG,
         ge=PITCH_MIN_DEG,
         le=PITCH_MAX_DEG,
-        description="random camera pitch lower bound (fine planner's bound) [deg]",
+        description="random camera pitch lower bound (default: the mast's) [deg]",
     )
     random_pitch_max_deg: float = Field(
         PITCH_MAX_DEG,
         ge=PITCH_MIN_DEG,
         le=PITCH_MAX_DEG,
-        description="random camera pitch upper bound (fine planner's bound) [deg]",
+        description="random camera pitch upper bound (default: the mast's) [deg]",
+    )
+    random_walk_step_deg: float = Field(
+        40.0,
+        gt=0.0,
+        le=180.0,
+        description="random walk: largest slew per image and axis (the fine planner's "
+        "max_slew_deg) [deg]",
     )
     drive_timeout_s: float = Field(
         120.0, gt=0.0, description="mission-time budget of one body step [s]"

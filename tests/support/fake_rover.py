@@ -1,8 +1,9 @@
 """One scripted rover for the executive's tests: in memory (unit) or served over a real bus.
 
 `FakeRover` implements `services.executive.rover.Rover` with a deterministic little world:
-mission time advances as the simulator's does (slews at ``SLEW_RATE_DEG_S`` per axis,
-``CAPTURE_S`` per image, driving at ``DRIVE_SPEED_M_S``, `advance` by its seconds); the
+mission time advances as the simulator's does, by the time model (slews at its charged slew
+rate per axis, its capture charge per image, driving at its speed, `advance` by its seconds;
+the default `TimeModel`: 30 deg/s, 1.5 s, 0.3 m/s); the
 coarse planner plans straight lines, the fine planner a yaw fan that depends on its inputs,
 the classifier sees a rock in the images whose index is in ``rocks``, the map server applies
 every update unless told otherwise. Every call is recorded in ``calls`` as (op, *arguments),
@@ -49,11 +50,9 @@ from common.messages import (
     RoverState,
     SweepRequest,
 )
+from common.time_model import TimeModel
 from services.executive.rover import RoverError
 
-SLEW_RATE_DEG_S = 30.0  # mast slew per axis [deg/s]
-CAPTURE_S = 1.5  # per image [s]
-DRIVE_SPEED_M_S = 0.3  # [m/s]
 #: Services whose liveliness tokens `ServedRover.serve` declares (the executive's defaults).
 SERVICES = ("sim_bridge", "perception", "map_server", "coarse_planner", "fine_planner")
 
@@ -79,6 +78,7 @@ class FakeRover:
         bad_fine: fine_plan-call indices whose plan is not finite
         start: (x, y) body position at mission start [m]
         plan_steps: waypoints per coarse plan; plan_step_m: their spacing along x [m]
+        time_model: what slews, images and driving cost, as the simulator bridge reads it
     """
 
     def __init__(
@@ -95,7 +95,9 @@ class FakeRover:
         start: tuple[float, float] = (50.0, 50.0),
         plan_steps: int = 4,
         plan_step_m: float = 1.0,
+        time_model: TimeModel | None = None,
     ) -> None:
+        self.time_model = time_model or TimeModel()
         self.t = 0.0
         self.on_time: Callable[[float], Any] | None = None  # told every new mission time
         self.x, self.y = start
@@ -219,7 +221,7 @@ class FakeRover:
     async def point(self, yaw, pitch) -> PointCameraReply:
         self._enter("point", yaw, pitch)
         slew = max(abs(yaw - self.yaw), abs(pitch - self.pitch))
-        elapsed = math.degrees(slew) / SLEW_RATE_DEG_S
+        elapsed = math.degrees(slew) / self.time_model.charged_slew_rate_deg_s()
         self.yaw, self.pitch = yaw, pitch
         self._spend(elapsed)
         return PointCameraReply(
@@ -228,7 +230,7 @@ class FakeRover:
 
     async def capture(self) -> Image:
         self._enter("capture")
-        self._spend(CAPTURE_S)
+        self._spend(self.time_model.capture_classify_s)
         image = Image(
             image_id=f"img{self.images}",
             time_s=self.t,
@@ -284,7 +286,7 @@ class FakeRover:
             self.heading = math.atan2(y - self.y, x - self.x)
         self.x, self.y = x, y
         self.odometer += d
-        elapsed = min(d / DRIVE_SPEED_M_S, timeout_s)
+        elapsed = min(d / self.time_model.drive_speed_m_s, timeout_s)
         self._spend(elapsed)
         if self.steps is not None and self.drives >= self.steps:
             self._spend(1e9)

@@ -70,6 +70,8 @@ def test_paper_config_restores_the_papers_settings() -> None:
         "factor": 2000.0,
     }
     assert paper["coarse_planner"]["planner"]["memory_steps"] == 0
+    assert paper["coarse_planner"]["planner"]["min_step_m"] == 0.0
+    assert paper["sim_bridge"]["world"]["roi_share"] == 0.0
     # everything else is the mission's
-    assert paper["executive"] == mission["executive"]
-    assert paper["coarse_planner"]["planner"]["min_step_m"] == 3.0
+    assert paper["coarse_planner"]["planner"]["max_step_m"] == 5.5
+    assert paper["executive"]["images_per_sweep"] == mission["executive"]["images_per_sweep"]

@@ -17,7 +17,7 @@ from common.messages import FinePlanReply, MissionDone, MissionStatus, PlannerSt
 from common.service import ServiceConfig, load_config
 from common.time_model import TimeModel
 from services.executive.methods import METHODS
-from services.executive.methods.random import random_targets
+from services.executive.methods.random import random_targets, reflect
 from services.executive.rover import RoverError, ServiceGone
 from services.executive.schedule import Mission, MissionConfig
 from services.executive.service import ExecutiveConfig
@@ -169,6 +169,71 @@ def test_random_targets_respect_configured_pitch_bounds() -> None:
         assert np.all((t[:, 1] >= -60) & (t[:, 1] <= -10)) and np.all(np.abs(t[:, 0]) < 135)
 
 
+PAPER_RANDOM = {"method": "random", "random_pitch_min_deg": -90.0, "random_pitch_max_deg": 90.0}
+
+
+@pytest.mark.parametrize("mode", ["uniform", "sphere", "walk"])
+def test_random_camera_modes_take_T_poses_inside_the_non_occluded_range(mode: str) -> None:
+    config = MissionConfig(**PAPER_RANDOM, random_camera=mode, images_per_sweep=4, seed=2)
+    start = (0.0, 0.0)
+    poses = []
+    for step in range(500):
+        t = random_targets(config, step, start)
+        assert t.shape == (4, 2)
+        start = tuple(t[-1])
+        poses.append(t)
+    deg = np.degrees(np.concatenate(poses))
+    assert np.all(np.abs(deg[:, 0]) < 135.0) and np.all(np.abs(deg[:, 1]) <= 90.0)
+    # the whole range is used: some poses look at the sky, some straight down, some far aside
+    assert deg[:, 1].max() > 60.0 and deg[:, 1].min() < -60.0 and np.abs(deg[:, 0]).max() > 120
+    np.testing.assert_array_equal(np.concatenate(poses)[:4], random_targets(config, 0))
+
+
+def test_sphere_draws_equal_solid_angle_where_uniform_overdraws_the_poles() -> None:
+    """Steeper than 60 deg is 1 - sin 60 = 13.4 % of the sphere, 1/3 of the pitch range."""
+    steep = {}
+    for mode in ("sphere", "uniform"):
+        config = MissionConfig(**PAPER_RANDOM, random_camera=mode, seed=5)
+        pitch = np.concatenate([random_targets(config, k)[:, 1] for k in range(2000)])
+        steep[mode] = float(np.mean(np.abs(pitch) > math.radians(60.0)))
+    assert steep["sphere"] == pytest.approx(1.0 - math.sin(math.radians(60.0)), abs=0.015)
+    assert steep["uniform"] == pytest.approx(1.0 / 3.0, abs=0.015)
+
+
+def test_random_walk_slews_at_most_its_step_from_the_camera_pose() -> None:
+    config = MissionConfig(**PAPER_RANDOM, random_camera="walk", random_walk_step_deg=20.0)
+    start = (math.radians(130.0), math.radians(-85.0))  # next to two bounds: reflected
+    t = np.degrees(random_targets(config, 3, start))
+    path = np.vstack([np.degrees(start), t])
+    assert np.all(np.abs(np.diff(path, axis=0)) <= 20.0 + 1e-9)
+    assert np.all(np.abs(t[:, 0]) < 135.0) and np.all(t[:, 1] >= -90.0)
+    assert not np.allclose(t, np.degrees(random_targets(config, 3, (0.0, 0.0))))
+
+
+def test_reflect_folds_into_the_interval() -> None:
+    assert reflect(5.0, 0.0, 10.0) == 5.0
+    assert reflect(12.0, 0.0, 10.0) == 8.0 and reflect(-3.0, 0.0, 10.0) == 3.0
+    assert reflect(27.0, 0.0, 10.0) == 7.0  # 27 -> past 20 -> 7
+
+
+@pytest.mark.parametrize("mode", ["uniform", "sphere", "walk"])
+async def test_random_camera_step_costs_its_images_and_its_drive_only(mode: str) -> None:
+    """Paper accounting (slews free, 1.5 s per image): a random step is 5 x 1.5 s + the drive;
+    with slews charged it costs more."""
+    paper_time = TimeModel(charge_slews=False, coarse_plan_s=0.0)
+    durations = {}
+    for time_model in (paper_time, TimeModel()):
+        rover = FakeRover(steps=4, time_model=time_model)
+        config = MissionConfig(**PAPER_RANDOM, random_camera=mode)
+        await Mission(rover, config, time_model).run()
+        assert rover.images_per_step() == [5, 5, 5, 5]
+        drives = [t for c, t in zip(rover.calls, rover.call_times, strict=True) if c[0] == "drive"]
+        durations[time_model.charge_slews] = np.diff(drives)  # drive start to drive start
+    drive_s = 1.0 / 0.3  # the fake plan's 1 m steps
+    np.testing.assert_allclose(durations[False], 5 * 1.5 + drive_s)
+    assert np.all(durations[True] > 5 * 1.5 + drive_s + 1.0)
+
+
 # --------------------------------------------------------------------------------------------
 # time
 
@@ -314,6 +379,23 @@ def test_planner_status_on_the_wire_is_what_the_planners_return() -> None:
         FinePlanReply(
             states=np.zeros((5, 2)), ergodic_metric=0.1, status="Solve_Succeeded", solve_ms=1.0
         )
+
+
+def test_paper_config_is_the_papers_random_camera_and_time_accounting() -> None:
+    deploy = Path(__file__).resolve().parents[2] / "deploy"
+    paper = load_config(ExecutiveConfig, "executive", deploy / "paper.toml")
+    assert paper.random_camera == "sphere"
+    assert (paper.random_yaw_limit_deg, paper.random_pitch_min_deg, paper.random_pitch_max_deg) == (
+        135.0,
+        -90.0,
+        90.0,
+    )
+    tm = paper.time_model
+    assert not tm.charge_slews and tm.capture_classify_s == 1.5 and tm.coarse_plan_s == 0.0
+    assert paper.fixed_pitch_deg == 0.0  # the paper's default orientation (0, 0)
+    mission = load_config(ExecutiveConfig, "executive", deploy / "mission.toml")
+    assert mission.random_camera == "uniform" and mission.time_model.charge_slews
+    assert (mission.random_pitch_min_deg, mission.random_pitch_max_deg) == (-80.0, 20.0)
 
 
 def test_executive_config_defaults_and_overrides() -> None:
