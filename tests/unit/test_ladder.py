@@ -1,0 +1,70 @@
+"""The ablation ladder (deploy/ladder.toml): from deploy/paper.toml to deploy/mission.toml."""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from pydantic import BaseModel
+
+from common.service import ServiceConfig, apply_overrides, load_config, read_config_file
+from services.coarse_planner.service import CoarsePlannerServiceConfig
+from services.executive.service import ExecutiveConfig
+from services.fine_planner.service import FinePlannerServiceConfig
+from services.map_server.service import MapServerConfig
+from sim_bridge.service import SimBridgeConfig
+
+REPO = Path(__file__).resolve().parents[2]
+DEPLOY = REPO / "deploy"
+#: The services whose tables the ladder touches, by section ("common" reaches all of them).
+CONFIGS: dict[str, type[BaseModel]] = {
+    "common": ServiceConfig,
+    "executive": ExecutiveConfig,
+    "sim_bridge": SimBridgeConfig,
+    "map_server": MapServerConfig,
+    "coarse_planner": CoarsePlannerServiceConfig,
+    "fine_planner": FinePlannerServiceConfig,
+}
+
+
+def rungs() -> list[dict[str, Any]]:
+    return tomllib.loads((DEPLOY / "ladder.toml").read_text())["rung"]
+
+
+def resolved(doc: dict[str, Any], tmp_path: Path) -> dict[str, Any]:
+    """Every section of a configuration document as its service reads it (defaults filled)."""
+    path = tmp_path / "config.json"
+    path.write_text(json.dumps(doc))
+    out: dict[str, Any] = {}
+    for section in sorted(set(doc) | set(CONFIGS)):
+        config = CONFIGS.get(section)
+        if config is None:
+            out[section] = doc.get(section)
+        else:
+            out[section] = load_config(config, section, path).model_dump()
+    return out
+
+
+def test_the_last_rung_is_the_mission_config_and_every_rung_changes_something(tmp_path) -> None:
+    paper, mission = (read_config_file(DEPLOY / f) for f in ("paper.toml", "mission.toml"))
+    doc, before = paper, resolved(paper, tmp_path)
+    assert before != resolved(mission, tmp_path)
+    for rung in rungs():
+        doc = apply_overrides(doc, rung["set"])
+        after = resolved(doc, tmp_path)
+        assert after != before, f"rung {rung['name']} changes nothing"
+        before = after
+    assert before == resolved(mission, tmp_path)
+
+
+def test_design_doc_lists_the_rungs_in_order_with_their_overrides() -> None:
+    design = (REPO / "docs" / "design.md").read_text()
+    ladder = design[design.index("## The ablation ladder") :]
+    at = 0
+    for rung in rungs():
+        at = ladder.index(f"`{rung['name']}`", at)
+        row = ladder[at : ladder.index("\n", at)]
+        for override in rung["set"]:
+            assert f"`{override}`" in row, (rung["name"], override)
