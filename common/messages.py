@@ -75,11 +75,11 @@ Flag = Annotated[bool, BeforeValidator(_boolean)]
 MissionTime = Annotated[
     float,
     BeforeValidator(_number),
-    Field(ge=0.0, le=1.0e9, allow_inf_nan=False, description="mission time [s]"),
+    Field(ge=0.0, le=1.0e10, allow_inf_nan=False, description="mission time [s]"),
 ]
-"""Mission time [s]: from 0 to 10^9 s (a mission is hours; no clock runs 30 years)."""
-Duration = Annotated[float, BeforeValidator(_number), Field(ge=0.0, le=1.0e9, allow_inf_nan=False)]
-"""A non-negative span of time [s] (or of wall time [ms] where so named), at most 10^9."""
+"""Mission time [s]: from 0 to 10^10 s (a mission is hours; no clock runs 300 years)."""
+Duration = Annotated[float, BeforeValidator(_number), Field(ge=0.0, le=1.0e10, allow_inf_nan=False)]
+"""A non-negative span of time [s] (or of wall time [ms] where so named), at most 10^10."""
 Metres = Annotated[float, BeforeValidator(_number), Field(ge=-1.0e4, le=1.0e4, allow_inf_nan=False)]
 """A world coordinate or length [m]: within 10 km (the workspace is 100 m a side)."""
 Angle = Annotated[float, BeforeValidator(_number), Field(ge=-50.0, le=50.0, allow_inf_nan=False)]
@@ -625,7 +625,14 @@ class CoarsePlanRequest(Message):
     )
 
 
+PlannerStatus = Literal["solved", "acceptable", "max_iter", "failed"]
+"""Outcome of a planner's IPOPT solve (`common.ergodic.solve_status`); on "max_iter" and
+"failed" the plan is the planner's best feasible one."""
+
+
 class CoarsePlanReply(Message):
+    VERSION: ClassVar[int] = 2  # v2: status is a PlannerStatus
+
     states: array((None, 3), max_size=3 * (MAX_HORIZON + 1), bound=1.0e4) = Field(
         description="(T+1, 3) x, y, heading"
     )
@@ -633,7 +640,7 @@ class CoarsePlanReply(Message):
         description="(T, 2) speed [m/step], turn [rad/step]"
     )
     ergodic_metric: Finite = Field(ge=0.0)
-    status: Text
+    status: PlannerStatus
     iterations: Count
     solve_ms: Duration
 
@@ -650,11 +657,13 @@ class FinePlanRequest(Message):
 
 
 class FinePlanReply(Message):
+    VERSION: ClassVar[int] = 2  # v2: status is a PlannerStatus
+
     states: array((None, 2), max_size=2 * 50, bound=50.0) = Field(
         description="(steps, 2) yaw, pitch [rad] to image at"
     )
     ergodic_metric: Finite = Field(ge=0.0)
-    status: Text
+    status: PlannerStatus
     solve_ms: Duration
 
 
@@ -736,7 +745,7 @@ class LinkFrame(Message):
 
     sent_s: Finite = Field(
         ge=-1.0e6,
-        le=1.0e9,
+        le=1.0e10,
         description="mission time the ground/rover sent it [s]; may be < 0 (before the start)",
     )
     payload: bytes = Field(max_length=200 * 1024, description="encode(<message>)")

@@ -241,6 +241,7 @@ NODES: dict[str, tuple[Port, ...]] = {
     "evaluator": (
         CLOCK,
         call("truth", Empty, GroundTruth),
+        call("pose", Empty, RoverState),
         call("phi_c", PhiCRequest, PhiCReply),
         call("dem", Empty, DemReply),
         sub("uplink_prior", PriorUpdate),

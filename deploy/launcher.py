@@ -23,6 +23,7 @@ import signal
 import sys
 import time
 import tomllib
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -48,6 +49,11 @@ class ServiceSpec(BaseModel):
     liveliness: bool = Field(True, description="whether it declares rover/<id>/alive/<name>")
     mission_end: bool = Field(
         False, description="the mission is over when this process exits with code 0"
+    )
+    start_after: list[str] = Field(
+        default_factory=list,
+        description="services whose liveliness tokens must be up before this one starts (a "
+        "launch order, e.g. the executive after every observer of the mission)",
     )
 
 
@@ -103,9 +109,36 @@ class Supervisor:
         return child
 
     async def start_all(self) -> None:
+        """Start every process that waits for nobody (see `start_deferred`)."""
         for child in self.children.values():
-            await self._spawn(child)
-            self._watchers.append(asyncio.ensure_future(self._watch(child)))
+            if not child.spec.start_after:
+                await self._start(child)
+
+    async def start_deferred(
+        self, ready: Callable[[list[str]], Awaitable[list[str]]], timeout_s: float
+    ) -> list[str]:
+        """Start the processes with ``start_after`` once ``ready(names)`` (which returns the
+        names still missing after waiting) says their predecessors are up; returns the
+        services that could not be started for a missing predecessor."""
+        blocked = []
+        for child in self.children.values():
+            if child.spec.start_after and child.proc is None:
+                missing = await ready(child.spec.start_after)
+                if missing:
+                    log.error(
+                        "%s not started: %s not up after %.0f s",
+                        child.spec.name,
+                        ", ".join(missing),
+                        timeout_s,
+                    )
+                    blocked.append(child.spec.name)
+                    continue
+                await self._start(child)
+        return blocked
+
+    async def _start(self, child: Child) -> None:
+        await self._spawn(child)
+        self._watchers.append(asyncio.ensure_future(self._watch(child)))
 
     async def _spawn(self, child: Child) -> None:
         child.proc = await asyncio.create_subprocess_exec(

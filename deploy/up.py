@@ -223,7 +223,20 @@ async def run(args: argparse.Namespace) -> int:
         async with Bus(bus_config) as bus:
             wanted = [keys.alive(s.name) for s in specs if s.liveliness]
             timeout = max([s.ready_timeout_s for s in specs] or [1.0])
-            waiting = asyncio.ensure_future(bus.wait_alive(wanted, timeout))
+
+            async def ready(names: list[str]) -> list[str]:
+                missing = await bus.wait_alive([keys.alive(n) for n in names], timeout)
+                return [k.rsplit("/", 1)[-1] for k in missing]
+
+            async def start_deferred() -> list[str]:
+                blocked = await sup.start_deferred(ready, timeout)
+                return [keys.alive(n) for n in blocked]
+
+            async def all_up() -> list[str]:
+                blocked = await start_deferred()
+                return blocked or await bus.wait_alive(wanted, timeout)
+
+            waiting = asyncio.ensure_future(all_up())
             await asyncio.wait(
                 {
                     waiting,

@@ -181,8 +181,8 @@ class PathIntegrator:
 
     def add(self, t_s: float, x: float, y: float) -> None:
         """Append an odometry sample at mission time ``t_s`` [s], position ``x``, ``y`` [m]."""
-        if self.times and t_s < self.times[-1]:
-            return
+        if self.times and (t_s < self.times[-1] or (t_s, (x, y)) == (self.times[-1], self.xy[-1])):
+            return  # out of order, or the same sample again (the initial pose, heard twice)
         if self.xy:
             step = math.hypot(x - self.xy[-1][0], y - self.xy[-1][1])
             self.length_m += step

@@ -104,6 +104,9 @@ class EvaluatorConfig(ServiceConfig):
         120.0, gt=0.0, description="wall time to keep asking for ground truth and the DEM [s]"
     )
     request_timeout_s: float = Field(10.0, gt=0.0, description="per truth/phi_c/dem query [s]")
+    pose_wait_s: float = Field(
+        30.0, ge=0.0, description="wall time to wait for the rover's initial pose at start [s]"
+    )
     settle_s: float = Field(
         0.5, ge=0.0, description="wall time to let in-flight messages land after MissionDone [s]"
     )
@@ -200,6 +203,20 @@ class EvaluatorService(Service):
         self.spawn(self._fetch_truth(), "ground truth")
         self.spawn(self._map_footprints(), "image footprints")
         self.spawn(self._figure_marks(), "figure marks")
+        await self._initial_pose()
+
+    async def _initial_pose(self) -> None:
+        """The rover's pose before the executive moves it (it starts after this token), so the
+        path starts where the rover does, whenever the simulator published its first state."""
+        deadline = time.monotonic() + self.cfg.pose_wait_s
+        while time.monotonic() < deadline:
+            try:
+                self._on_odometry(await self.call("pose", Empty(), self.cfg.request_timeout_s))
+                return
+            except BusError as exc:
+                self.log.debug("pose not available yet: %s", exc)
+                await asyncio.sleep(0.2)
+        self.log.warning("no initial pose: the path starts at the first odometry heard")
 
     @staticmethod
     async def _consume(sub: Any, handler: Any) -> None:

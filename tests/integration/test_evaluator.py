@@ -105,8 +105,14 @@ async def test_evaluator_scores_a_scripted_mission(bus: Bus, start_service, tmp_
     async def dem(_: Empty) -> DemReply:
         return DemReply(heights=np.zeros((101, 101)), size_m=100.0)
 
+    async def pose(_: Empty) -> RoverState:  # where the scripted path starts
+        return RoverState(
+            time_s=0.0, x=10.0, y=10.0, z=0.0, heading=0.0, camera_position=np.array([10, 10, 1.0])
+        )
+
     bus.serve(keys.truth, truth, Empty)
     bus.serve(keys.phi_c, phi_c, PhiCRequest)
+    bus.serve(keys.pose, pose, Empty)
     bus.serve(keys.dem, dem, Empty)
     out.mkdir()
     runinfo.write(out, {"seed": 7, "written_by": "the test, as deploy/up.py would"})
@@ -268,6 +274,8 @@ async def test_evaluator_refuses_a_summary_that_contradicts_what_it_saw(
         "figure_minutes=[]",
         "--set",
         "settle_s=0.1",
+        "--set",
+        "pose_wait_s=0",
         rover_id="ev2",
     )
     assert not await bus.wait_alive([keys.alive("evaluator")], timeout=WAIT), proc.log()

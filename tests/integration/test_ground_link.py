@@ -99,12 +99,13 @@ async def test_ground_prior_on_board_at_start_and_status_logged(bus: Bus, start_
 
     bus.serve(keys.orbital, orbital, Empty)
     prior = bus.subscribe(keys.uplink_prior, PriorUpdate)
-    link = start_service("services.ground.link", rover_id="gl2")  # defaults: 12 min, map_server
+    link = start_service("services.ground.link", rover_id="gl2")  # mission.toml: 12 min
     ground = start_service("services.ground", rover_id="gl2")
     assert not await bus.wait_alive([keys.alive("link"), keys.alive("ground")], 20), (
         link.log() + ground.log()
     )
-    bus.declare_token(keys.alive("map_server"))  # the link delivers on board once it is up
+    for name in ("map_server", "evaluator"):  # the link delivers once both are up (mission.toml)
+        bus.declare_token(keys.alive(name))
 
     _, got = await next_msg(prior)  # no clock tick at all: delivered at mission time 0
     assert [r.name for r in got.regions] == ["delta", "ridge"] and got.scale == 50.0
