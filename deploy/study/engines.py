@@ -1,0 +1,229 @@
+"""Where missions run: Ray tasks (default) or a plain pool of local threads.
+
+Both run `deploy.study.mission.run_mission` and hand back its record; the runner submits at
+most `slots()` missions at a time, so a submitted mission is a running one.
+
+- `RayEngine`: each mission is one Ray task declaring ``num_cpus = cpus``. Without an address
+  it starts Ray embedded on this machine (dashboard off, logs quiet, a small object store: the
+  only objects are reports); with ``address`` it joins a running cluster and missions spread
+  over its nodes. A task whose worker or node is lost is re-run by Ray up to ``retries`` times
+  (``max_retries``; a mission that fails by itself is not retried: same seed, same failure).
+- `LocalEngine`: ``jobs`` threads, each waiting on one up.py; nothing to lose but the runner.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import threading
+import time
+from concurrent.futures import FIRST_COMPLETED, CancelledError, Future, ThreadPoolExecutor
+from concurrent.futures import wait as wait_futures
+from pathlib import Path
+from typing import Any, Protocol
+
+from deploy.study.mission import MissionInterrupted, base_record, run_mission
+from deploy.study.spec import MissionSpec, StudyError
+
+EMBEDDED_OBJECT_STORE_BYTES = 128 * 2**20  # reports are ~100 kB each
+
+
+class Engine(Protocol):
+    name: str
+    startup_s: float
+
+    def slots(self) -> int: ...
+
+    def submit(self, spec: MissionSpec) -> Any: ...
+
+    def wait(self, handles: list[Any], timeout_s: float) -> list[tuple[Any, dict | None]]:
+        """Finished handles with their records (None: the mission was interrupted)."""
+        ...
+
+    def cancel(self, handles: list[Any]) -> None: ...
+
+    def close(self) -> None: ...
+
+
+def lost_record(spec: MissionSpec, study_dir: Path, error: str) -> dict[str, Any]:
+    """A mission that left no record of its own (its worker was lost beyond the retries)."""
+    return base_record(spec) | {
+        "status": "failed",
+        "error": error[:2000],
+        "dir": str(study_dir / spec.relative_dir),
+        "log": None,
+        "report": None,
+    }
+
+
+def default_jobs(cpus: float, available: float) -> int:
+    """Missions at a time when not told: as many as the CPUs hold, at least one."""
+    return max(1, math.floor(available / cpus + 1e-9))
+
+
+class LocalEngine:
+    name = "local"
+
+    def __init__(self, study_dir: Path, cpus: float, jobs: int | None = None) -> None:
+        t0 = time.perf_counter()
+        self.study_dir = study_dir
+        self.jobs = jobs or default_jobs(cpus, os.cpu_count() or 1)
+        self._stop = threading.Event()
+        self._pool = ThreadPoolExecutor(self.jobs, thread_name_prefix="mission")
+        self._specs: dict[Future, MissionSpec] = {}
+        self.startup_s = time.perf_counter() - t0
+
+    def slots(self) -> int:
+        return self.jobs
+
+    def submit(self, spec: MissionSpec) -> Future:
+        fut = self._pool.submit(run_mission, spec.model_dump(), str(self.study_dir), self._stop)
+        self._specs[fut] = spec
+        return fut
+
+    def wait(self, handles: list[Future], timeout_s: float) -> list[tuple[Future, dict | None]]:
+        done, _ = wait_futures(handles, timeout=timeout_s, return_when=FIRST_COMPLETED)
+        out: list[tuple[Future, dict | None]] = []
+        for fut in done:
+            spec = self._specs.pop(fut)
+            try:
+                out.append((fut, fut.result()))
+            except (MissionInterrupted, CancelledError):
+                out.append((fut, None))
+            except Exception as exc:  # a bug in the runner, not a mission result: record it
+                out.append((fut, lost_record(spec, self.study_dir, f"{type(exc).__name__}: {exc}")))
+        return out
+
+    def cancel(self, handles: list[Future]) -> None:
+        self._stop.set()
+        for fut in handles:
+            fut.cancel()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _ray_mission(spec_doc: dict[str, Any], study_dir: str) -> dict[str, Any]:
+    """The Ray task: one whole mission on whichever node Ray placed it."""
+    return run_mission(spec_doc, study_dir)
+
+
+def _have_ray_token() -> bool:
+    """Whether this machine holds a Ray cluster token (``RAY_AUTH_TOKEN``, or the file at
+    ``RAY_AUTH_TOKEN_PATH`` or ``~/.ray/auth_token``, where ``ray start`` keeps it)."""
+    if os.environ.get("RAY_AUTH_TOKEN"):
+        return True
+    path = os.environ.get("RAY_AUTH_TOKEN_PATH") or str(Path.home() / ".ray" / "auth_token")
+    return Path(path).is_file()
+
+
+class RayEngine:
+    name = "ray"
+
+    def __init__(
+        self,
+        study_dir: Path,
+        cpus: float,
+        retries: int,
+        jobs: int | None = None,
+        address: str | None = None,
+        runtime_env: dict[str, Any] | None = None,
+    ) -> None:
+        if address is not None and _have_ray_token():
+            # `ray start` makes token-authenticated clusters; Ray reads the mode at import
+            os.environ.setdefault("RAY_AUTH_MODE", "token")
+        import ray
+
+        self.ray = ray
+        self.study_dir = study_dir
+        self.cpus = cpus
+        self.jobs = jobs
+        self._specs: dict[Any, MissionSpec] = {}
+        t0 = time.perf_counter()
+        self.owned = not ray.is_initialized()
+        if self.owned:
+            os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+            kwargs: dict[str, Any] = {
+                "logging_level": logging.ERROR,
+                "log_to_driver": False,
+                "runtime_env": runtime_env,
+            }
+            if address is None:  # embedded: a new instance, even if `ray start` runs here
+                address = "local"
+                kwargs |= {
+                    "include_dashboard": False,
+                    "object_store_memory": EMBEDDED_OBJECT_STORE_BYTES,
+                }
+            ray.init(address=address, **kwargs)
+        self.remote = ray.remote(_ray_mission).options(
+            num_cpus=cpus, max_retries=retries, retry_exceptions=False
+        )
+        largest = max(
+            (n["Resources"].get("CPU", 0.0) for n in ray.nodes() if n.get("Alive")), default=0.0
+        )
+        if largest < cpus:
+            self.close()
+            raise StudyError(
+                f"a mission needs {cpus:g} CPUs and the largest Ray node has {largest:g}"
+            )
+        self.startup_s = time.perf_counter() - t0
+
+    def slots(self) -> int:
+        if self.jobs:
+            return self.jobs
+        return default_jobs(self.cpus, self.ray.cluster_resources().get("CPU", 0.0))
+
+    def submit(self, spec: MissionSpec) -> Any:
+        ref = self.remote.remote(spec.model_dump(), str(self.study_dir))
+        self._specs[ref] = spec
+        return ref
+
+    def wait(self, handles: list[Any], timeout_s: float) -> list[tuple[Any, dict | None]]:
+        ray = self.ray
+        ready, rest = ray.wait(handles, num_returns=1, timeout=timeout_s)
+        if ready and rest:
+            more, _ = ray.wait(rest, num_returns=len(rest), timeout=0)
+            ready += more
+        out: list[tuple[Any, dict | None]] = []
+        for ref in ready:
+            spec = self._specs.pop(ref)
+            try:
+                out.append((ref, ray.get(ref)))
+            except ray.exceptions.TaskCancelledError:
+                out.append((ref, None))
+            except ray.exceptions.RayTaskError as exc:
+                if isinstance(exc.cause, KeyboardInterrupt | MissionInterrupted):
+                    out.append((ref, None))
+                else:
+                    out.append((ref, lost_record(spec, self.study_dir, str(exc))))
+            except ray.exceptions.RayError as exc:  # worker or node lost beyond max_retries
+                out.append((ref, lost_record(spec, self.study_dir, f"{type(exc).__name__}: {exc}")))
+        return out
+
+    def cancel(self, handles: list[Any]) -> None:
+        for ref in handles:
+            self.ray.cancel(ref)  # KeyboardInterrupt in the task: it stops its up.py
+
+    def close(self) -> None:
+        if self.owned and self.ray.is_initialized():
+            self.ray.shutdown()
+
+
+def make_engine(
+    name: str,
+    study_dir: Path,
+    cpus: float,
+    retries: int,
+    jobs: int | None = None,
+    address: str | None = None,
+    runtime_env: dict[str, Any] | None = None,
+) -> Engine:
+    if name == "ray":
+        return RayEngine(study_dir, cpus, retries, jobs, address, runtime_env)
+    if name == "local":
+        if address or runtime_env:
+            raise StudyError("--address and --runtime-env need --engine ray")
+        return LocalEngine(study_dir, cpus, jobs)
+    raise StudyError(f"unknown engine {name!r} (ray or local)")

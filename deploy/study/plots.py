@@ -1,0 +1,256 @@
+"""A study's figures (PNG and SVG, in ``<study>/plots/``), from its table and result records.
+
+- ``rocks_found``: fraction of rocks found per method (and arm), every seed a point over a box;
+  the paper's Table I mean as a diamond where it has one.
+- ``path_length``: the same for path length.
+- ``paired_differences``: for each paired comparison, the per-seed differences of rocks found,
+  their mean and bootstrap interval, and the Wilcoxon p-value.
+- ``rocks_found_over_time``: rocks found against mission time (`series.rocks_found_times`),
+  mean over seeds with a ±1 sample-std band.
+- ``series_<name>``: every numeric series found in the reports' ``series`` (mean and ±1 std band
+  over seeds per method and arm); nothing when no report has one.
+
+Uses matplotlib's object API (no pyplot state), so it is safe to call from any thread.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from deploy.study import series as ts
+from deploy.study.table import method_order, study_records
+
+COLOURS = {"fixed": "#1f77b4", "random": "#ff7f0e", "bl-eto": "#2ca02c"}
+FORMATS = ("png", "svg")
+GRID_POINTS = 241
+
+
+def _colour(method: str, i: int) -> str:
+    return COLOURS.get(method, f"C{3 + i % 7}")
+
+
+def _save(fig: Figure, out: Path, name: str) -> list[Path]:
+    paths = []
+    for fmt in FORMATS:
+        path = out / f"{name}.{fmt}"
+        fig.savefig(path, dpi=130, bbox_inches="tight")
+        paths.append(path)
+    return paths
+
+
+def _label(row: Mapping[str, Any], several_arms: bool) -> str:
+    return f"{row['method']}\n{row['arm']}" if several_arms else row["method"]
+
+
+def _strip_box(
+    table: Mapping[str, Any], field: str, scale: float, ylabel: str, title: str, paper_key: str
+) -> Figure:
+    rows = [r for r in table["rows"] if r["fields"][field]["per_seed"]]
+    several_arms = len({r["arm"] for r in table["rows"]}) > 1
+    fig = Figure(figsize=(max(4.0, 1.3 * len(rows) + 1.5), 4.0))
+    ax = fig.add_subplot()
+    rng = np.random.default_rng(0)  # jitter only
+    labelled = False
+    for i, r in enumerate(rows):
+        values = np.asarray(list(r["fields"][field]["per_seed"].values()), float) * scale
+        ax.boxplot(
+            [values],
+            positions=[i],
+            widths=0.5,
+            showfliers=False,
+            medianprops={"color": "black"},
+        )
+        ax.scatter(
+            i + rng.uniform(-0.12, 0.12, len(values)),
+            values,
+            s=22,
+            zorder=3,
+            color=_colour(r["method"], i),
+            alpha=0.8,
+        )
+        paper = table["paper"].get(r["method"], {}).get(paper_key)
+        if paper is not None:
+            ax.scatter(
+                [i + 0.32],
+                [paper * scale],
+                marker="D",
+                s=36,
+                color="grey",
+                zorder=3,
+                label=None if labelled else "paper, Table I mean",
+            )
+            labelled = True
+    ax.set_xticks(range(len(rows)), [_label(r, several_arms) for r in rows])
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(axis="y", alpha=0.3)
+    if labelled:
+        ax.legend(loc="best", fontsize="small")
+    return fig
+
+
+def _paired(table: Mapping[str, Any]) -> Figure | None:
+    comps = [c for c in table["comparisons"] if c["field"] == "fraction_found" and c["n"]]
+    if not comps:
+        return None
+    fig = Figure(figsize=(max(4.0, 1.6 * len(comps) + 1.5), 4.0))
+    ax = fig.add_subplot()
+    ax.axhline(0.0, color="grey", lw=1)
+    rng = np.random.default_rng(0)
+    for i, c in enumerate(comps):
+        d = 100.0 * np.asarray(c["differences"], float)
+        ax.scatter(i + rng.uniform(-0.1, 0.1, len(d)), d, s=20, alpha=0.7, color="C0", zorder=3)
+        if c["ci"] is not None:
+            lo, hi = 100.0 * c["ci"][0], 100.0 * c["ci"][1]
+            mean = 100.0 * c["mean"]
+            ax.errorbar(
+                [i + 0.25],
+                [mean],
+                yerr=[[mean - lo], [hi - mean]],
+                fmt="o",
+                color="black",
+                capsize=4,
+                zorder=4,
+            )
+        p = c["wilcoxon_p"]
+        ax.annotate(
+            f"p={p:.3g}" if p is not None else "",
+            (i, 1.0),
+            xycoords=("data", "axes fraction"),
+            ha="center",
+            va="bottom",
+            fontsize="small",
+        )
+    ax.set_xticks(
+        range(len(comps)),
+        [f"{c['a']} − {c['b']}\n({c['within']})" for c in comps],
+        fontsize="small",
+    )
+    ax.set_ylabel("difference in rocks found [percentage points]")
+    ax.set_title("Paired differences per seed (mean, 95 % bootstrap CI)", pad=16)
+    ax.grid(axis="y", alpha=0.3)
+    return fig
+
+
+def _groups(
+    study: Mapping[str, Any], records: Sequence[Mapping[str, Any]]
+) -> dict[tuple[str, str], list[Mapping[str, Any]]]:
+    """Successful reports by (arm, method), in the tables' order (arms as in the study, methods
+    in the paper's order), each group by seed."""
+    latest = study_records(study, records)
+    order = [(a["name"], m) for a in study["arms"] for m in method_order(study["methods"])]
+    groups: dict[tuple[str, str], list[Mapping[str, Any]]] = {}
+    for key in order:
+        reps = [
+            r["report"]
+            for r in sorted(latest.values(), key=lambda r: r["seed"])
+            if (r["arm"], r["method"]) == key and r["status"] == "ok"
+        ]
+        if reps:
+            groups[key] = reps
+    return groups
+
+
+def _time_plot(
+    curves: Mapping[tuple[str, str], list[np.ndarray]],
+    grid_s: np.ndarray,
+    ylabel: str,
+    title: str,
+    several_arms: bool,
+) -> Figure:
+    fig = Figure(figsize=(6.0, 4.0))
+    ax = fig.add_subplot()
+    minutes = grid_s / 60.0
+    for i, ((arm, method), cs) in enumerate(curves.items()):
+        mean, std = ts.band(cs)
+        colour = _colour(method, i) if not several_arms else f"C{i % 10}"
+        label = f"{method} ({arm})" if several_arms else method
+        ax.plot(minutes, mean, color=colour, label=f"{label}, n={len(cs)}")
+        if std is not None:
+            ax.fill_between(minutes, mean - std, mean + std, color=colour, alpha=0.2, lw=0)
+    ax.set_xlabel("mission time [min]")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best", fontsize="small")
+    return fig
+
+
+def write_plots(
+    study: Mapping[str, Any],
+    table: Mapping[str, Any],
+    records: Sequence[Mapping[str, Any]],
+    out: Path,
+) -> list[Path]:
+    """Every figure the data allow; the paths written."""
+    out.mkdir(parents=True, exist_ok=True)
+    paths: list[Path] = []
+    several_arms = len(study["arms"]) > 1
+    if any(r["fields"]["fraction_found"]["per_seed"] for r in table["rows"]):
+        paths += _save(
+            _strip_box(
+                table,
+                "fraction_found",
+                100.0,
+                "rocks found [%]",
+                "Rocks found per seed",
+                "fraction_found_mean",
+            ),
+            out,
+            "rocks_found",
+        )
+    if any(r["fields"]["path_length_m"]["per_seed"] for r in table["rows"]):
+        paths += _save(
+            _strip_box(
+                table,
+                "path_length_m",
+                1.0,
+                "path length [m]",
+                "Path length per seed",
+                "path_length_m_mean",
+            ),
+            out,
+            "path_length",
+        )
+    fig = _paired(table)
+    if fig is not None:
+        paths += _save(fig, out, "paired_differences")
+    groups = _groups(study, records)
+    if not groups:
+        return paths
+    end_s = max(float(r.get("mission_time_s") or 0.0) for g in groups.values() for r in g)
+    end_s = max(end_s, 60.0 * float(study.get("minutes") or 0.0))
+    grid = np.linspace(0.0, end_s, GRID_POINTS)
+    found = {
+        k: [ts.count_at(ts.rocks_found_times(r), grid) for r in reps] for k, reps in groups.items()
+    }
+    paths += _save(
+        _time_plot(
+            found, grid, "rocks found", "Rocks found over mission time (mean ± 1 std)", several_arms
+        ),
+        out,
+        "rocks_found_over_time",
+    )
+    by_name: dict[str, dict[tuple[str, str], list[np.ndarray]]] = {}
+    for key, reps in groups.items():
+        for rep in reps:
+            for name, (t_s, values) in ts.report_series(rep).items():
+                by_name.setdefault(name, {}).setdefault(key, []).append(
+                    ts.on_grid(t_s, values, grid)
+                )
+    for name, curves in sorted(by_name.items()):
+        safe = re.sub(r"[^A-Za-z0-9._-]", "_", name)
+        paths += _save(
+            _time_plot(
+                curves, grid, name, f"{name} over mission time (mean ± 1 std)", several_arms
+            ),
+            out,
+            f"series_{safe}",
+        )
+    return paths

@@ -1,0 +1,349 @@
+"""A study's tables: ``table.json`` and ``table.md`` from its result records.
+
+For every (arm, method): trials, seeds, failed seeds, and for each field in `FIELDS` the
+per-seed values, mean, sample std (ddof = 1; the paper does not say which it used) and a 95 %
+bootstrap interval of the mean (`deploy.study.stats`). Then paired comparisons on the seeds both
+sides ran, for `COMPARED` fields: every pair of methods within an arm and every pair of arms
+within a method (later minus earlier, in the paper's row order for methods and the study's
+order for arms). Table I of the paper stays beside ours.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+from deploy.study import stats
+
+ROW_ORDER = ("fixed", "random", "bl-eto")  # the paper's row order
+
+FIELDS = (
+    "fraction_found",
+    "rocks_found",
+    "rocks_total",
+    "rocks_found_one_to_one",
+    "false_detections",
+    "unlocalised_detections",
+    "path_length_m",
+    "odometer_m",
+    "images",
+    "image_label_accuracy",
+    "coarse_replans",
+    "fine_replans",
+    "mission_time_s",
+    "wall_s",
+)
+COMPARED = ("fraction_found", "rocks_found", "path_length_m")
+
+#: Table I of the paper (5 trials of 90 min each).
+PAPER_TABLE: dict[str, dict[str, Any]] = {
+    "fixed": {
+        "name": "ETO Fixed Camera",
+        "fraction_found_mean": 0.3016,
+        "fraction_found_std": 0.0809,
+        "path_length_m_mean": 1576.2,
+    },
+    "random": {
+        "name": "ETO Random Camera Path",
+        "fraction_found_mean": 0.2381,
+        "fraction_found_std": 0.0583,
+        "path_length_m_mean": 1598.2,
+    },
+    "bl-eto": {
+        "name": "BL-ETO Optimized Camera",
+        "fraction_found_mean": 0.5810,
+        "fraction_found_std": 0.0923,
+        "path_length_m_mean": 755.7,
+    },
+}
+
+
+def method_order(methods: Sequence[str]) -> list[str]:
+    return [m for m in ROW_ORDER if m in methods] + [m for m in methods if m not in ROW_ORDER]
+
+
+def study_records(
+    study: Mapping[str, Any], records: Sequence[Mapping[str, Any]]
+) -> dict[str, Mapping[str, Any]]:
+    """The latest record of each mission of ``study`` (``study["fingerprints"]``: key ->
+    fingerprint) that belongs to it; records of other definitions are left out."""
+    wanted = study.get("fingerprints", {})
+    out: dict[str, Mapping[str, Any]] = {}
+    for rec in records:
+        if wanted.get(rec["key"]) == rec.get("fingerprint"):
+            out[rec["key"]] = rec
+    return out
+
+
+def aggregate(
+    study: Mapping[str, Any],
+    records: Sequence[Mapping[str, Any]],
+    confidence: float = stats.CONFIDENCE,
+    resamples: int = stats.RESAMPLES,
+    seed: int = stats.SEED,
+) -> dict[str, Any]:
+    """``table.json``: ``{"study", "bootstrap", "rows", "comparisons", "paper"}``.
+
+    :param study: ``study.json`` (``name``, ``methods``, ``seeds``, ``minutes``, ``arms``,
+        ``fingerprints``)
+    :param records: result records, any order (the latest per mission counts)
+    """
+    latest = study_records(study, records)
+    arms = [a["name"] for a in study["arms"]]
+    methods = method_order(study["methods"])
+    boot = {"confidence": confidence, "resamples": resamples, "seed": seed}
+    rows: list[dict[str, Any]] = []
+    per_seed: dict[tuple[str, str], dict[str, dict[int, float]]] = {}
+    for arm in arms:
+        for method in methods:
+            recs = [r for r in latest.values() if r["arm"] == arm and r["method"] == method]
+            ok = sorted((r for r in recs if r["status"] == "ok"), key=lambda r: r["seed"])
+            values = {
+                f: {
+                    r["seed"]: float(r["report"][f])
+                    for r in ok
+                    if stats.is_number(r["report"].get(f))
+                }
+                for f in FIELDS
+            }
+            per_seed[arm, method] = values
+            fields = {}
+            for f in FIELDS:
+                seeds = sorted(values[f])
+                summary = stats.summarise([values[f][s] for s in seeds], **boot)
+                fields[f] = summary.as_dict() | {"per_seed": {str(s): values[f][s] for s in seeds}}
+            rows.append(
+                {
+                    "arm": arm,
+                    "method": method,
+                    "trials": len(ok),
+                    "seeds": [r["seed"] for r in ok],
+                    "failed_seeds": sorted(r["seed"] for r in recs if r["status"] != "ok"),
+                    "missing_seeds": sorted(set(study["seeds"]) - {r["seed"] for r in recs}),
+                    "fields": fields,
+                }
+            )
+    comparisons: list[dict[str, Any]] = []
+    pairs = [
+        ("method", arm, (arm, b), (arm, a))
+        for arm in arms
+        for i, a in enumerate(methods)
+        for b in methods[i + 1 :]
+    ] + [
+        ("arm", method, (b, method), (a, method))
+        for method in methods
+        for i, a in enumerate(arms)
+        for b in arms[i + 1 :]
+    ]
+    for kind, within, left, right in pairs:
+        for f in COMPARED:
+            paired = stats.compare_paired(per_seed[left][f], per_seed[right][f], **boot)
+            comparisons.append(
+                {
+                    "kind": kind,
+                    "within": within,
+                    "a": left[1] if kind == "method" else left[0],
+                    "b": right[1] if kind == "method" else right[0],
+                    "field": f,
+                }
+                | paired.as_dict()
+            )
+    return {
+        "study": {k: v for k, v in study.items() if k != "fingerprints"},
+        "bootstrap": boot,
+        "rows": rows,
+        "comparisons": comparisons,
+        "paper": PAPER_TABLE,
+    }
+
+
+# --------------------------------------------------------------------------------------------
+# markdown
+
+
+def _pct(v: float | None) -> str:
+    return "–" if v is None else f"{100.0 * v:.2f} %"
+
+
+def _num(v: float | None, fmt: str = ".1f", unit: str = "") -> str:
+    return "–" if v is None else f"{v:{fmt}}{unit}"
+
+
+def _ci(ci: Sequence[float] | None, scale: float = 1.0, fmt: str = ".1f", unit: str = "") -> str:
+    if ci is None:
+        return "–"
+    return f"[{scale * ci[0]:{fmt}}, {scale * ci[1]:{fmt}}]{unit}"
+
+
+def _signed(v: float | None, fmt: str = ".1f", unit: str = "") -> str:
+    return "–" if v is None else f"{v:+{fmt}}{unit}"
+
+
+def _p(p: float | None) -> str:
+    if p is None:
+        return "–"
+    return f"{p:.3f}" if p >= 0.001 else f"{p:.1e}"
+
+
+def _div(v: float | None, d: float) -> float | None:
+    return None if v is None else v / d
+
+
+def _seed_list(seeds: Sequence[int]) -> str:
+    """``[40, 41, 42, 45]`` -> ``40–42, 45``."""
+    if not seeds:
+        return "–"
+    seeds = sorted(seeds)
+    parts, start, prev = [], seeds[0], seeds[0]
+    for s in [*seeds[1:], None]:
+        if s is not None and s == prev + 1:
+            prev = s
+            continue
+        parts.append(str(start) if start == prev else f"{start}–{prev}")
+        if s is not None:
+            start = prev = s
+    return ", ".join(parts)
+
+
+def render_markdown(table: Mapping[str, Any]) -> str:
+    """``table.md``: Table I beside the paper's, more figures, rocks found per seed, and the
+    paired comparisons."""
+    study, paper = table["study"], table["paper"]
+    rows = table["rows"]
+    several_arms = len({r["arm"] for r in rows}) > 1
+    minutes = study.get("minutes")
+    conf = round(100 * table["bootstrap"]["confidence"])
+    arm_head, arm_rule = ("| Arm ", "|---") if several_arms else ("", "")
+
+    def arm_cell(r: Mapping[str, Any]) -> str:
+        return f"| {r['arm']} " if several_arms else ""
+
+    lines = [
+        f"# Table I: rocks found{f' in {minutes:g} min' if minutes else ''}",
+        "",
+        f"Study `{study.get('name', '?')}`: methods {', '.join(study['methods'])}; seeds "
+        f"{_seed_list(study['seeds'])}; {len(study['arms'])} arm(s).",
+    ]
+    if several_arms or any(a["overrides"] for a in study["arms"]):
+        lines += [""] + [
+            f"- arm `{a['name']}`: config `{a['config']}`"
+            + (f", `{'`, `'.join(a['overrides'])}`" if a["overrides"] else "")
+            for a in study["arms"]
+        ]
+    lines += [
+        "",
+        f"{arm_head}| Method | Trials | Avg rocks found | Std rocks found | {conf} % CI | "
+        "Path length | Images | False det. | Label acc. | Paper: avg found | Paper: std | "
+        "Paper: path |",
+        f"{arm_rule}|" + "|".join(["---"] * 12) + "|",
+    ]
+    for r in rows:
+        p, f = paper.get(r["method"], {}), r["fields"]
+        name = p.get("name", r["method"])
+        found = f["fraction_found"]
+        lines.append(
+            f"{arm_cell(r)}| {name} (`{r['method']}`) | {r['trials']} | {_pct(found['mean'])} | "
+            f"{_pct(found['std'])} | {_ci(found['ci'], 100.0, '.1f', ' %')} | "
+            f"{_num(f['path_length_m']['mean'], '.1f', ' m')} | "
+            f"{_num(f['images']['mean'], '.1f')} | "
+            f"{_num(f['false_detections']['mean'], '.1f')} | "
+            f"{_pct(f['image_label_accuracy']['mean'])} | "
+            f"{_pct(p.get('fraction_found_mean'))} | {_pct(p.get('fraction_found_std'))} | "
+            f"{_num(p.get('path_length_m_mean'), '.1f', ' m')} |"
+        )
+    lines += [
+        "",
+        "Rocks found: fraction of the true rocks with a detection within the found radius "
+        "(5 m, Fig. 4 caption), mean and sample std over trials; the interval is a "
+        f"{conf} % percentile bootstrap of the mean ({table['bootstrap']['resamples']} "
+        f"resamples, seed {table['bootstrap']['seed']}). Paper: Table I, 5 trials of 90 min.",
+        "",
+        f"{arm_head}| Method | Rocks found (of total) | 1-to-1 found | Unlocalised det. | "
+        "Odometer | Coarse / fine replans | Mission time | Wall time | Seeds | Failed |",
+        f"{arm_rule}|" + "|".join(["---"] * 10) + "|",
+    ]
+    for r in rows:
+        f = r["fields"]
+        lines.append(
+            f"{arm_cell(r)}| `{r['method']}` | {_num(f['rocks_found']['mean'])} ± "
+            f"{_num(f['rocks_found']['std'])} (of {_num(f['rocks_total']['mean'])}) | "
+            f"{_num(f['rocks_found_one_to_one']['mean'])} | "
+            f"{_num(f['unlocalised_detections']['mean'])} | "
+            f"{_num(f['odometer_m']['mean'], '.1f', ' m')} | "
+            f"{_num(f['coarse_replans']['mean'])} / {_num(f['fine_replans']['mean'])} | "
+            f"{_num(_div(f['mission_time_s']['mean'], 60.0), '.1f', ' min')} | "
+            f"{_num(f['wall_s']['mean'], '.0f', ' s')} | {_seed_list(r['seeds'])} | "
+            f"{_seed_list(r['failed_seeds'])} |"
+        )
+    lines += ["", *per_seed_markdown(table)]
+    comparisons = [c for c in table["comparisons"] if c["field"] == "fraction_found"]
+    paths = {
+        (c["kind"], c["within"], c["a"], c["b"]): c
+        for c in table["comparisons"]
+        if c["field"] == "path_length_m"
+    }
+    if comparisons:
+        lines += [
+            "",
+            "Paired comparisons on the seeds both sides ran (a − b seed by seed):",
+            "",
+            f"| a − b | Within | Seeds | Rocks found: mean diff | {conf} % CI | "
+            f"a wins / ties / b wins | Wilcoxon p | Path length: mean diff | {conf} % CI |",
+            "|" + "|".join(["---"] * 9) + "|",
+        ]
+        for c in comparisons:
+            pc = paths.get((c["kind"], c["within"], c["a"], c["b"]), {})
+            within = f"{c['kind']}s in {c['within']}"
+            lines.append(
+                f"| `{c['a']}` − `{c['b']}` | {within} | {c['n']} | "
+                f"{_signed(_mul(c['mean'], 100.0), '.1f', ' pp')} | "
+                f"{_ci(c['ci'], 100.0, '+.1f', ' pp')} | "
+                f"{c['wins']} / {c['ties']} / {c['losses']} | {_p(c['wilcoxon_p'])} | "
+                f"{_signed(pc.get('mean'), '.1f', ' m')} | {_ci(pc.get('ci'), 1.0, '+.1f', ' m')} |"
+            )
+        lines += [
+            "",
+            "pp: percentage points of the rocks. Wilcoxon p: two-sided signed-rank test, "
+            "exact (zero differences dropped, tied magnitudes at their average rank).",
+        ]
+    return "\n".join(lines) + "\n"
+
+
+def _mul(v: float | None, k: float) -> float | None:
+    return None if v is None else v * k
+
+
+def per_seed_markdown(table: Mapping[str, Any], field: str = "rocks_found") -> list[str]:
+    """Rocks found per seed: one row per (arm,) method, one column per seed of the study."""
+    study, rows = table["study"], table["rows"]
+    seeds = sorted(study["seeds"])
+    several_arms = len({r["arm"] for r in rows}) > 1
+    totals = {v for r in rows for v in r["fields"]["rocks_total"]["per_seed"].values()}
+    of = f" (of {next(iter(totals)):g} each)" if len(totals) == 1 else ""
+    span = f"{seeds[0]} to {seeds[-1]}" if len(seeds) > 1 else f"{seeds[0]}"
+    lines = [
+        f"Rocks found per seed, {span}{of}:",
+        "",
+        "| "
+        + ("Arm | " if several_arms else "")
+        + "Method | "
+        + " | ".join(str(s) for s in seeds)
+        + " |",
+        "|" + "|".join(["---"] * (len(seeds) + 1 + several_arms)) + "|",
+    ]
+    arm_index = {a["name"]: i for i, a in enumerate(study["arms"])}
+    for r in sorted(rows, key=lambda r: (arm_index.get(r["arm"], 0), r["method"])):
+        values = r["fields"][field]["per_seed"]
+        failed = set(r["failed_seeds"])
+        cells = [
+            _num(values[str(s)], "g") if str(s) in values else ("failed" if s in failed else "–")
+            for s in seeds
+        ]
+        lines.append(
+            "| "
+            + (f"{r['arm']} | " if several_arms else "")
+            + f"{r['method']} | "
+            + " | ".join(cells)
+            + " |"
+        )
+    return lines

@@ -1,0 +1,167 @@
+"""A study's table from result records: per-seed values, means, paired comparisons, markdown."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from deploy.study import stats
+from deploy.study.__main__ import main as study_main
+from deploy.study.results import RESULTS, STUDY, append_result, read_results
+from deploy.study.table import aggregate, per_seed_markdown, render_markdown
+
+
+def record(
+    arm: str,
+    method: str,
+    seed: int,
+    found: int | None,
+    path: float = 500.0,
+    fingerprint: str | None = None,
+) -> dict:
+    key = f"{arm}/{method}/seed_{seed}"
+    rec = {
+        "key": key,
+        "arm": arm,
+        "method": method,
+        "seed": seed,
+        "fingerprint": fingerprint or f"fp-{key}",
+    }
+    if found is None:
+        return rec | {"status": "failed", "error": "up.py exited with code 1", "report": None}
+    report = {
+        "method": method,
+        "seed": seed,
+        "rocks_found": found,
+        "rocks_total": 20,
+        "fraction_found": found / 20,
+        "path_length_m": path,
+        "images": 100,
+        "false_detections": 1,
+        "image_label_accuracy": None,
+    }
+    return rec | {"status": "ok", "report": report}
+
+
+def study(methods: list[str], seeds: list[int], arms: list[str] = ["base"]) -> dict:  # noqa: B006
+    return {
+        "name": "synthetic",
+        "methods": methods,
+        "seeds": seeds,
+        "minutes": 90.0,
+        "arms": [
+            {"name": a, "config": "deploy/mission.toml", "overrides": [], "sweep": {}} for a in arms
+        ],
+        "fingerprints": {
+            f"{a}/{m}/seed_{s}": f"fp-{a}/{m}/seed_{s}"
+            for a in arms
+            for m in methods
+            for s in seeds
+        },
+    }
+
+
+@pytest.fixture
+def two_methods() -> tuple[dict, list[dict]]:
+    records = [
+        record("base", "bl-eto", 1, 10, 700.0),
+        record("base", "bl-eto", 2, 11, 800.0, fingerprint="an-older-definition"),
+        record("base", "bl-eto", 2, 12, 800.0),  # the latest record of seed 2 counts
+        record("base", "bl-eto", 3, 14, 750.0),
+        record("base", "fixed", 1, 6, 1500.0),
+        record("base", "fixed", 2, 9, 1400.0),
+        record("base", "fixed", 3, None),
+        record("base", "fixed", 9, 20, 1.0, fingerprint="fp-base/fixed/seed_9"),  # not in study
+    ]
+    return study(["bl-eto", "fixed"], [1, 2, 3]), records
+
+
+def test_rows_by_hand(two_methods: tuple[dict, list[dict]]) -> None:
+    table = aggregate(*two_methods)
+    rows = {r["method"]: r for r in table["rows"]}
+    assert [r["method"] for r in table["rows"]] == ["fixed", "bl-eto"]  # the paper's order
+    b, f = rows["bl-eto"], rows["fixed"]
+    assert b["trials"] == 3 and b["seeds"] == [1, 2, 3] and b["failed_seeds"] == []
+    found = b["fields"]["rocks_found"]
+    assert found["per_seed"] == {"1": 10.0, "2": 12.0, "3": 14.0}
+    assert found["mean"] == pytest.approx(12.0) and found["std"] == pytest.approx(2.0)
+    assert found["ci"] == list(stats.bootstrap_ci([10.0, 12.0, 14.0]))
+    assert b["fields"]["fraction_found"]["mean"] == pytest.approx(0.6)
+    assert b["fields"]["fraction_found"]["std"] == pytest.approx(0.1)
+    assert b["fields"]["path_length_m"]["mean"] == pytest.approx(750.0)
+    assert b["fields"]["image_label_accuracy"]["mean"] is None
+    assert f["trials"] == 2 and f["failed_seeds"] == [3] and f["missing_seeds"] == []
+    assert f["fields"]["rocks_found"]["per_seed"] == {"1": 6.0, "2": 9.0}
+
+
+def test_paired_comparison_by_hand(two_methods: tuple[dict, list[dict]]) -> None:
+    table = aggregate(*two_methods)
+    (c,) = [x for x in table["comparisons"] if x["field"] == "rocks_found"]
+    assert (c["kind"], c["within"], c["a"], c["b"]) == ("method", "base", "bl-eto", "fixed")
+    assert c["seeds"] == [1, 2] and c["differences"] == [4.0, 3.0]
+    assert c["mean"] == pytest.approx(3.5) and c["std"] == pytest.approx(0.5**0.5)
+    assert (c["wins"], c["ties"], c["losses"]) == (2, 0, 0)
+    assert c["wilcoxon_p"] == pytest.approx(0.5)  # W+ = 3 of {0, 1, 2, 3}: 2 of 4 patterns
+    (p,) = [x for x in table["comparisons"] if x["field"] == "path_length_m"]
+    assert p["mean"] == pytest.approx(-700.0)
+
+
+def test_arms_are_compared_within_each_method() -> None:
+    records = [record("short", "bl-eto", s, n) for s, n in [(1, 8), (2, 9), (3, 9)]]
+    records += [record("long", "bl-eto", s, n) for s, n in [(1, 10), (2, 12), (3, 9)]]
+    table = aggregate(study(["bl-eto"], [1, 2, 3], ["short", "long"]), records)
+    (c,) = [x for x in table["comparisons"] if x["field"] == "rocks_found"]
+    assert (c["kind"], c["within"], c["a"], c["b"]) == ("arm", "bl-eto", "long", "short")
+    assert c["differences"] == [2.0, 3.0, 0.0] and (c["wins"], c["ties"]) == (2, 1)
+    md = render_markdown(table)
+    assert "| Arm | Method | 1 | 2 | 3 |" in md
+    assert "| long | bl-eto | 10 | 12 | 9 |" in md
+
+
+def test_markdown(two_methods: tuple[dict, list[dict]]) -> None:
+    table = aggregate(*two_methods)
+    md = render_markdown(table)
+    assert "# Table I: rocks found in 90 min" in md
+    assert "| BL-ETO Optimized Camera (`bl-eto`) | 3 | 60.00 % | 10.00 % |" in md
+    assert "58.10 %" in md and "1576.2 m" in md  # the paper's figures beside ours
+    assert md.index("ETO Fixed Camera") < md.index("BL-ETO Optimized Camera")
+    assert per_seed_markdown(table) == [
+        "Rocks found per seed, 1 to 3 (of 20 each):",
+        "",
+        "| Method | 1 | 2 | 3 |",
+        "|---|---|---|---|",
+        "| bl-eto | 10 | 12 | 14 |",
+        "| fixed | 6 | 9 | failed |",
+    ]
+    assert "| `bl-eto` − `fixed` | methods in base | 2 | +17.5 pp |" in md
+    assert "| 2 / 0 / 0 | 0.500 | -700.0 m |" in md
+
+
+def test_only_failures_and_nothing_at_all() -> None:
+    table = aggregate(study(["random"], [3]), [record("base", "random", 3, None)])
+    (row,) = table["rows"]
+    assert row["trials"] == 0 and row["failed_seeds"] == [3]
+    assert row["fields"]["fraction_found"]["mean"] is None
+    assert "| random | failed |" in render_markdown(table)
+    empty = aggregate(study(["random"], [3]), [])
+    assert empty["rows"][0]["missing_seeds"] == [3]
+    assert "| random | – |" in render_markdown(empty)
+
+
+def test_table_command_reaggregates_a_study_directory(
+    tmp_path: Path, two_methods: tuple[dict, list[dict]], capsys: pytest.CaptureFixture
+) -> None:
+    definition, records = two_methods
+    (tmp_path / STUDY).write_text(json.dumps(definition))
+    for rec in records:
+        append_result(tmp_path / RESULTS, rec)
+    with open(tmp_path / RESULTS, "a") as fh:
+        fh.write('{"key": "cut short')  # a crash mid-line: skipped
+    assert len(read_results(tmp_path / RESULTS)) == len(records)
+    assert study_main(["table", str(tmp_path)]) == 0
+    table = aggregate(definition, records)
+    assert (tmp_path / "table.md").read_text() == render_markdown(table)
+    assert json.loads((tmp_path / "table.json").read_text())["rows"] == table["rows"]
+    assert "| bl-eto | 10 | 12 | 14 |" in capsys.readouterr().out
