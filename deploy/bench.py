@@ -1,4 +1,4 @@
-"""Benchmarks: ``python -m deploy.bench {bus,sim,planners,perception,mission}``.
+"""Benchmarks: ``python -m deploy.bench {bus,sim,planners,perception,mission,study}``.
 
 Each prints ONE JSON object on stdout (progress goes to stderr). Targets are stated in the
 output next to the figures; the benchmarks measure, they do not assert.
@@ -18,6 +18,7 @@ BENCHES = {
     "planners": "deploy.benchmarks.planners",
     "perception": "deploy.benchmarks.perception",
     "mission": "deploy.benchmarks.mission",
+    "study": "deploy.benchmarks.study",
 }
 
 

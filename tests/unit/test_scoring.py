@@ -1,4 +1,5 @@
-"""Mission scoring (rocks found, false detections, path, image labels) and the study table."""
+"""Mission scoring (rocks found, false detections, path, image labels); the study table is
+tested in test_study_table.py."""
 
 from __future__ import annotations
 
@@ -7,7 +8,6 @@ import random
 
 import pytest
 
-from deploy.evaluate import aggregate, render_markdown
 from services.evaluator.scoring import (
     DetectionPoint,
     PathIntegrator,
@@ -147,46 +147,3 @@ def test_labels_from_detections_fallback() -> None:
         "b": "igneous",
         "c": "background",
     }
-
-
-def _report(method: str, seed: int, found: int, total: int, path: float, **kw) -> dict:
-    return {
-        "method": method,
-        "seed": seed,
-        "rocks_found": found,
-        "rocks_total": total,
-        "fraction_found": found / total,
-        "path_length_m": path,
-        "images": 100 + seed,
-        "false_detections": seed,
-        "image_label_accuracy": None,
-        **kw,
-    }
-
-
-def test_aggregate_mean_and_sample_std() -> None:
-    reps = [
-        _report("bl-eto", s, f, 20, p)
-        for s, f, p in [(0, 10, 700.0), (1, 12, 800.0), (2, 14, 750.0)]
-    ]
-    reps.append(_report("fixed", 0, 6, 20, 1500.0))
-    table = aggregate(reps, failed=[("fixed", 1)])
-    b = table["bl-eto"]
-    assert b["trials"] == 3 and b["seeds"] == [0, 1, 2] and b["failed_seeds"] == []
-    assert b["fraction_found_mean"] == pytest.approx(0.6)
-    assert b["fraction_found_std"] == pytest.approx(0.1)  # sample std of .5 .6 .7
-    assert b["path_length_m_mean"] == pytest.approx(750.0)
-    assert b["images_mean"] == pytest.approx(101.0)
-    assert b["false_detections_mean"] == pytest.approx(1.0)
-    assert b["image_label_accuracy_mean"] is None
-    f = table["fixed"]
-    assert f["trials"] == 1 and f["fraction_found_std"] == 0.0 and f["failed_seeds"] == [1]
-    md = render_markdown(table, 90)
-    assert "BL-ETO Optimized Camera" in md and "60.00 %" in md and "58.10 %" in md
-    assert md.index("ETO Fixed Camera") < md.index("BL-ETO Optimized Camera")
-
-
-def test_aggregate_method_with_only_failures() -> None:
-    table = aggregate([], failed=[("random", 3)])
-    assert table["random"]["trials"] == 0 and table["random"]["fraction_found_mean"] is None
-    assert "random" in render_markdown(table)
