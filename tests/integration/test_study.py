@@ -167,3 +167,16 @@ def test_lost_worker_mission_is_retried_in_a_fresh_directory(
     # the lost attempt's up.py got SIGTERM from the guard and stopped its services
     wait_for(lambda: not Path(f"/proc/{up_pid}").exists(), 30, "the orphaned up.py to stop")
     wait_for(lambda: not any(first in cmd for _, _, cmd in processes()), 30, "its services to stop")
+
+
+def test_a_mission_past_its_time_limit_is_stopped_and_recorded(tmp_path: Path) -> None:
+    study = study_of(tmp_path / "slow", name="slow", methods=["fixed"], seeds=[2], timeout_s=3.0)
+    outcome = run_study(study, engine="local", progress="plain", plots=False)
+    assert outcome.exit_code == 1 and outcome.failed == ["base/fixed/seed_2"]
+    (rec,) = read_results(tmp_path / "slow" / RESULTS)
+    assert rec["status"] == "failed" and rec["error"] == "timed out after 3 s"
+    assert rec["report"] is None and Path(rec["log"]).exists()
+    assert rec["log"] == str(Path(rec["dir"]) / "up.log")  # its tail: empty if stopped early
+    assert not any(rec["dir"] in cmd for _, _, cmd in processes())  # every process stopped
+    table = json.loads((tmp_path / "slow" / "table.json").read_text())
+    assert table["rows"][0]["failed_seeds"] == [2] and table["rows"][0]["trials"] == 0
