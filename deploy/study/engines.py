@@ -46,8 +46,9 @@ class Engine(Protocol):
     def close(self) -> None: ...
 
 
-def lost_record(spec: MissionSpec, study_dir: Path, error: str) -> dict[str, Any]:
-    """A mission that left no record of its own (its worker was lost beyond the retries)."""
+def error_record(spec: MissionSpec, study_dir: Path, error: str) -> dict[str, Any]:
+    """A mission whose task gave no record: its worker or node was lost beyond the retries, or
+    the task raised before it could start up.py (e.g. an unwritable study directory)."""
     return base_record(spec) | {
         "status": "failed",
         "error": error[:2000],
@@ -92,7 +93,9 @@ class LocalEngine:
             except (MissionInterrupted, CancelledError):
                 out.append((fut, None))
             except Exception as exc:  # a bug in the runner, not a mission result: record it
-                out.append((fut, lost_record(spec, self.study_dir, f"{type(exc).__name__}: {exc}")))
+                out.append(
+                    (fut, error_record(spec, self.study_dir, f"{type(exc).__name__}: {exc}"))
+                )
         return out
 
     def cancel(self, handles: list[Future]) -> None:
@@ -197,9 +200,11 @@ class RayEngine:
                 if isinstance(exc.cause, KeyboardInterrupt | MissionInterrupted):
                     out.append((ref, None))
                 else:
-                    out.append((ref, lost_record(spec, self.study_dir, str(exc))))
+                    out.append((ref, error_record(spec, self.study_dir, str(exc))))
             except ray.exceptions.RayError as exc:  # worker or node lost beyond max_retries
-                out.append((ref, lost_record(spec, self.study_dir, f"{type(exc).__name__}: {exc}")))
+                out.append(
+                    (ref, error_record(spec, self.study_dir, f"{type(exc).__name__}: {exc}"))
+                )
         return out
 
     def cancel(self, handles: list[Any]) -> None:
