@@ -11,7 +11,9 @@ whether the two engines' reports are the same (they must be: same seed, same mis
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -64,7 +66,8 @@ def run() -> dict:
             spec = StudyFile(name=f"bench-{engine}", seeds=SEEDS, minutes=MINUTES, jobs=JOBS)
             study = resolve(spec, Path(tmp) / engine)
             t0 = time.perf_counter()
-            outcome = run_study(study, engine=engine, progress="plain", outputs=False)
+            with contextlib.redirect_stdout(sys.stderr):  # stdout is for the one JSON object
+                outcome = run_study(study, engine=engine, progress="plain", outputs=False)
             total = time.perf_counter() - t0
             ok = [r for r in outcome.ran if r["status"] == "ok"]
             reports[engine] = {r["key"]: _stable(r["report"]) for r in ok}
