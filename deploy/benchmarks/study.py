@@ -3,10 +3,12 @@
 The study: bl-eto, fixed and random on seeds 0 and 1, `MINUTES` mission minutes each, two
 missions at a time, every mission a whole ``deploy/up.py`` (router and services as processes).
 Missions this short are mostly start-up (~8 of their ~10 s of wall time), which is where an
-engine's overhead shows. Reports, per engine, missions per hour over the runner's wall time
-(first submission to last result) and with the engine's start-up included; Ray's start-up on
-its own (``ray.init`` embedded, the first empty task's round trip, ``ray.shutdown``); and
-whether the two engines' reports are the same (they must be: same seed, same mission).
+engine's overhead shows. One untimed mission first warms the file caches (without it, the
+engine that runs second is ~15 % faster, whichever it is). Reports, per engine, missions per
+hour over the runner's wall time (first submission to last result) and with the engine's
+start-up included; Ray's start-up on its own (``ray.init`` embedded, the first empty task's
+round trip, ``ray.shutdown``); and whether the two engines' reports are the same (they must
+be: same seed, same mission).
 """
 
 from __future__ import annotations
@@ -62,6 +64,13 @@ def run() -> dict:
     }
     reports: dict[str, dict[str, dict]] = {}
     with tempfile.TemporaryDirectory(prefix="bl_eto_study_") as tmp:
+        # untimed warm-up: whichever engine ran first would otherwise pay for cold file caches
+        warm = resolve(
+            StudyFile(name="warm-up", methods=["fixed"], seeds=[0], minutes=MINUTES),
+            Path(tmp) / "warm-up",
+        )
+        with contextlib.redirect_stdout(sys.stderr):
+            run_study(warm, engine="local", progress="plain", outputs=False)
         for engine in ("local", "ray"):
             spec = StudyFile(name=f"bench-{engine}", seeds=SEEDS, minutes=MINUTES, jobs=JOBS)
             study = resolve(spec, Path(tmp) / engine)
