@@ -16,6 +16,7 @@ import asyncio
 import contextlib
 import json
 import logging
+import os
 import signal
 import sys
 import time
@@ -55,7 +56,19 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         default=90.0,
         help="mission length in mission minutes (default: %(default)s)",
     )
-    parser.add_argument("--out", type=Path, help="output directory (default: runs/<timestamp>)")
+    parser.add_argument(
+        "--out",
+        type=Path,
+        help="output directory of a new mission (default: runs/<timestamp>); one that already "
+        "holds a mission is refused",
+    )
+    parser.add_argument(
+        "--resume",
+        type=Path,
+        metavar="DIR",
+        help="continue the mission in DIR (after a crash of the launcher or the machine): same "
+        "mission id, seed, method and configuration; every service restores its state",
+    )
     parser.add_argument(
         "--config",
         type=Path,
@@ -153,20 +166,59 @@ async def follow_progress(bus: Bus, keys: RoverKeys, minutes: float) -> None:
             )
 
 
+def new_mission_id(method: str, seed: int) -> str:
+    """Names one run of a mission: ``<method>-s<seed>-<UTC time>-<random>``. Every durable
+    state file carries it, so a fresh mission never reads another one's state."""
+    return f"{method}-s{seed}-{time.strftime('%Y%m%dT%H%M%S', time.gmtime())}-{os.urandom(2).hex()}"
+
+
+def mission_of(out: Path) -> str | None:
+    """The mission id an output directory holds (from its run.json), None if it holds none."""
+    info = runinfo.read(out)
+    return None if info is None else info.get("mission_id")
+
+
+def resume_args(args: argparse.Namespace) -> str:
+    """``--resume DIR``: the mission of DIR continues with its own seed, method, length and
+    resolved configuration; returns its mission id (SystemExit if DIR holds no mission)."""
+    info = runinfo.read(args.resume)
+    if info is None or not info.get("mission_id"):
+        raise SystemExit(f"--resume {args.resume}: no mission there (no run.json with its id)")
+    if args.overrides:
+        raise SystemExit("--resume continues a mission as it was configured: no --set")
+    args.out = args.resume
+    args.seed, args.method, args.minutes = info["seed"], info["method"], info["minutes"]
+    args.config = args.resume / "config.json"
+    return str(info["mission_id"])
+
+
 async def run(args: argparse.Namespace) -> int:
     deployment = Deployment.load(args.deployment)
+    if args.resume is not None:
+        mission_id = resume_args(args)
+        log.info("resuming mission %s in %s", mission_id, args.out)
+    else:
+        mission_id = new_mission_id(args.method, args.seed)
     out = args.out or REPO / "runs" / time.strftime("%Y%m%d-%H%M%S")
+    held = mission_of(out)
+    if args.resume is None and (held is not None or (out / "state").exists()):
+        log.error(
+            "%s already holds mission %s: --resume %s continues it; a new mission needs "
+            "another --out", out, held or "(unknown)", out,
+        )
+        return 2
     out.mkdir(parents=True, exist_ok=True)
     endpoint = f"{'tcp' if args.insecure else 'tls'}/127.0.0.1:{args.port}"
     keys = RoverKeys(args.rover_id)
     pki = args.pki.resolve()
-    security = [
+    launch = [
         f"common.bus.security.mode={json.dumps('insecure' if args.insecure else 'mtls')}",
         f"common.bus.security.pki_dir={json.dumps(str(pki))}",
+        f"common.mission_id={json.dumps(mission_id)}",
     ]
     try:
         config = resolve_config(
-            args.config, args.overrides, {s.name for s in deployment.services}, out, security
+            args.config, args.overrides, {s.name for s in deployment.services}, out, launch
         )
         if args.insecure:
             log.warning("insecure: no authentication, no access control (--insecure)")
@@ -179,7 +231,8 @@ async def run(args: argparse.Namespace) -> int:
         log.error("configuration: %s", exc)
         return 2
     doc = json.loads(config.read_text())
-    runinfo.write(out, runinfo.collect(doc, args.seed, args.method, args.minutes))
+    info = runinfo.collect(doc, args.seed, args.method, args.minutes)
+    runinfo.write(out, {**info, "mission_id": mission_id})
     subs = substitutions(args, out, endpoint, config)
     specs = [s for s in deployment.services if not args.only or s.name in args.only]
     unknown = set(args.only or []) - {s.name for s in deployment.services}

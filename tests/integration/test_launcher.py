@@ -116,3 +116,23 @@ def test_up_refuses_an_override_of_an_unknown_section(tmp_path: Path) -> None:
     result = _up(tmp_path, ECHO, "--set", "nosuch.key=1")
     assert result.returncode == 2
     assert "unknown section 'nosuch'" in result.stderr
+
+
+def test_a_fresh_mission_never_reuses_another_ones_directory(tmp_path: Path) -> None:
+    first = _up(tmp_path, ECHO)
+    assert first.returncode == 0, first.stderr
+    mission = json.loads((tmp_path / "out" / "run.json").read_text())["mission_id"]
+    again = _up(tmp_path, ECHO)  # the same --out
+    assert again.returncode == 2
+    assert f"already holds mission {mission}" in again.stderr and "--resume" in again.stderr
+    resumed = subprocess.run(
+        [sys.executable, "deploy/up.py", "--deployment", str(tmp_path / "deployment.toml"),
+         "--resume", str(tmp_path / "out"), "--port", str(_free_port()), "--rover-id", "up1",
+         "--insecure"],
+        cwd=REPO, capture_output=True, text=True, timeout=90,
+    )
+    assert resumed.returncode == 0, resumed.stderr
+    assert f"resuming mission {mission}" in resumed.stderr
+    assert json.loads((tmp_path / "out" / "run.json").read_text())["mission_id"] == mission
+    config = json.loads((tmp_path / "out" / "config.json").read_text())
+    assert config["common"]["mission_id"] == mission

@@ -57,9 +57,20 @@ def test_short_mission_end_to_end(reports: tuple[dict, dict, Path]) -> None:
     assert (out / "fig_final.png").stat().st_size > 10_000
 
 
+def _stable(report: dict) -> dict:
+    """The report without what differs between runs by design: wall time, the mission id."""
+    out = {k: v for k, v in report.items() if k != "wall_s"}
+    run = dict(out.get("run", {}))
+    assert run.pop("mission_id", "").startswith("bl-eto-s1-")
+    run["config"] = {**run.get("config", {})}
+    run["config"]["common"] = {
+        k: v for k, v in run["config"].get("common", {}).items() if k != "mission_id"
+    }
+    out["run"] = run
+    return out
+
+
 def test_same_seed_same_mission(reports: tuple[dict, dict, Path]) -> None:
     a, b, _ = reports
-    volatile = {"wall_s"}
-    a_stable = {k: v for k, v in a.items() if k not in volatile}
-    b_stable = {k: v for k, v in b.items() if k not in volatile}
-    assert a_stable == b_stable
+    assert a["run"]["mission_id"] != b["run"]["mission_id"]  # two missions, one outcome
+    assert _stable(a) == _stable(b)
