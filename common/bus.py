@@ -141,6 +141,7 @@ class BusConfig(BaseModel):
             "connect": {"endpoints": self.connect, "timeout_ms": self.connect_timeout_ms},
             "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
             "transport": {"link": {"tx": {"lease": self.lease_ms}}},
+            "queries_default_timeout": ROUTER_QUERY_TIMEOUT_MS,  # each request sets its own
         }
         if cred is not None:
             conf["transport"]["link"]["tls"] = tls_connect_config(cred)
@@ -761,6 +762,11 @@ class LivelinessWatch(AsyncIterator[tuple[str, bool]]):
                 self._sub.undeclare()
 
 
+#: How long the router lets a query run before it ends it [ms]: longer than any request's
+#: own timeout (the executive's longest, a drive, is 120 s).
+ROUTER_QUERY_TIMEOUT_MS = 600_000
+
+
 class RouterSecurity(BaseModel):
     """The router's side of mutual TLS and the access rules it enforces."""
 
@@ -790,6 +796,9 @@ class Router:
             "listen": {"endpoints": listen},
             "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
             "adminspace": {"enabled": admin},
+            # the router would end a query after its default 10 s with no reply at all: the
+            # caller's own timeout (a drive may take minutes on a slow machine) decides
+            "queries_default_timeout": ROUTER_QUERY_TIMEOUT_MS,
         }
         if security is not None:
             bad = [e for e in listen if not e.startswith("tls/")]

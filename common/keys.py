@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from common.wiring import ALIVE_ALL_PATH, ALIVE_PATH, KEYS, Scope
+from common.wiring import ALIVE_ALL_PATH, ALIVE_PATH, HEALTH_PATH, KEYS, Scope
 
 
 @dataclass(frozen=True)
@@ -70,6 +70,10 @@ class RoverKeys:
     @property
     def alive_all(self) -> str:
         return self.scoped("rover", ALIVE_ALL_PATH)
+
+    def health(self, service: str) -> str:
+        """Where ``service`` publishes its heartbeat."""
+        return self.scoped("rover", HEALTH_PATH.format(service=service))
 
     # families of the Earth-Mars link: <family>/<topic>
     def uplinked(self, topic: str) -> str:

@@ -268,6 +268,16 @@ class Ack(Message):
 # Mission clock and the rover's state (published by the simulator bridge)
 
 
+class Heartbeat(Message):
+    """A service's event loop is alive (published from the loop every ``heartbeat_s``; the
+    launcher kills and restarts a service whose heartbeats stop while its process lives)."""
+
+    service: Name
+    seq: Count
+    loop_lag_ms: Duration = Field(description="how late the loop woke for this beat [ms]")
+    uptime_s: Duration = Field(description="wall time since the service went active [s]")
+
+
 class ClockTick(Message):
     """Mission time, published by the simulator bridge whenever it advances."""
 

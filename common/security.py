@@ -377,6 +377,12 @@ def role_grants(
     grants = [g for port in role.ports for g in port_grants(port, keys, subscriptions)]
     if role.token:
         grants.append(("ingress", "liveliness_token", keys.alive(role.name)))
+        beat = keys.health(role.name)
+        grants.append(("ingress", "put", beat))
+        grants += [
+            ("egress", "declare_subscriber", e)
+            for e in sorted({beat, *(e for e in subscriptions if chunks_intersect(e, beat))})
+        ]
     for scope, path in role.extra_subscriptions:
         grants.append(("ingress", "declare_subscriber", keys.scoped(scope, path)))
     return grants
@@ -437,6 +443,7 @@ def acl_table(rover_id: str = "<id>") -> list[tuple[str, str, str, str]]:
                 rows.append((name, port.kind, keys.key(port.key), KEYS[port.key].doc))
         if role.token:
             rows.append((name, "token", keys.alive(name), "its own liveliness token"))
+            rows.append((name, "pub", keys.health(name), "its own heartbeat"))
         for scope, path in role.extra_subscriptions:
             rows.append((name, "declare sub", keys.scoped(scope, path), "receives per key"))
     return rows

@@ -34,7 +34,7 @@ from pydantic import BaseModel, Field
 from common.bus import Bus, BusConfig, Subscription
 from common.clock import MAX_JUMP_S, MissionClock
 from common.keys import RoverKeys
-from common.messages import Message
+from common.messages import Heartbeat, Message
 from common.security import SecurityError
 from common.time_model import TimeModel
 from common.wiring import NODES, Port, chunks_intersect
@@ -68,6 +68,13 @@ class ServiceConfig(BaseModel):
     )
     time_model: TimeModel = Field(
         default_factory=TimeModel, description="mission time model, shared ([common])"
+    )
+    heartbeat_s: float = Field(
+        0.5,
+        gt=0.0,
+        le=10.0,
+        description="period of the heartbeat published from the event loop [s wall]; the "
+        "launcher's watchdog kills a service silent for its watchdog_s",
     )
     clock_max_jump_s: float = Field(
         MAX_JUMP_S,
@@ -170,6 +177,26 @@ class Service:
         task.add_done_callback(self._bg.discard)
         return task
 
+    async def _heartbeat(self) -> None:
+        """Prove the event loop is alive: a `Heartbeat` every ``heartbeat_s`` from the loop
+        itself (a frozen or blocked process falls silent; its liveliness token would not)."""
+        loop = asyncio.get_running_loop()
+        period = self.config.heartbeat_s
+        key, t0 = self.keys.health(self.name), loop.time()
+        due, seq = t0, 0
+        while True:
+            due += period
+            await asyncio.sleep(max(0.0, due - loop.time()))
+            now = loop.time()
+            lag = max(0.0, now - due)
+            if lag > period:
+                due = now  # a long stall: beat now, do not fire a burst to catch up
+            self.bus.publish(
+                key,
+                Heartbeat(service=self.name, seq=seq, loop_lag_ms=lag * 1e3, uptime_s=now - t0),
+            )
+            seq += 1
+
     def state_path(self, *parts: str) -> Path:
         path = Path(self.config.state_dir, self.config.rover_id, self.name, *parts)
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -188,6 +215,8 @@ class Service:
                 if key and "*" not in key:
                     self.bus.declare_publisher(key)
             self.bus.declare_token(self.keys.alive(self.name))
+            beats = asyncio.ensure_future(self._heartbeat())
+            self._bg.add(beats)
             self.log.info("active")
             run = asyncio.ensure_future(self.run())
             stop = asyncio.ensure_future(self.stopping.wait())

@@ -37,6 +37,7 @@ from common.messages import (
     FinePlanRequest,
     GroundImaged,
     GroundTruth,
+    Heartbeat,
     Image,
     ImageLabel,
     ImageTruth,
@@ -113,11 +114,16 @@ KEYS: dict[str, Key] = {
     "ground_uplink_all": Key("uplink/**", "what the ground sends", scope="ground"),
     "ground_prior": Key("uplink/prior", "the science prior, sent", scope="ground"),
     "ground_received_all": Key("received/**", "what the ground hears", scope="ground"),
+    # health: every service's heartbeat, published on health/<service> (implicit, like its
+    # liveliness token)
+    "health_all": Key("health/*", "heartbeats of the services' event loops"),
 }
 
 #: Liveliness tokens: one per service while it is active, ``alive/<service>``.
 ALIVE_PATH = "alive/{service}"
 ALIVE_ALL_PATH = "alive/*"
+#: Heartbeats: every service publishes `Heartbeat` on ``health/<service>`` from its loop.
+HEALTH_PATH = "health/{service}"
 
 
 @dataclass(frozen=True)
@@ -263,7 +269,7 @@ class Role:
 
     name: str
     ports: tuple[Port, ...]
-    token: bool = True  # declares rover/<id>/alive/<name> while active
+    token: bool = True  # declares rover/<id>/alive/<name> and beats on health/<name>
     doc: str = ""
     #: key expressions (scope, path) it may declare a subscriber on beyond its ports' keys;
     #: what it receives is still filtered key by key
@@ -283,7 +289,7 @@ def observer_ports() -> tuple[Port, ...]:
         for name, port in served.items()
         if KEYS[name].readonly and not KEYS[name].sealed
     )
-    return (*subs, *calls, WATCH)
+    return (*subs, *calls, WATCH, Port("sub", "health_all", Heartbeat))
 
 
 def roles() -> dict[str, Role]:

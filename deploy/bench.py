@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import inspect
 import json
 import sys
 import time
@@ -29,6 +30,9 @@ def main(argv: list[str] | None = None) -> int:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("name", choices=sorted(BENCHES), help="which benchmark to run")
+    parser.add_argument(
+        "options", nargs=argparse.REMAINDER, help="the benchmark's own flags (e.g. bus --secure)"
+    )
     args = parser.parse_args(argv)
     try:
         module = importlib.import_module(BENCHES[args.name])
@@ -36,7 +40,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"bench {args.name}: not available ({exc})", file=sys.stderr)
         return 2
     t0 = time.perf_counter()
-    result = module.run()
+    takes_flags = "argv" in inspect.signature(module.run).parameters
+    if args.options and not takes_flags:
+        parser.error(f"bench {args.name} takes no options: {' '.join(args.options)}")
+    result = module.run(args.options) if takes_flags else module.run()
     result["bench"] = args.name
     result["bench_wall_s"] = round(time.perf_counter() - t0, 2)
     print(json.dumps(result, default=float))

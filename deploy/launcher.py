@@ -2,14 +2,27 @@
 
 The deployment file (``deploy/deployment.toml``) is the whole wiring, in the spirit of a ROS 2
 launch description or a dora dataflow: a router, then one entry per service with its module,
-arguments, environment, restart policy and readiness timeout. Argument strings may use the
-substitutions ``{config}``, ``{connect}``, ``{rover_id}``, ``{out}``, ``{seed}``, ``{method}``
-and ``{minutes}``.
+arguments, environment, restart policy, readiness timeout and launch order. Argument strings
+may use the substitutions ``{config}``, ``{connect}``, ``{rover_id}``, ``{out}``, ``{seed}``,
+``{method}`` and ``{minutes}``.
 
 The supervisor starts every process with `subprocess` (fork + exec, never a bare fork, which
-hangs zenoh sessions), prefixes and streams their logs (and keeps each in ``<out>/logs``), waits
-for every liveliness token, restarts a process that dies according to its policy with a bounded
-count, and stops everything with SIGTERM (then SIGKILL after a grace period).
+hangs zenoh sessions) in its own process group, and then keeps it alive:
+
+- **logs**: every process's output is kept in ``<out>/logs/<name>.log`` (and echoed with a name
+  prefix when asked); the reader never blocks a child: it reads in chunks, cuts over-long lines
+  with a marker and escapes control characters before they reach a terminal;
+- **health**: each service publishes a heartbeat from its event loop (`common.service`); one
+  that falls silent for ``watchdog_s`` while its process still exists (frozen with SIGSTOP,
+  or a blocked loop) is killed with SIGKILL and restarted;
+- **restarts** follow the policy with an exponential back-off (``restart_delay_s`` doubling up
+  to ``restart_max_delay_s``); ``max_restarts`` counts the restarts since the process last ran
+  for ``stable_s``, so a service that crashes once an hour is never given up;
+- **critical or not**: a critical service that fails for good stops the mission; a
+  non-critical one (the ground station, the link, the evaluator) is recorded as missing and
+  the mission goes on (`Supervisor.health` says what was missing);
+
+and stops everything with SIGTERM (then SIGKILL after a grace period).
 """
 
 from __future__ import annotations
@@ -26,13 +39,23 @@ import tomllib
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 from pydantic import BaseModel, Field
+
+from common.codec import safe_text
 
 log = logging.getLogger("up")
 
 REPO = Path(__file__).resolve().parent.parent
+
+#: Longest log line kept [bytes]; the rest of a longer line is replaced by a marker.
+MAX_LINE = 8192
+#: No sign of the bus for this long means the bus is out, not every service [s] (longer than
+#: the router probe's period, shorter than a service's watchdog_s).
+BUS_QUIET_S = 2.0
+#: After a bus outage, time every service gets to reconnect before the watchdog resumes [s].
+OUTAGE_GRACE_S = 10.0
 
 
 class ServiceSpec(BaseModel):
@@ -43,12 +66,36 @@ class ServiceSpec(BaseModel):
     args: list[str] = Field(default_factory=list, description="arguments (substitutions allowed)")
     env: dict[str, str] = Field(default_factory=dict, description="extra environment")
     restart: Literal["never", "on-failure", "always"] = "on-failure"
-    max_restarts: int = Field(3, ge=0, description="restarts before the service counts as failed")
-    restart_delay_s: float = Field(1.0, ge=0.0, description="wait before a restart [s]")
+    max_restarts: int = Field(
+        3, ge=0, description="restarts in a row (without a stable run between) before giving up"
+    )
+    restart_delay_s: float = Field(0.5, ge=0.0, description="first wait before a restart [s]")
+    restart_max_delay_s: float = Field(
+        8.0, ge=0.0, description="the back-off doubles the wait up to this [s]"
+    )
+    stable_s: float = Field(
+        30.0, gt=0.0, description="a run this long resets the restart count and back-off [s]"
+    )
     ready_timeout_s: float = Field(60.0, gt=0.0, description="time to raise its token [s]")
     liveliness: bool = Field(True, description="whether it declares rover/<id>/alive/<name>")
+    heartbeat: bool = Field(True, description="whether it publishes rover/<id>/health/<name>")
+    watchdog_s: float = Field(
+        3.0,
+        gt=0.0,
+        description="heartbeat silence after which a running process counts as hung [s]",
+    )
+    critical: bool = Field(
+        True,
+        description="the mission cannot go on without it: failing for good stops the mission "
+        "(false: recorded as missing, the mission goes on)",
+    )
     mission_end: bool = Field(
         False, description="the mission is over when this process exits with code 0"
+    )
+    mission_end_fallback: bool = Field(
+        False,
+        description="the mission is also over when this one exits with code 0 once every "
+        "mission_end process has failed for good (the executive, if the evaluator is lost)",
     )
     start_after: list[str] = Field(
         default_factory=list,
@@ -79,10 +126,69 @@ class Child:
     env: dict[str, str]
     log_path: Path
     proc: asyncio.subprocess.Process | None = None
-    restarts: int = 0
+    restarts: int = 0  # restarts since the last stable run
+    total_restarts: int = 0
+    watchdog_kills: int = 0
+    started_at: float = 0.0  # monotonic
+    last_beat: float | None = None  # monotonic; None until the first heartbeat of this run
     failed: bool = False
     finished: bool = False
+    exits: list[int] = field(default_factory=list)
     tail: collections.deque[str] = field(default_factory=lambda: collections.deque(maxlen=20))
+
+
+def restart_delay(spec: ServiceSpec, attempt: int) -> float:
+    """Wait before restart number ``attempt`` (1-based) [s]: doubling from the first delay."""
+    return min(spec.restart_max_delay_s, spec.restart_delay_s * 2.0 ** max(0, attempt - 1))
+
+
+class LineSplitter:
+    """Bytes of a child's output in, complete log lines out; memory bounded whatever comes.
+
+    Each line is cut to ``limit`` bytes with a marker, decoded with replacement and its
+    control characters escaped (a child's output cannot move the operator's cursor or forge
+    a line). A line that runs past ``limit`` without a newline is emitted once, cut, as soon
+    as it is that long; what follows up to its newline is counted, not kept.
+    """
+
+    def __init__(self, limit: int = MAX_LINE) -> None:
+        self.limit = limit
+        self._rest = b""
+        self._skipping = False  # inside a runaway line already emitted
+
+    def feed(self, chunk: bytes) -> list[str]:
+        lines: list[str] = []
+        data = self._rest + chunk
+        while True:
+            end = data.find(b"\n")
+            if self._skipping:
+                if end < 0:
+                    data = b""
+                    break
+                self._skipping = False
+                data = data[end + 1 :]
+                continue
+            if end < 0:
+                if len(data) > self.limit:  # a runaway line: emit the head now
+                    lines.append(_clean(data[: self.limit], self.limit) + " ...[line cut]")
+                    self._skipping, data = True, b""
+                break
+            lines.append(_clean(data[:end], self.limit))
+            data = data[end + 1 :]
+        self._rest = data
+        return [line for line in lines if line]
+
+    def close(self) -> list[str]:
+        """The last line, if the output did not end with a newline."""
+        rest, self._rest = self._rest, b""
+        return [] if self._skipping or not rest else [_clean(rest, self.limit)]
+
+
+def _clean(raw: bytes, limit: int) -> str:
+    cut = len(raw) - limit
+    text = raw[:limit].decode(errors="replace").rstrip("\r")
+    text = "".join(c if c == "\t" or c.isprintable() else safe_text(c) for c in text)
+    return text + (f" ...[{cut} bytes cut]" if cut > 0 else "")
 
 
 class Supervisor:
@@ -96,6 +202,10 @@ class Supervisor:
         self.stopping = False
         self.mission_over = asyncio.Event()
         self.failure = asyncio.Event()
+        self.events: list[dict[str, Any]] = []  # what happened, for <out>/health.json
+        self._t0 = time.monotonic()
+        self._bus_ok_at = self._t0
+        self._grace_until = 0.0
         (out / "logs").mkdir(parents=True, exist_ok=True)
 
     def add(self, spec: ServiceSpec, argv: list[str], env: dict[str, str] | None = None) -> Child:
@@ -108,6 +218,13 @@ class Supervisor:
         self.children[spec.name] = child
         return child
 
+    def _event(self, child: Child, what: str, **detail: Any) -> None:
+        self.events.append(
+            {"t_wall_s": round(time.monotonic() - self._t0, 3), "service": child.spec.name,
+             "event": what, **detail}
+        )
+
+    # start ----------------------------------------------------------------------------
     async def start_all(self) -> None:
         """Start every process that waits for nobody (see `start_deferred`)."""
         for child in self.children.values():
@@ -150,27 +267,99 @@ class Supervisor:
             cwd=str(REPO),
             start_new_session=True,  # own process group: Ctrl-C reaches us, we stop them
         )
+        child.started_at = time.monotonic()
+        child.last_beat = None
         log.info("started %s (pid %d)", child.spec.name, child.proc.pid)
 
+    # logs -----------------------------------------------------------------------------
     async def _pump(self, child: Child) -> None:
+        """Copy the child's output to its log (and the terminal): never blocks the child."""
         assert child.proc is not None and child.proc.stdout is not None
+        splitter = LineSplitter()
         with open(child.log_path, "a", encoding="utf-8") as fh:
-            async for raw in child.proc.stdout:
-                line = raw.decode(errors="replace").rstrip()
-                if not line:
-                    continue
-                child.tail.append(line)
-                fh.write(line + "\n")
+            while True:
+                chunk = await child.proc.stdout.read(65536)
+                lines = splitter.feed(chunk) if chunk else splitter.close()
+                for line in lines:
+                    child.tail.append(line)
+                    fh.write(line + "\n")
+                    if self.echo:
+                        print(f"[{child.spec.name:>14}] {line}", flush=True)
                 fh.flush()
-                if self.echo:
-                    print(f"[{child.spec.name:>14}] {line}", flush=True)
+                if not chunk:
+                    return
 
+    # health ---------------------------------------------------------------------------
+    def bus_ok(self) -> None:
+        """Evidence that the bus carries messages (a heartbeat, or the router answering)."""
+        now = time.monotonic()
+        if now - self._bus_ok_at > BUS_QUIET_S:  # the bus is back after an outage
+            self.grace(now)
+        self._bus_ok_at = now
+
+    def grace(self, now: float | None = None) -> None:
+        """Every service gets ``OUTAGE_GRACE_S`` to reconnect (the router was restarted)."""
+        now = time.monotonic() if now is None else now
+        self._grace_until = now + OUTAGE_GRACE_S
+        for other in self.children.values():
+            if other.last_beat is not None:
+                other.last_beat = now
+
+    def heard(self, name: str) -> None:
+        """A heartbeat of ``name`` arrived (from up.py's subscription)."""
+        self.bus_ok()
+        child = self.children.get(name)
+        if child is not None and child.proc is not None and child.proc.returncode is None:
+            child.last_beat = time.monotonic()
+
+    def silent(self, child: Child, now: float) -> float | None:
+        """Seconds since ``child``'s last heartbeat if it counts as hung, else None."""
+        if not child.spec.heartbeat or child.last_beat is None or child.proc is None:
+            return None
+        if child.proc.returncode is not None:
+            return None
+        quiet = now - child.last_beat
+        return quiet if quiet > child.spec.watchdog_s else None
+
+    def kill(self, child: Child, reason: str) -> None:
+        """SIGKILL ``child``'s process group (its watcher restarts it per policy)."""
+        if child.proc is None or child.proc.returncode is not None:
+            return
+        log.error("%s: %s: killing it (pid %d)", child.spec.name, reason, child.proc.pid)
+        self._event(child, "killed", reason=reason)
+        child.last_beat = None
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(child.proc.pid, signal.SIGKILL)
+
+    async def watchdog(self, period_s: float = 0.25) -> None:
+        """Kill every service whose heartbeat has stopped although its process is there.
+
+        Only while the bus itself works (`bus_ok`: heartbeats arrive or the router answers):
+        with no such evidence for ``BUS_QUIET_S`` (the router is down or restarting) silence
+        says nothing about the services, and once the bus is back every service has
+        ``OUTAGE_GRACE_S`` to reconnect before it can count as hung.
+        """
+        while not self.stopping:
+            now = time.monotonic()
+            if now - self._bus_ok_at > BUS_QUIET_S or now < self._grace_until:
+                await asyncio.sleep(period_s)
+                continue
+            for child in self.children.values():
+                quiet = self.silent(child, now)
+                if quiet is not None:
+                    child.watchdog_kills += 1
+                    self.kill(child, f"no heartbeat for {quiet:.1f} s (frozen or hung)")
+            await asyncio.sleep(period_s)
+
+    # restarts -------------------------------------------------------------------------
     async def _watch(self, child: Child) -> None:
         while True:
             pump = asyncio.ensure_future(self._pump(child))
+            assert child.proc is not None
             code = await child.proc.wait()
             with contextlib.suppress(Exception):
                 await asyncio.wait_for(pump, 2.0)
+            child.exits.append(code)
             if self.stopping:
                 child.finished = True
                 return
@@ -179,6 +368,15 @@ class Supervisor:
                 child.finished = True
                 self.mission_over.set()
                 return
+            if code == 0 and child.spec.mission_end_fallback and self._mission_end_lost():
+                log.info("%s finished and no mission_end process is left: mission over",
+                         child.spec.name)
+                child.finished = True
+                self.mission_over.set()
+                return
+            ran = time.monotonic() - child.started_at
+            if ran >= child.spec.stable_s:
+                child.restarts = 0  # it was stable: a new run of bad luck starts from zero
             policy = child.spec.restart
             wants = policy == "always" or (policy == "on-failure" and code != 0)
             if not wants:
@@ -187,36 +385,71 @@ class Supervisor:
                     log.error(
                         "%s exited with code %d (restart policy: never)", child.spec.name, code
                     )
-                    child.failed = True
-                    self.failure.set()
+                    self._fail(child)
                 else:
                     log.info("%s exited cleanly", child.spec.name)
                 return
             if child.restarts >= child.spec.max_restarts:
                 log.error(
-                    "%s exited with code %d after %d restarts: giving up",
+                    "%s exited with code %d after %d restarts in a row: giving up",
                     child.spec.name,
                     code,
                     child.restarts,
                 )
                 self._print_tail(child)
-                child.failed = True
                 child.finished = True
-                self.failure.set()
+                self._fail(child)
                 return
             child.restarts += 1
+            child.total_restarts += 1
+            delay = restart_delay(child.spec, child.restarts)
             log.warning(
-                "%s exited with code %d: restart %d/%d in %.1f s",
+                "%s exited with code %d after %.1f s: restart %d/%d in %.1f s",
                 child.spec.name,
                 code,
+                ran,
                 child.restarts,
                 child.spec.max_restarts,
-                child.spec.restart_delay_s,
+                delay,
             )
-            await asyncio.sleep(child.spec.restart_delay_s)
+            self._event(child, "exited", code=code, ran_s=round(ran, 3), restart_in_s=delay)
+            await asyncio.sleep(delay)
             if self.stopping:
                 return
             await self._spawn(child)
+            self._event(child, "restarted", pid=child.proc.pid if child.proc else None)
+
+    def _mission_end_lost(self) -> bool:
+        ends = [c for c in self.children.values() if c.spec.mission_end]
+        return bool(ends) and all(c.failed for c in ends)
+
+    def _fail(self, child: Child) -> None:
+        child.failed = True
+        self._event(child, "failed", critical=child.spec.critical)
+        if child.spec.critical:
+            self.failure.set()
+        else:
+            log.error(
+                "%s failed for good; it is not critical: the mission goes on without it",
+                child.spec.name,
+            )
+
+    def health(self) -> dict[str, Any]:
+        """What happened to the processes: for ``<out>/health.json`` and the report."""
+        return {
+            "services": {
+                name: {
+                    "restarts": c.total_restarts,
+                    "watchdog_kills": c.watchdog_kills,
+                    "exit_codes": c.exits,
+                    "failed_for_good": c.failed,
+                    "critical": c.spec.critical,
+                }
+                for name, c in self.children.items()
+            },
+            "missing": sorted(n for n, c in self.children.items() if c.failed),
+            "events": self.events,
+        }
 
     def _print_tail(self, child: Child) -> None:
         log.error("last lines of %s (full log: %s):", child.spec.name, child.log_path)
@@ -232,6 +465,7 @@ class Supervisor:
             log.error("%s did not come up (%s)", name, state)
             self._print_tail(child)
 
+    # stop -----------------------------------------------------------------------------
     async def stop_all(self, grace_s: float = 5.0) -> None:
         """SIGTERM every process group (reverse start order), SIGKILL what is left."""
         self.stopping = True
@@ -242,6 +476,7 @@ class Supervisor:
         ]
         for child in children:
             with contextlib.suppress(ProcessLookupError):
+                os.killpg(child.proc.pid, signal.SIGCONT)  # a stopped one must hear the TERM
                 os.killpg(child.proc.pid, signal.SIGTERM)
         deadline = time.monotonic() + grace_s
         for child in children:

@@ -26,7 +26,7 @@ from pathlib import Path
 from common import runinfo
 from common.bus import Bus, BusConfig, BusSecurity
 from common.keys import RoverKeys
-from common.messages import MissionStatus
+from common.messages import Heartbeat, MissionStatus
 from common.security import SecurityError, ensure_pki, zenoh_client_file
 from common.service import apply_overrides, read_config_file
 from deploy.launcher import REPO, Deployment, ServiceSpec, Supervisor, python_argv
@@ -251,7 +251,8 @@ async def run(args: argparse.Namespace) -> int:
             liveliness=False,
             args=["--listen", endpoint, *secured],
             restart="on-failure",
-            max_restarts=2,
+            max_restarts=5,
+            heartbeat=False,  # watched by watch_router instead
         )
         sup.add(router, python_argv(router.module, router.args))
     for spec in specs:
@@ -274,6 +275,12 @@ async def run(args: argparse.Namespace) -> int:
             ),
         )
         async with Bus(bus_config) as bus:
+            guards = [
+                asyncio.ensure_future(follow_health(bus, keys, sup)),
+                asyncio.ensure_future(sup.watchdog()),
+            ]
+            if "router" in sup.children:
+                guards.append(asyncio.ensure_future(watch_router(bus, keys, sup)))
             wanted = [keys.alive(s.name) for s in specs if s.liveliness]
             timeout = max([s.ready_timeout_s for s in specs] or [1.0])
 
@@ -322,6 +329,8 @@ async def run(args: argparse.Namespace) -> int:
             waits = {asyncio.ensure_future(e.wait()) for e in (stop, sup.mission_over, sup.failure)}
             await asyncio.wait(waits, return_when=asyncio.FIRST_COMPLETED)
             progress.cancel()
+            for task in guards:
+                task.cancel()
             if sup.failure.is_set():
                 code = 1
             elif stop.is_set():
@@ -329,16 +338,77 @@ async def run(args: argparse.Namespace) -> int:
                 code = 130
     finally:
         await sup.stop_all()
-        failed = [c.spec.name for c in sup.children.values() if c.failed]
+        failed = [c for c in sup.children.values() if c.failed]
         if failed:
-            log.error("failed for good: %s", ", ".join(failed))
-            code = code or 1
+            log.error("failed for good: %s", ", ".join(c.spec.name for c in failed))
+            if any(c.spec.critical for c in failed):
+                code = code or 1
+    record_health(out, sup.health())
     report = out / "report.json"
     if code == 0 and report.exists():
-        summary = json.loads(report.read_text())
-        print(json.dumps(summary, indent=1))
+        print(summary_line(json.loads(report.read_text())), flush=True)
     log.info("outputs in %s (%.1f s wall)", out, time.monotonic() - t0)
     return code
+
+
+async def follow_health(bus: Bus, keys: RoverKeys, sup: Supervisor) -> None:
+    """Feed every heartbeat to the supervisor's watchdog."""
+    async for _key, beat in bus.subscribe(keys.health_all, Heartbeat):
+        sup.heard(beat.service)
+
+
+async def watch_router(
+    bus: Bus, keys: RoverKeys, sup: Supervisor, period_s: float = 1.0, timeout_s: float = 1.0
+) -> None:
+    """The router has no heartbeat of its own: ask it for the liveliness tokens it holds (it
+    answers in milliseconds); twice unanswered within ``timeout_s`` while its process lives
+    means frozen or hung, and it is killed so its watcher restarts it."""
+    router = sup.children["router"]
+    slow, pid = 0, router.proc.pid if router.proc else None
+    while True:
+        await asyncio.sleep(period_s)
+        if router.proc is None or router.proc.returncode is not None:
+            slow = 0
+            continue
+        if router.proc.pid != pid:  # restarted: give every service time to reconnect
+            pid = router.proc.pid
+            sup.grace()
+        t = time.monotonic()
+        with contextlib.suppress(Exception):
+            await bus.alive(keys.alive_all, timeout=timeout_s)
+        fast = time.monotonic() - t < timeout_s
+        if fast:
+            sup.bus_ok()
+        slow = 0 if fast else slow + 1
+        if slow >= 2:
+            router.watchdog_kills += 1
+            sup.kill(router, f"unanswered for {2 * timeout_s:.0f} s (frozen or hung)")
+            slow = 0
+
+
+def record_health(out: Path, health: dict) -> None:
+    """``<out>/health.json``, and the same under ``health`` in report.json: what restarted,
+    what the watchdog killed, and what was missing when the mission ended."""
+    (out / "health.json").write_text(json.dumps(health, indent=1))
+    report = out / "report.json"
+    if report.exists():
+        data = json.loads(report.read_text())
+        data["health"] = health
+        tmp = report.with_suffix(".tmp")
+        tmp.write_text(json.dumps(data, indent=1))
+        tmp.replace(report)
+
+
+def summary_line(report: dict) -> str:
+    """One line of what the mission achieved (report.json has the rest)."""
+    missing = report.get("health", {}).get("missing") or []
+    return (
+        f"mission {report.get('method')} seed {report.get('seed')}: "
+        f"{report.get('rocks_found')}/{report.get('rocks_total')} rocks found, "
+        f"{report.get('path_length_m', 0.0):.0f} m driven, {report.get('images')} images, "
+        f"{report.get('false_detections')} false detections"
+        + (f"; missing: {', '.join(missing)}" if missing else "")
+    )
 
 
 def main(argv: list[str] | None = None) -> int:

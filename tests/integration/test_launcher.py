@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import json
+import os
+import signal
 import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
@@ -136,3 +139,87 @@ def test_a_fresh_mission_never_reuses_another_ones_directory(tmp_path: Path) -> 
     assert json.loads((tmp_path / "out" / "run.json").read_text())["mission_id"] == mission
     config = json.loads((tmp_path / "out" / "config.json").read_text())
     assert config["common"]["mission_id"] == mission
+
+
+SLEEPER = """
+[[service]]
+name = "sleeper"
+module = "tests.support.sleeper"
+args = ["{seconds}"{extra}]
+liveliness = false
+heartbeat = false
+mission_end = true
+"""
+
+
+def test_a_frozen_service_is_killed_by_the_watchdog_and_restarted(tmp_path: Path) -> None:
+    """SIGSTOP keeps a process (and its liveliness token) alive; its heartbeat stops."""
+    proc = subprocess.Popen(
+        [sys.executable, "deploy/up.py", "--deployment", str(tmp_path / "d.toml"), "--out",
+         str(tmp_path / "out"), "--port", str(_free_port()), "--rover-id", "up2", "--insecure"],
+        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )
+    (tmp_path / "d.toml").write_text(ECHO + SLEEPER.format(seconds=25, extra=""))
+    lines: list[str] = []
+    pid = None
+    deadline = time.monotonic() + 60
+    assert proc.stdout is not None
+    for line in proc.stdout:  # wait for the echo service, then freeze it
+        lines.append(line)
+        if "started echo (pid" in line:
+            pid = int(line.rsplit("pid ", 1)[1].split(")")[0])
+        if pid and "all 1 services up" in line:
+            break
+        assert time.monotonic() < deadline, "".join(lines)
+    assert pid is not None
+    time.sleep(1.0)  # a few heartbeats first
+    os.killpg(pid, signal.SIGSTOP)
+    frozen = time.monotonic()
+    detected = None
+    for line in proc.stdout:
+        lines.append(line)
+        if "echo: no heartbeat" in line:
+            detected = time.monotonic() - frozen
+        if "started echo (pid" in line and f"pid {pid})" not in line:
+            break
+        assert time.monotonic() - frozen < 30, "".join(lines)
+    proc.terminate()
+    proc.wait(timeout=30)
+    text = "".join(lines)
+    assert detected is not None, text
+    assert detected < 10.0, f"detected after {detected:.1f} s"  # bound: watchdog_s = 3 s
+    assert "(frozen or hung): killing it" in text and "restart 1/3" in text
+
+
+def test_a_non_critical_service_that_fails_for_good_does_not_stop_the_mission(
+    tmp_path: Path,
+) -> None:
+    result = _up(
+        tmp_path,
+        SLEEPER.format(seconds=6, extra="")
+        + """
+[[service]]
+name = "crasher"
+module = "tests.support.crasher"
+max_restarts = 1
+restart_delay_s = 0.1
+critical = false
+liveliness = false
+""",
+    )
+    assert result.returncode == 0, result.stderr
+    assert "not critical: the mission goes on without it" in result.stderr
+    health = json.loads((tmp_path / "out" / "health.json").read_text())
+    assert health["missing"] == ["crasher"]
+    assert health["services"]["crasher"]["exit_codes"] == [3, 3]
+
+
+def test_a_child_that_writes_a_huge_line_is_logged_cut_and_never_blocked(tmp_path: Path) -> None:
+    result = _up(tmp_path, SLEEPER.format(seconds=0.5, extra=', "--long-line", "100000"'))
+    assert result.returncode == 0, result.stderr
+    log = (tmp_path / "out" / "logs" / "sleeper.log").read_text()
+    first = log.splitlines()[0]
+    assert first.startswith("xxxx") and first.endswith("...[line cut]") and len(first) < 9000
+    assert log.splitlines()[1].startswith("escape")  # the rest of the long line was dropped
+    assert "escape \\x1b[31mred" in log  # the terminal escape is shown, not obeyed
+    assert "still writing" in log and "sleeper done" in log

@@ -15,6 +15,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.support.reports import stable
+
 REPO = Path(__file__).resolve().parents[2]
 MINUTES = 4.0
 
@@ -57,20 +59,34 @@ def test_short_mission_end_to_end(reports: tuple[dict, dict, Path]) -> None:
     assert (out / "fig_final.png").stat().st_size > 10_000
 
 
-def _stable(report: dict) -> dict:
-    """The report without what differs between runs by design: wall time, the mission id."""
-    out = {k: v for k, v in report.items() if k != "wall_s"}
-    run = dict(out.get("run", {}))
-    assert run.pop("mission_id", "").startswith("bl-eto-s1-")
-    run["config"] = {**run.get("config", {})}
-    run["config"]["common"] = {
-        k: v for k, v in run["config"].get("common", {}).items() if k != "mission_id"
-    }
-    out["run"] = run
-    return out
-
-
 def test_same_seed_same_mission(reports: tuple[dict, dict, Path]) -> None:
     a, b, _ = reports
     assert a["run"]["mission_id"] != b["run"]["mission_id"]  # two missions, one outcome
-    assert _stable(a) == _stable(b)
+    assert a["run"]["mission_id"].startswith("bl-eto-s1-")
+    assert stable(a) == stable(b)
+
+
+def test_a_frozen_service_and_a_killed_router_lose_nothing(
+    reports: tuple[dict, dict, Path], tmp_path: Path
+) -> None:
+    """The chaos harness on the same seed: map_server frozen (SIGSTOP: only the heartbeat
+    watchdog notices), then the router killed; the mission completes, every detection
+    perception published reaches the map journal and the report, and the outcome is the
+    clean run's (a request in flight when the router died is redone: the drive it was part
+    of may end a few centimetres apart)."""
+    from deploy.chaos import Fault, chaos_mission
+
+    clean, _b, clean_out = reports
+    faults = [Fault("stop", "map_server", 1.5), Fault("kill", "router", 2.5)]
+    record = chaos_mission(
+        1, faults, MINUTES, "bl-eto", tmp_path / "chaos", [], clean_out, REPO / "runs" / "pki"
+    )
+    assert record["exit_code"] == 0, record["log_tail"]
+    assert record["faulted"]["complete"] and not record["missing_services"]
+    assert record["lost"] == {"not_in_report": [], "not_in_journal": []}
+    stop, kill = record["faults"]
+    assert stop["pid"] and stop["detected_after_s"] is not None and stop["back_after_s"]
+    assert kill["pid"] and kill["back_after_s"] is not None
+    for key in ("rocks_found", "detections_total", "images", "coarse_steps"):
+        assert record["faulted"][key] == clean[key], key
+    assert abs(record["faulted"]["path_length_m"] - clean["path_length_m"]) < 1.0

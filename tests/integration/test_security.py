@@ -407,8 +407,9 @@ def test_rules_cover_every_declared_port_and_nothing_else() -> None:
             key = K.alive_all if port.kind == "watch" else K.key(port.key)
             assert any(expr == key for _f, _m, expr in granted), (name, port)
         allowed_keys = {K.alive_all if p.kind == "watch" else K.key(p.key) for p in role.ports}
-        allowed_keys |= {K.alive(name), K.all, K.ground_root + "/**"}
+        allowed_keys |= {K.alive(name), K.health(name), K.all, K.ground_root + "/**"}
         published = [K.key(p.key) for p in role.ports if p.kind == "pub"]
+        published += [K.health(name)] if role.token else []
         for flow, message, expr in granted:  # ... and nothing else
             if (flow, message) == ("egress", "declare_subscriber"):
                 # a publisher hears of the subscriptions that match what it publishes

@@ -24,6 +24,7 @@ import ray
 from deploy.study.results import RESULTS, STUDY, append_result, read_results
 from deploy.study.runner import Outcome, run_study
 from deploy.study.spec import StudyError, StudyFile, resolve
+from tests.support.reports import stable
 
 MINUTES = 1.5
 
@@ -127,10 +128,7 @@ def test_resume_skips_finished_missions_on_the_local_pool(
     table = json.loads((out / "table.json").read_text())
     assert [r["trials"] for r in table["rows"]] == [1, 1]
     # the same mission on the local pool and on Ray: the same report (same seed, same mission)
-    volatile = {"wall_s"}
-    assert {k: v for k, v in rec["report"].items() if k not in volatile} == {
-        k: v for k, v in on_ray_fixed["report"].items() if k not in volatile
-    }
+    assert stable(rec["report"]) == stable(on_ray_fixed["report"])
     again = run_study(study, engine="local", progress="plain", resume=True, plots=False)
     assert again.ran == [] and len(again.skipped) == 2
 

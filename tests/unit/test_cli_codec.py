@@ -41,3 +41,10 @@ def test_architecture_key_table_is_current() -> None:
 
     text = ARCHITECTURE.read_text()
     assert text == render_architecture(text), "docs/architecture.md is stale: python -m deploy.docs"
+
+
+def test_security_rule_table_is_current() -> None:
+    from deploy.docs import SECURITY, render_security
+
+    text = SECURITY.read_text()
+    assert text == render_security(text), "docs/security.md is stale: python -m deploy.docs"

@@ -1,0 +1,37 @@
+"""The launcher's log reader: bounded memory, cut lines, escaped control characters."""
+
+from __future__ import annotations
+
+from deploy.launcher import LineSplitter, ServiceSpec, restart_delay
+
+
+def test_lines_split_across_chunks_come_out_whole() -> None:
+    s = LineSplitter(limit=100)
+    assert s.feed(b"hel") == []
+    assert s.feed(b"lo\nwor") == ["hello"]
+    assert s.feed(b"ld\n\n") == ["world"]  # empty lines are dropped
+    assert s.close() == []
+
+
+def test_a_runaway_line_is_emitted_once_cut_and_the_rest_dropped() -> None:
+    s = LineSplitter(limit=10)
+    out = s.feed(b"a" * 25)
+    assert out == ["a" * 10 + " ...[line cut]"]
+    assert s.feed(b"a" * 1000) == []  # still the same line: counted, not kept
+    assert s.feed(b"aaa\nnext\n") == ["next"]
+    assert s._rest == b""
+
+
+def test_a_long_complete_line_is_cut_with_the_byte_count() -> None:
+    assert LineSplitter(limit=4).feed(b"abcdefgh\n") == ["abcd ...[4 bytes cut]"]
+
+
+def test_control_characters_are_escaped_not_obeyed() -> None:
+    (line,) = LineSplitter().feed(b"a\x1b[2Jb\tc\x00d\xff\n")
+    assert "\x1b" not in line and "\\x1b[2J" in line and "\t" in line and "\\x00" in line
+    assert "\ufffd" in line  # undecodable bytes are replaced
+
+
+def test_restart_back_off_doubles_to_its_bound() -> None:
+    spec = ServiceSpec(name="x", module="m", restart_delay_s=0.5, restart_max_delay_s=3.0)
+    assert [restart_delay(spec, k) for k in (1, 2, 3, 4, 5)] == [0.5, 1.0, 2.0, 3.0, 3.0]
