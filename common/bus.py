@@ -2,8 +2,9 @@
 
 zenoh-python 1.x has no asyncio API: its callbacks run on zenoh threads, must not block and must
 not call zenoh. Here they only hand bytes to the event loop: subscriptions append to a deque and
-wake the loop once per batch (NOTES: one hand-off per message caps at ~22k msg/s, batching
-reached ~205k msg/s); queries are handed over one by one and answered from the loop.
+wake the loop once per batch (measured on these machines: one hand-off per message caps at
+~22k msg/s, batching reached ~205k msg/s); queries are handed over one by one and answered
+from the loop.
 
 - `Bus.publish` puts a message with congestion control BLOCK (nothing lost under load).
 - `Bus.subscribe` returns an async iterator of ``(key, message)``; undecodable payloads are
@@ -443,6 +444,22 @@ class Bus:
                 key, congestion_control=zenoh.CongestionControl.BLOCK
             )
 
+    async def wait_matching(self, key: str, timeout: float = 5.0) -> bool:
+        """Until a subscriber of ``key`` is known to this session's publisher (zenoh's matching
+        status): a route exists, so what is published next reaches it. False on timeout.
+        Under the access rules a role learns only of subscriptions it may publish to."""
+        self.declare_publisher(key)
+        return await _poll(lambda: self._publishers[key].matching_status.matching, timeout)
+
+    async def wait_queryable(self, key: str, timeout: float = 5.0) -> bool:
+        """Until a queryable of ``key`` is known to this session (a querier's matching
+        status); False on timeout."""
+        querier = self.session.declare_querier(key)
+        try:
+            return await _poll(lambda: querier.matching_status.matching, timeout)
+        finally:
+            querier.undeclare()
+
     def publish_raw(self, key: str, payload: bytes) -> None:
         self.declare_publisher(key)
         self._publishers[key].put(payload)
@@ -718,6 +735,15 @@ class Bus:
         return out
 
 
+async def _poll(ready: Callable[[], bool], timeout: float, period: float = 0.01) -> bool:
+    deadline = time.monotonic() + timeout
+    while not ready():
+        if time.monotonic() > deadline:
+            return False
+        await asyncio.sleep(period)
+    return True
+
+
 def _common_pattern(keys: list[str]) -> str:
     """One key expression matching every key: chunks that differ become ``*`` (keys of one
     depth, e.g. the liveliness tokens ``rover/<id>/alive/<service>``), else a common prefix
@@ -775,7 +801,7 @@ class RouterSecurity(BaseModel):
 
 
 class Router:
-    """An in-process Zenoh router (zenohd is not on PyPI; NOTES).
+    """An in-process Zenoh router (zenohd is on neither PyPI nor Debian here).
 
     With ``security`` it listens on tls/ endpoints, demands a client certificate from the
     deployment's CA and enforces the access rules generated from the wiring table

@@ -1,12 +1,12 @@
 """In-process Zenoh router: ``python -m deploy.router [--listen tls/127.0.0.1:7447]``.
 
-zenohd is not on PyPI, so a Python session in router mode is the router (NOTES). By default it
-is secured (docs/security.md): it listens on tls/ endpoints with the ``router`` certificate of
-``--pki``, accepts only clients with a certificate of the same CA, and enforces the access rules
-generated from the wiring table for ``--rover-id`` (default deny). ``--insecure`` listens on
-plain tcp with no rules. Multicast and gossip scouting are off; the admin space is on, so
-``@/<zid>/router`` shows its locators and sessions. Prints ``router listening on <locators>``
-once ready, then runs until SIGINT/SIGTERM.
+zenohd is on neither PyPI nor Debian here, so a Python session in router mode is the router.
+By default it is secured (docs/security.md): it listens on tls/ endpoints with the ``router``
+certificate of ``--pki``, accepts only clients with a certificate of the same CA, and
+enforces the access rules generated from the wiring table for ``--rover-id`` (default deny).
+``--insecure`` listens on plain tcp with no rules. Multicast and gossip scouting are off; the
+admin space is on, so ``@/<zid>/router`` shows its locators and sessions. Prints ``router
+listening on <locators>`` once ready, then runs until SIGINT/SIGTERM.
 """
 
 from __future__ import annotations

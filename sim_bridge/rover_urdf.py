@@ -1,7 +1,7 @@
 """Procedural URDF of a six-wheeled rocker-bogie rover modelled on the JPL Open Source Rover.
 
 The paper's rover (Sec. IV-A) replicates the NASA JPL Open Source Rover (OSR). pybullet_data has
-none and the public OSR URDF has missing inertias and inconsistent axes (NOTES.md), so the
+none and the public OSR URDF has missing inertias and inconsistent axes (measured here), so the
 rover is written from code here, with every inertia computed from its shape.
 
 Layout (body frame: x forward, y left, z up, origin at the body box centre; at rest the body
@@ -10,7 +10,7 @@ centre is 0.30 m above flat ground):
 - ``body``: 0.46 x 0.30 x 0.12 m box, 5.5 kg (electronics, batteries).
 - Two ``rocker_*`` links on pivots at y = +-0.19 m (axis y). A rocker differential couples them
   (``left = -right``); pybullet cannot express that in URDF, so the simulator adds a
-  ``JOINT_GEAR`` constraint (NOTES.md: without it both rockers sag).
+  ``JOINT_GEAR`` constraint (measured: without it both rockers sag).
 - Each rocker carries a steered front corner wheel and a ``bogie_*`` (pivot axis y); each bogie
   carries the fixed middle wheel and a steered rear corner wheel. Wheels sit at
   x = +0.30, 0.00, -0.30 m with a 0.56 m track, radius 0.10 m.

@@ -594,7 +594,7 @@ class Simulation:
         self._wheel_xy = np.array([self.spec.wheel_position(w) for w in WHEELS])
         self._steered_mask = np.array([w in STEERED for w in WHEELS])
 
-        # Rocker differential: left rocker angle = -right rocker angle (NOTES.md).
+        # Rocker differential: left rocker angle = -right rocker angle (else both rockers sag).
         gear = pb.createConstraint(
             self._rover,
             joints["rocker_left"],

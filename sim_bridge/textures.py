@@ -1,8 +1,9 @@
 """Procedural textures for the simulated Mars scene: regolith, igneous and sedimentary rock.
 
-No Mars imagery ships on PyPI (NOTES.md), so every texture is generated from a seed. All
-generators are pure functions of ``(seed, size)`` built on numpy's ``default_rng`` and FFT
-filtering, so the same seed gives a bit-identical image in any process.
+No Mars imagery ships on PyPI (the packages that offer it fetch it from the network), so every
+texture is generated from a seed. All generators are pure functions of ``(seed, size)`` built
+on numpy's ``default_rng`` and FFT filtering, so the same seed gives a bit-identical image in
+any process.
 
 Looks aimed at (the two classes must be told apart by appearance, not by one memorised image):
 

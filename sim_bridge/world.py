@@ -90,7 +90,7 @@ class WorldConfig(BaseModel):
         le=1025,
         description=(
             "DEM samples per side [-]. 129 gives a 0.78 m grid (100 m / 128) and keeps a "
-            "128x128 TinyRenderer capture near 8 ms (256 samples cost ~22 ms, NOTES.md)."
+            "128x128 TinyRenderer capture near 8 ms (256 samples cost ~22 ms, measured)."
         ),
     )
     n_hills: int = Field(default=4, ge=0, le=20, description="Number of Gaussian hills [-].")

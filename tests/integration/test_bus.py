@@ -26,8 +26,7 @@ async def test_request_reply(bus: Bus, bus_config) -> None:
             return Ack(detail=f"{req.x}+{req.y}")
 
         server.serve("test/rr/add", handler, DriveRequest)
-        server.declare_token("test/rr/alive")
-        await _ready(bus, "test/rr/alive")
+        assert await bus.wait_queryable("test/rr/add")
         reply = await bus.request("test/rr/add", DriveRequest(x=1.5, y=2.0), Ack, timeout=5)
         assert reply.detail == "1.5+2.0"
 
@@ -36,10 +35,7 @@ async def test_pubsub_order_and_no_loss_under_block(bus: Bus, bus_config) -> Non
     n = 20_000
     async with Bus(bus_config) as pub:
         sub = bus.subscribe("test/flood", ClockTick)
-        ready = pub.subscribe("test/flood", ClockTick)  # local echo proves the route exists
-        bus.declare_token("test/flood/alive")
-        await _ready(pub, "test/flood/alive")
-        await asyncio.sleep(0.2)  # subscriber declaration reaches the router before the flood
+        assert await pub.wait_matching("test/flood")  # the route exists: zenoh says so
         for i in range(n):
             pub.publish("test/flood", ClockTick(mission_time_s=float(i)))
         got = []
@@ -47,7 +43,6 @@ async def test_pubsub_order_and_no_loss_under_block(bus: Bus, bus_config) -> Non
             got.append(msg.mission_time_s)
             if len(got) == n:
                 break
-        ready.close()
         assert got == [float(i) for i in range(n)]
 
 
@@ -104,8 +99,7 @@ async def test_timeout_and_no_responder(bus: Bus, bus_config) -> None:
             return Ack()
 
         server.serve("test/slow", slow, Empty)
-        server.declare_token("test/slow/alive")
-        await _ready(bus, "test/slow/alive")
+        assert await bus.wait_queryable("test/slow")
         with pytest.raises(RequestTimeout):
             await bus.request("test/slow", Empty(), Ack, timeout=0.5)
 
@@ -116,9 +110,7 @@ async def test_mission_clock_follows_source(bus: Bus, bus_config) -> None:
     clock.follow(bus.subscribe(keys.clock, ClockTick))
     async with Bus(bus_config) as sim:
         source = ClockSource(sim, keys)
-        bus.declare_token("test/clk/alive")
-        await _ready(sim, "test/clk/alive")
-        await asyncio.sleep(0.2)
+        assert await sim.wait_matching(keys.clock)
         for t in (1.0, 5.0, 3.0, 42.0):  # time never goes back
             source.set(t)
         assert await asyncio.wait_for(clock.wait_until(42.0), 5) == 42.0
@@ -134,9 +126,7 @@ async def test_mission_clock_refuses_ticks_that_go_back_or_jump(bus: Bus, bus_co
     clock.follow(bus.subscribe(keys.clock, ClockTick))
     async with Bus(bus_config) as sim:
         source = ClockSource(sim, keys)
-        bus.declare_token("test/clk2/alive")
-        await _ready(sim, "test/clk2/alive")
-        await asyncio.sleep(0.2)
+        assert await sim.wait_matching(keys.clock)
         for t in (50.0, 1e8, 60.0, 40.0, 150.0):  # first tick taken, 1e8 and 40 refused
             sim.publish(keys.clock, ClockTick(mission_time_s=t))
         source.now = 150.0

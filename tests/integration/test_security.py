@@ -213,7 +213,7 @@ async def _only_rightful(
     """Forgers publish before and after the rightful publisher; the subscriber hears the
     genuine message twice and never a forged one."""
     inbox = receiver.subscribe(key)
-    await asyncio.sleep(0.3)  # let the subscription reach every publisher
+    assert await rightful.wait_matching(key)  # the rightful publisher sees the subscriber
     heard: list[Message] = []
 
     async def listen() -> None:

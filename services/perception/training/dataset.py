@@ -143,7 +143,7 @@ def check_texture_disjoint(textures: dict[str, Iterable[int]]) -> None:
 def sim_fingerprint() -> str:
     """Hash of what the simulator renders and labels: a probe world and four probe views.
 
-    Hashing rendered pixels (pybullet renders bit-identically across processes, NOTES.md)
+    Hashing rendered pixels (pybullet renders bit-identically across processes, measured)
     rather than source files means edits that do not change images (drive logic, docstrings)
     keep the cache, while any change to terrain, rocks, textures, camera or lighting, and the
     labelling rule's source, invalidates it. Costs about a second, once per process.

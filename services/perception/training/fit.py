@@ -1,7 +1,7 @@
 """The epoch loop both rock classifiers train with, and its parts (seeded, deterministic).
 
 AdamW with a one-cycle learning-rate schedule (`one_cycle`), batches of 64 (partial last
-batches dropped: BatchNorm on a 2-image batch wrecked a run, NOTES.md), augmentation by
+batches dropped: BatchNorm on a 2-image batch wrecked a run, measured), augmentation by
 horizontal flips and brightness/contrast/colour jitter (`augment`), BatchNorm statistics
 recalibrated after every epoch (`recalibrate_batchnorm`), and the epoch with the best validation
 accuracy kept (`fit`). Each model brings only its batch loss and its validation score
