@@ -180,13 +180,18 @@ class MapConfig(BaseModel):
 
 
 # --------------------------------------------------------------------------------------------
-# Typed updates (what the service receives and journals)
+# Map records: one contract from wire to journal
 # --------------------------------------------------------------------------------------------
+#
+# A wire message (`common.messages.PriorUpdate`, `Detection`, `GroundImaged`) becomes a record
+# here in one place (`prior_from_wire`, `detection_from_wire`; imaged cells are computed by the
+# service): the record is what the map applies, what the journal stores (`journal_record`, with
+# its format version and mission id) and what a replay reads back (`parse_update`, v1 and v2).
 
 Region = tuple[float, float, float, float]
 
 
-class PriorUpdate(BaseModel):
+class PriorRecord(BaseModel):
     """Scale Phi_c inside rectangles (x_min, x_max, y_min, y_max) [m] (paper Sec. IV-B)."""
 
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
@@ -207,7 +212,7 @@ class PriorUpdate(BaseModel):
         return v
 
 
-class DetectionUpdate(BaseModel):
+class DetectionRecord(BaseModel):
     """A rock classified at world point (x, y) [m] (through gamma^-1, paper Sec. III-B)."""
 
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
@@ -219,7 +224,7 @@ class DetectionUpdate(BaseModel):
     stamp_s: float = Field(0.0, description="Time of the image [s]; carried, not used")
 
 
-class ImagedUpdate(BaseModel):
+class ImagedRecord(BaseModel):
     """Phi_c cells (ix, iy) whose ground an image showed (see `imaged_cells`)."""
 
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
@@ -229,9 +234,9 @@ class ImagedUpdate(BaseModel):
     stamp_s: float = Field(0.0, description="Time of the image [s]; carried, not used")
 
 
-AnyUpdate = PriorUpdate | DetectionUpdate | ImagedUpdate
-MapUpdate = Annotated[AnyUpdate, Field(discriminator="kind")]
-_UPDATE_ADAPTER: TypeAdapter[AnyUpdate] = TypeAdapter(MapUpdate)
+AnyRecord = PriorRecord | DetectionRecord | ImagedRecord
+MapRecord = Annotated[AnyRecord, Field(discriminator="kind")]
+_UPDATE_ADAPTER: TypeAdapter[AnyRecord] = TypeAdapter(MapRecord)
 
 
 #: Version of the journal record format: v1 was the update alone; v2 adds ``v`` and the
@@ -239,7 +244,7 @@ _UPDATE_ADAPTER: TypeAdapter[AnyUpdate] = TypeAdapter(MapUpdate)
 RECORD_VERSION = 2
 
 
-def journal_record(update: AnyUpdate, mission_id: str) -> dict[str, Any]:
+def journal_record(update: AnyRecord, mission_id: str) -> dict[str, Any]:
     """The journal form of an update: the typed update, its format version and mission."""
     return {"v": RECORD_VERSION, "mission": mission_id, **update.model_dump(mode="python")}
 
@@ -250,10 +255,10 @@ def record_mission(record: dict[str, Any]) -> str | None:
     return mission if isinstance(mission, str) else None
 
 
-def parse_update(record: AnyUpdate | dict[str, Any]) -> AnyUpdate:
+def parse_update(record: AnyRecord | dict[str, Any]) -> AnyRecord:
     """Typed update from a model or a plain dict (a journal record of any version);
     MapUpdateError if bad."""
-    if isinstance(record, AnyUpdate):
+    if isinstance(record, AnyRecord):
         return record
     body = {k: v for k, v in record.items() if k not in ("v", "mission")}
     version = record.get("v", 1)
@@ -265,18 +270,18 @@ def parse_update(record: AnyUpdate | dict[str, Any]) -> AnyUpdate:
         raise MapUpdateError(f"invalid map update: {e}") from e
 
 
-def prior_from_wire(msg: Any) -> PriorUpdate:
-    """The map server's update from a `common.messages.PriorUpdate` (the one conversion)."""
+def prior_from_wire(msg: Any) -> PriorRecord:
+    """The map server's update from a `common.messages.PriorRecord` (the one conversion)."""
     regions = tuple((r.x_min, r.x_max, r.y_min, r.y_max) for r in msg.regions)
-    return PriorUpdate(regions=regions, scale=msg.scale, prior_id=msg.prior_id)
+    return PriorRecord(regions=regions, scale=msg.scale, prior_id=msg.prior_id)
 
 
-def detection_from_wire(msg: Any) -> DetectionUpdate:
+def detection_from_wire(msg: Any) -> DetectionRecord:
     """... from a `common.messages.Detection` (MapUpdateError if it has no world position)."""
     if msg.position is None:
         raise MapUpdateError("detection has no world position (its ray missed the terrain)")
     x, y, _z = msg.position
-    return DetectionUpdate(x=x, y=y, label=msg.label, stamp_s=msg.time_s)
+    return DetectionRecord(x=x, y=y, label=msg.label, stamp_s=msg.time_s)
 
 
 @dataclass(frozen=True)
@@ -682,7 +687,7 @@ class FineSweep:
 class Prepared:
     """An update checked against the current map, ready to journal and then adopt."""
 
-    update: AnyUpdate
+    update: AnyRecord
     coarse: CoarseMap  # the map after the update (a trial copy)
     applied: bool  # Phi_c changed
     duplicate: bool = False  # a prior whose id was applied before: nothing to do
@@ -714,20 +719,20 @@ class MapState:
     def detections(self) -> list[Detection]:
         return self.coarse.detections
 
-    def prepare(self, update: AnyUpdate | dict[str, Any]) -> Prepared:
+    def prepare(self, update: AnyRecord | dict[str, Any]) -> Prepared:
         """Check ``update`` by applying it to a copy of the map; nothing changes here.
 
         Raises:
             MapUpdateError: invalid, or the result would not be a positive finite density.
         """
         u = parse_update(update)
-        if isinstance(u, PriorUpdate) and u.prior_id is not None and u.prior_id in self.priors:
+        if isinstance(u, PriorRecord) and u.prior_id is not None and u.prior_id in self.priors:
             return Prepared(u, self.coarse, applied=False, duplicate=True)
         trial = self.coarse.copy()
-        if isinstance(u, PriorUpdate):
+        if isinstance(u, PriorRecord):
             trial.apply_prior(u.regions, u.scale)
             applied = True
-        elif isinstance(u, ImagedUpdate):
+        elif isinstance(u, ImagedRecord):
             applied = trial.apply_imaged(u.cells)
         else:
             applied = trial.apply_detection(u.x, u.y, u.label, u.stamp_s)
@@ -735,7 +740,7 @@ class MapState:
             raise MapUpdateError("the update would make Phi_c non-finite or non-positive")
         return Prepared(u, trial, applied)
 
-    def validate(self, update: AnyUpdate | dict[str, Any]) -> AnyUpdate:
+    def validate(self, update: AnyRecord | dict[str, Any]) -> AnyRecord:
         """Parse and check an update without applying it (`prepare`, result discarded)."""
         return self.prepare(update).update
 
@@ -745,13 +750,13 @@ class MapState:
             return False
         self.coarse = prepared.coarse
         u = prepared.update
-        if isinstance(u, PriorUpdate) and u.prior_id is not None:
+        if isinstance(u, PriorRecord) and u.prior_id is not None:
             self.priors.add(u.prior_id)
         if prepared.applied:
             self.version += 1
         return prepared.applied
 
-    def apply(self, update: AnyUpdate | dict[str, Any]) -> bool:
+    def apply(self, update: AnyRecord | dict[str, Any]) -> bool:
         """Apply a typed update; True if Phi_c changed (and the version was bumped).
 
         Raises:

@@ -36,9 +36,9 @@ from common.messages import (
 from common.service import Service, ServiceConfig
 from services.map_server.journal import Journal
 from services.map_server.maps import (
-    AnyUpdate,
+    AnyRecord,
     FineSweep,
-    ImagedUpdate,
+    ImagedRecord,
     MapConfig,
     MapState,
     detection_from_wire,
@@ -115,7 +115,7 @@ class MapServer(Service):
         self.journal.close()
 
     # updates -------------------------------------------------------------------------------
-    def _commit(self, update: AnyUpdate, kind: MapEventKind, detail: str) -> MapUpdateReply:
+    def _commit(self, update: AnyRecord, kind: MapEventKind, detail: str) -> MapUpdateReply:
         """Check on a trial copy, journal, then adopt: the write-ahead rule."""
         prepared = self.state.prepare(update)  # MapUpdateError is a ValueError -> error reply
         if prepared.duplicate:
@@ -168,7 +168,7 @@ class MapServer(Service):
             return MapUpdateReply(
                 version=self.state.version, applied=False, detail="no ground in range"
             )
-        update = ImagedUpdate(cells=tuple(cells), stamp_s=msg.time_s)
+        update = ImagedRecord(cells=tuple(cells), stamp_s=msg.time_s)
         return self._commit(update, "imaged", f"{msg.image_id}: {len(cells)} cells")
 
     def _apply_prior(self, msg: PriorUpdate) -> MapUpdateReply:

@@ -15,13 +15,13 @@ from services.map_server.maps import (
     FINE_SHAPE,
     FINE_YAW,
     CoarseMap,
-    DetectionUpdate,
+    DetectionRecord,
     FineSweep,
-    ImagedUpdate,
+    ImagedRecord,
     MapConfig,
     MapState,
     MapUpdateError,
-    PriorUpdate,
+    PriorRecord,
     apply_fine_detection,
     build_fine_map,
     ground_area_per_sr,
@@ -114,7 +114,7 @@ def test_phi_c_stays_positive_after_many_updates():
 )
 def test_bad_detection_raises_and_changes_nothing(x, y, label):
     st = MapState()
-    st.apply(PriorUpdate(regions=tuple(PRIOR)))
+    st.apply(PriorRecord(regions=tuple(PRIOR)))
     snap = st.snapshot()
     with pytest.raises(ValueError):
         st.apply({"kind": "detection", "x": x, "y": y, "label": label})
@@ -215,13 +215,13 @@ def test_imaged_update_off_out_of_grid_and_replay():
             on.apply_imaged(bad)
         assert np.array_equal(on.phi_c, before)
     assert not on.apply_imaged([])
-    # journaled as an ImagedUpdate: replay is bit-identical and bumps the version
+    # journaled as an ImagedRecord: replay is bit-identical and bumps the version
     cfg = MapConfig(miss_factor=0.3)
     records = [
-        PriorUpdate(regions=PRIOR).model_dump(),
-        ImagedUpdate(cells=((20, 60), (21, 60))).model_dump(),
-        DetectionUpdate(x=20.5, y=60.5, label="igneous").model_dump(),
-        ImagedUpdate(cells=((20, 60),)).model_dump(),
+        PriorRecord(regions=PRIOR).model_dump(),
+        ImagedRecord(cells=((20, 60), (21, 60))).model_dump(),
+        DetectionRecord(x=20.5, y=60.5, label="igneous").model_dump(),
+        ImagedRecord(cells=((20, 60),)).model_dump(),
     ]
     a = MapState.from_records(records, cfg)
     b = MapState.from_records(msgpack.unpackb(msgpack.packb(records)), cfg)
@@ -232,8 +232,8 @@ def test_imaged_update_off_out_of_grid_and_replay():
 
 def test_map_state_version_counts_applied_updates_and_snapshot_round_trips():
     st = MapState()
-    assert st.apply(PriorUpdate(regions=tuple(PRIOR)))
-    assert st.apply(DetectionUpdate(x=30.0, y=70.0, label="igneous", stamp_s=1.5))
+    assert st.apply(PriorRecord(regions=tuple(PRIOR)))
+    assert st.apply(DetectionRecord(x=30.0, y=70.0, label="igneous", stamp_s=1.5))
     assert not st.apply({"kind": "detection", "x": 31.0, "y": 70.0, "label": "igneous"})
     assert st.version == 2 and len(st.detections) == 2
     with pytest.raises(MapUpdateError):
@@ -244,7 +244,7 @@ def test_map_state_version_counts_applied_updates_and_snapshot_round_trips():
     np.testing.assert_array_equal(st2.phi_c, st.phi_c)
     assert st2.config == st.config
     # The restored state continues identically.
-    u = DetectionUpdate(x=80.0, y=10.0, label="sedimentary")
+    u = DetectionRecord(x=80.0, y=10.0, label="sedimentary")
     st.apply(u)
     st2.apply(u)
     np.testing.assert_array_equal(st2.phi_c, st.phi_c)
@@ -255,7 +255,7 @@ def test_map_state_version_counts_applied_updates_and_snapshot_round_trips():
 def test_validate_does_not_mutate():
     st = MapState()
     u = st.validate({"kind": "detection", "x": 1.0, "y": 2.0, "label": "igneous"})
-    assert isinstance(u, DetectionUpdate) and st.version == 0 and not st.detections
+    assert isinstance(u, DetectionRecord) and st.version == 0 and not st.detections
     with pytest.raises(MapUpdateError):
         st.validate({"kind": "detection", "x": 1.0, "y": 200.0, "label": "igneous"})
 
@@ -281,7 +281,7 @@ def test_pitch_weights_follow_paper_bands():
 def test_fine_map_flat_terrain_zero_free_and_below_horizon_brighter():
     dem = DEM.flat(100.0, 101, 0.0)
     st = MapState()
-    st.apply(PriorUpdate(regions=tuple(PRIOR)))
+    st.apply(PriorRecord(regions=tuple(PRIOR)))
     phi_f = build_fine_map(st.phi_c, dem, [50.0, 50.0, 1.5], 0.3)
     assert phi_f.shape == FINE_SHAPE
     assert np.all(phi_f > 0) and np.all(np.isfinite(phi_f))
@@ -300,7 +300,7 @@ def test_fine_map_flat_terrain_zero_free_and_below_horizon_brighter():
 def test_fine_map_reads_phi_c_where_the_ray_lands():
     dem = DEM.flat(100.0, 101, 0.0)
     st = MapState()
-    st.apply(DetectionUpdate(x=54.0, y=50.0, label="igneous"))
+    st.apply(DetectionRecord(x=54.0, y=50.0, label="igneous"))
     cam = np.array([50.0, 50.0, 1.5])
     phi_f = build_fine_map(st.phi_c, dem, cam, 0.0)
     jp = int(np.searchsorted(np.degrees(FINE_PITCH), -20.0)) - 1  # centre -20.5 deg
