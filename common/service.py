@@ -363,15 +363,26 @@ def build_arg_parser(name: str, description: str) -> argparse.ArgumentParser:
         "--connect", action="append", metavar="ENDPOINT", help="router endpoint (repeatable)"
     )
     parser.add_argument("--log-level", help="DEBUG, INFO, WARNING, ERROR")
+    add_security_arguments(parser, default_pki=None)
+    return parser
+
+
+def add_security_arguments(
+    parser: argparse.ArgumentParser, default_pki: str | None = "runs/pki"
+) -> None:
+    """``--pki DIR`` and ``--insecure``, the same on every service and tool (docs/security.md)."""
     parser.add_argument(
-        "--pki", metavar="DIR", help="credentials directory (shortcut for bus.security.pki_dir)"
+        "--pki",
+        metavar="DIR",
+        default=default_pki,
+        help="the deployment's credentials directory"
+        + (f" (default: {default_pki})" if default_pki else " (bus.security.pki_dir)"),
     )
     parser.add_argument(
         "--insecure",
         action="store_true",
-        help="no authentication: plain tcp, no access control (explicit opt-out)",
+        help="no authentication: plain tcp, no access control (an explicit opt-out)",
     )
-    return parser
 
 
 def config_from_args(cls: type[Service], args: argparse.Namespace) -> ServiceConfig:

@@ -18,6 +18,7 @@ import threading
 
 from common.bus import Router, RouterSecurity
 from common.security import SecurityError
+from common.service import add_security_arguments
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -34,17 +35,12 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--no-admin", action="store_true", help="disable the admin space")
     parser.add_argument(
-        "--pki", default="runs/pki", help="credentials directory (default: %(default)s)"
-    )
-    parser.add_argument(
         "--rover-id",
         action="append",
         metavar="ID",
         help="rover whose keys the access rules cover (repeatable; default r1)",
     )
-    parser.add_argument(
-        "--insecure", action="store_true", help="plain tcp, no authentication, no access rules"
-    )
+    add_security_arguments(parser)
     args = parser.parse_args(argv)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):

@@ -20,6 +20,7 @@ from common.bus import Bus, BusConfig, BusSecurity
 from common.codec import DecodeError
 from common.keys import RoverKeys, service_from_alive_key
 from common.messages import REGISTRY, describe
+from common.service import add_security_arguments
 
 
 async def tap(config: BusConfig, key: str, count: int | None) -> None:
@@ -67,8 +68,7 @@ def main(argv: list[str] | None = None) -> int:
         metavar="ENDPOINT",
         help="router endpoint (default tls/127.0.0.1:7447)",
     )
-    parser.add_argument("--pki", default="runs/pki", help="credentials (default: %(default)s)")
-    parser.add_argument("--insecure", action="store_true", help="plain tcp, no credentials")
+    add_security_arguments(parser)
     parser.add_argument("--alive", action="store_true", help="list live services and exit")
     parser.add_argument("--rover-id", default="r1", help="rover namespace (default: r1)")
     parser.add_argument("--count", type=int, help="stop after this many messages")
