@@ -749,3 +749,39 @@ class LinkFrame(Message):
         description="mission time the ground/rover sent it [s]; may be < 0 (before the start)",
     )
     payload: bytes = Field(max_length=200 * 1024, description="encode(<message>)")
+
+
+# ---------------------------------------------------------------------------------------------
+# Durable history: what a service has published, read again (common/durable.py)
+
+#: Most entries one `HistoryReply` carries [count].
+MAX_HISTORY_PAGE = 1000
+
+
+class HistoryRequest(Message):
+    """A page of what a service has published on one of its keys since the mission began.
+
+    ``topic`` is the key's name in the wiring table (e.g. ``odometry``); entries are numbered
+    from 0 in publication order and the page starts at ``start``.
+    """
+
+    topic: Name
+    start: Count = 0
+    limit: Count = Field(MAX_HISTORY_PAGE, ge=1, le=MAX_HISTORY_PAGE)
+
+
+class HistoryEntry(Message):
+    """One publication: when (the publisher's mission time), where, and the message itself."""
+
+    t_s: MissionTime
+    key: str = Field(min_length=1, max_length=256, description="the key it was published on")
+    payload: bytes = Field(max_length=256 * 1024, description="encode(<message>)")
+
+
+class HistoryReply(Message):
+    MAX_BYTES: ClassVar[int] = 4 * 1024 * 1024  # a page is cut at ~2 MB of payloads
+
+    topic: Name
+    start: Count = Field(description="number of the first entry of this page")
+    entries: list[HistoryEntry] = Field(default_factory=list, max_length=MAX_HISTORY_PAGE)
+    total: Count = Field(description="entries logged on this topic so far")

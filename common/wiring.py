@@ -37,6 +37,8 @@ from common.messages import (
     FinePlanRequest,
     GroundImaged,
     GroundTruth,
+    HistoryReply,
+    HistoryRequest,
     Image,
     ImageLabel,
     ImageTruth,
@@ -87,15 +89,22 @@ KEYS: dict[str, Key] = {
     # ground truth: evaluator only
     "truth": Key("truth/rocks", "rock positions and classes", sealed=True),
     "image_truth": Key("truth/images", "true label of every captured image", sealed=True),
+    "sim_history": Key(
+        "truth/history", "odometry and image truth published so far", sealed=True, readonly=True
+    ),
     # perception
     "classify": Key("perception/classify", "classify an image, project its rock"),
     "detections": Key("perception/detections", "rocks seen, projected onto the terrain"),
     "image_labels": Key("perception/labels", "perception's label for every image"),
+    "perception_history": Key(
+        "perception/history", "labels and detections published so far", readonly=True
+    ),
     # map server
     "map_update": Key("map/update", "apply a prior, a detection or imaged ground"),
     "phi_c": Key("map/phi_c", "the coarse information map Phi_c", readonly=True),
     "phi_f": Key("map/phi_f", "build (or fetch) the frozen Phi_f of a camera sweep"),
     "map_events": Key("map/events", "every change of Phi_c"),
+    "map_history": Key("map/history", "map events published so far", readonly=True),
     # planners
     "coarse_plan": Key("planner/coarse/plan", "body ergodic trajectory (unicycle, T=48)"),
     "fine_plan": Key("planner/fine/plan", "camera ergodic trajectory (T=5)"),
@@ -103,16 +112,21 @@ KEYS: dict[str, Key] = {
     "mission_status": Key("executive/status", "progress after every coarse step"),
     "mission_done": Key("executive/done", "the executive's last word"),
     "plan_events": Key("executive/plans", "every body plan adopted"),
+    "executive_history": Key(
+        "executive/history", "status, plans, downlinks and the last word so far", readonly=True
+    ),
     # Earth-Mars link, rover side
     "uplink_all": Key("uplink/**", "what arrives on board from the ground"),
     "uplink_prior": Key("uplink/prior", "the science prior, on board"),
     "downlink_all": Key("downlink/**", "what the rover sends to the ground"),
     "downlink_status": Key("downlink/status", "status for the ground"),
     "downlink_detections": Key("downlink/detections", "detections for the ground"),
+    "link_history": Key("link/history", "what the link delivered on board so far", readonly=True),
     # ground station side
     "ground_uplink_all": Key("uplink/**", "what the ground sends", scope="ground"),
     "ground_prior": Key("uplink/prior", "the science prior, sent", scope="ground"),
     "ground_received_all": Key("received/**", "what the ground hears", scope="ground"),
+    "ground_history": Key("history", "what the ground sent so far", scope="ground", readonly=True),
 }
 
 #: Liveliness tokens: one per service while it is active, ``alive/<service>``.
@@ -184,11 +198,13 @@ NODES: dict[str, tuple[Port, ...]] = {
         serve("advance", AdvanceRequest, AdvanceReply),
         serve("orbital", Empty, OrbitalData),
         serve("truth", Empty, GroundTruth),
+        serve("sim_history", HistoryRequest, HistoryReply),
     ),
     "perception": (  # image messages carry their own mission time
         serve("classify", Image, Classification),
         pub("detections", Detection),
         pub("image_labels", ImageLabel),
+        serve("perception_history", HistoryRequest, HistoryReply),
         call("dem", Empty, DemReply),
     ),
     "map_server": (
@@ -197,6 +213,7 @@ NODES: dict[str, tuple[Port, ...]] = {
         serve("phi_c", PhiCRequest, PhiCReply),
         serve("phi_f", SweepRequest, PhiFReply),
         pub("map_events", MapEvent),
+        serve("map_history", HistoryRequest, HistoryReply),
         sub("uplink_prior", PriorUpdate),
         call("dem", Empty, DemReply),
     ),
@@ -221,6 +238,7 @@ NODES: dict[str, tuple[Port, ...]] = {
         pub("downlink_detections", Detection),
         pub("mission_done", MissionDone),
         pub("plan_events", PlanEvent),
+        serve("executive_history", HistoryRequest, HistoryReply),
     ),
     # The link relays any topic; the types name what is carried today (wiring check).
     "link": (
@@ -230,6 +248,9 @@ NODES: dict[str, tuple[Port, ...]] = {
         Port("sub", "downlink_all", (MissionStatus, Detection), relay=True),
         Port("pub", "uplink_all", PriorUpdate, relay=True),
         Port("pub", "ground_received_all", (MissionStatus, Detection), relay=True),
+        serve("link_history", HistoryRequest, HistoryReply),
+        call("executive_history", HistoryRequest, HistoryReply),
+        call("ground_history", HistoryRequest, HistoryReply),
     ),
     "ground": (
         CLOCK,
@@ -237,6 +258,8 @@ NODES: dict[str, tuple[Port, ...]] = {
         call("orbital", Empty, OrbitalData),
         pub("ground_prior", (LinkFrame, PriorUpdate)),
         sub("ground_received_all", (MissionStatus, Detection)),
+        serve("ground_history", HistoryRequest, HistoryReply),
+        call("link_history", HistoryRequest, HistoryReply),
     ),
     "evaluator": (
         CLOCK,
@@ -253,6 +276,11 @@ NODES: dict[str, tuple[Port, ...]] = {
         sub("plan_events", PlanEvent),
         sub("map_events", MapEvent),
         sub("mission_done", MissionDone),
+        call("sim_history", HistoryRequest, HistoryReply),
+        call("perception_history", HistoryRequest, HistoryReply),
+        call("map_history", HistoryRequest, HistoryReply),
+        call("executive_history", HistoryRequest, HistoryReply),
+        call("link_history", HistoryRequest, HistoryReply),
     ),
 }
 

@@ -8,6 +8,13 @@ the clock key after every request (plus a wall-time heartbeat of the same value 
 joiners). Odometry is published during drives and after every request.
 
 Ground truth is served only on the truth keys (`truth`, `image_truth`) for the evaluator.
+
+Durable (issue #14): after every request that changes the world (drive, point, capture,
+advance) its messages are published, then the state is checkpointed (`sim_bridge.checkpoint`,
+fsynced) and only then the reply is sent; a restarted bridge rebuilds the world from its seed
+and restores the checkpoint, so a request it died in is redone from the state before it. The
+odometry and image truth it published are kept in a publication log (``sim_history``) that
+the evaluator reads after its own restart.
 """
 
 from __future__ import annotations
@@ -18,6 +25,7 @@ import math
 import numpy as np
 from pydantic import Field
 
+from common.durable import PublicationLog, current_request_id
 from common.messages import (
     AdvanceReply,
     AdvanceRequest,
@@ -28,9 +36,12 @@ from common.messages import (
     DriveRequest,
     Empty,
     GroundTruth,
+    HistoryReply,
+    HistoryRequest,
     Image,
     ImageTruth,
     Intrinsics,
+    Message,
     OrbitalData,
     PointCameraReply,
     PointCameraRequest,
@@ -40,6 +51,7 @@ from common.messages import (
 )
 from common.service import Service, ServiceConfig
 from sim_bridge import simulation as sim_mod
+from sim_bridge.checkpoint import SimCheckpoint
 from sim_bridge.labels import label_from_segmentation
 from sim_bridge.simulation import SimConfig, Simulation
 from sim_bridge.world import World, WorldConfig
@@ -96,8 +108,12 @@ class SimBridge(Service):
         self.world = await asyncio.to_thread(World.generate, self.config.world)
         self.sim = await asyncio.to_thread(Simulation, self.world, sim_config)
         self.lock = asyncio.Lock()
-        self.images = 0
         self.loop = asyncio.get_running_loop()
+        mission = self.config.mission_id
+        self.checkpoint = SimCheckpoint(self.state_path("sim.checkpoint"), mission)
+        self.history = PublicationLog(
+            self.state_path("published.journal"), mission, ("odometry", "image_truth")
+        )
         self.log.info(
             "world seed %d: %d rocks, regions %s; rover at (%.1f, %.1f)",
             self.config.world.seed,
@@ -106,6 +122,18 @@ class SimBridge(Service):
             self.world.start_pose.x,
             self.world.start_pose.y,
         )
+        restored = await asyncio.to_thread(self.checkpoint.restore, self.sim)
+        if restored is not None:
+            self.history.rewind(restored["published"])
+            s = self.sim.pose()
+            self.log.warning(
+                "restored from the checkpoint: mission time %.1f s, rover at (%.2f, %.2f), "
+                "%d images taken",
+                s.time_s,
+                s.x,
+                s.y,
+                self.checkpoint.images,
+            )
         for key, handler in (
             ("drive", self._drive),
             ("point_camera", self._point),
@@ -115,12 +143,14 @@ class SimBridge(Service):
             ("advance", self._advance),
             ("orbital", self._orbital),
             ("truth", self._truth),
+            ("sim_history", self._history),
         ):
             self.serve(key, handler)
         self._publish_time()
         self.spawn(self._heartbeat(), "clock heartbeat")
 
     async def shutdown(self) -> None:
+        self.history.close()
         self.sim.close()
 
     # helpers -------------------------------------------------------------------------------
@@ -132,9 +162,40 @@ class SimBridge(Service):
         async with self.lock:
             return await asyncio.to_thread(fn, *args)
 
+    async def _request(self, key: str, moved: bool, work, reply_of) -> Message:
+        """One request that changes the world: ``work()`` in the worker thread, its messages
+        published, then the checkpoint committed (fsynced), and only then the reply
+        ``reply_of(result)`` returned. A request id the last checkpoint answered gets that
+        answer again (a retry across a restart)."""
+        request_id = current_request_id()
+        async with self.lock:
+            done = self.checkpoint.answer(request_id, key)
+            if done is not None:
+                self.log.info("%s %s: answered from the checkpoint", key, request_id)
+                return done
+            result = await asyncio.to_thread(work)
+            reply = reply_of(result)
+            self._publish_time()
+            self.history.sync()
+            await asyncio.to_thread(
+                self.checkpoint.commit,
+                self.sim,
+                moved,
+                request_id,
+                key,
+                reply,
+                self.history.position(),
+            )
+        return reply
+
+    def _publish_logged(self, topic: str, msg: RoverState | ImageTruth) -> None:
+        """Publish what the evaluator scores from, logged first (`sim_history`)."""
+        self.history.record(topic, self.keys.key(topic), msg, self.sim.time_s)
+        self.publish(topic, msg)
+
     def _publish_time(self) -> None:
         self.publish("clock", ClockTick(mission_time_s=self.sim.time_s))
-        self.publish("odometry", self._state(self.sim.pose()))
+        self._publish_logged("odometry", self._state(self.sim.pose()))
 
     async def _heartbeat(self) -> None:
         while True:
@@ -144,24 +205,25 @@ class SimBridge(Service):
 
     def _odometry_from_thread(self, state: sim_mod.RoverState) -> None:
         msg = self._state(state)
-        self.loop.call_soon_threadsafe(self.publish, "odometry", msg)
+        self.loop.call_soon_threadsafe(self._publish_logged, "odometry", msg)
         self.loop.call_soon_threadsafe(
             self.publish, "clock", ClockTick(mission_time_s=state.time_s)
         )
 
     # handlers ------------------------------------------------------------------------------
     async def _drive(self, req: DriveRequest) -> DriveReply:
-        result = await self._run(self._drive_blocking, req)
-        self._publish_time()
-        if result.flipped:
-            self.log.error("rover flipped driving to (%.1f, %.1f)", req.x, req.y)
-        return DriveReply(
-            state=self._state(result.final),
-            reached=result.reached,
-            distance_m=result.distance_m,
-            elapsed_s=result.elapsed_s,
-            tracking_error_m=result.max_cross_track_m,
-        )
+        def reply(result: sim_mod.DriveResult) -> DriveReply:
+            if result.flipped:
+                self.log.error("rover flipped driving to (%.1f, %.1f)", req.x, req.y)
+            return DriveReply(
+                state=self._state(result.final),
+                reached=result.reached,
+                distance_m=result.distance_m,
+                elapsed_s=result.elapsed_s,
+                tracking_error_m=result.max_cross_track_m,
+            )
+
+        return await self._request("drive", True, lambda: self._drive_blocking(req), reply)
 
     def _drive_blocking(self, req: DriveRequest) -> sim_mod.DriveResult:
         return self.sim.drive_to(
@@ -173,20 +235,26 @@ class SimBridge(Service):
         )
 
     async def _point(self, req: PointCameraRequest) -> PointCameraReply:
-        r = await self._run(self.sim.point_camera, req.yaw, req.pitch)
-        self._publish_time()
-        return PointCameraReply(
-            yaw=r.yaw,
-            pitch=r.pitch,
-            error_rad=math.hypot(r.yaw_error, r.pitch_error),
-            elapsed_s=r.elapsed_s,
-            time_s=self.sim.time_s,
+        def reply(r: sim_mod.CameraResult) -> PointCameraReply:
+            return PointCameraReply(
+                yaw=r.yaw,
+                pitch=r.pitch,
+                error_rad=math.hypot(r.yaw_error, r.pitch_error),
+                elapsed_s=r.elapsed_s,
+                time_s=self.sim.time_s,
+            )
+
+        return await self._request(
+            "point_camera", False, lambda: self.sim.point_camera(req.yaw, req.pitch), reply
         )
 
     async def _capture(self, _: Empty) -> Image:
-        cap = await self._run(self.sim.capture)
-        self.images += 1
-        image_id = f"{self.config.rover_id}-img{self.images:05d}"
+        return await self._request("capture", False, self.sim.capture, self._image)
+
+    def _image(self, cap: sim_mod.Capture) -> Image:
+        """The captured image; its truth is published (logged) for the evaluator."""
+        self.checkpoint.images += 1
+        image_id = f"{self.config.rover_id}-img{self.checkpoint.images:05d}"
         label, rock_id, visible = label_from_segmentation(cap.segmentation, self.world.rock_kinds())
         intr = cap.intrinsics
         pose = CameraPose(
@@ -200,7 +268,7 @@ class SimBridge(Service):
         intrinsics = Intrinsics(
             width=intr.width, height=intr.height, fx=intr.fx, fy=intr.fy, cx=intr.cx, cy=intr.cy
         )
-        self.publish(
+        self._publish_logged(
             "image_truth",
             ImageTruth(
                 image_id=image_id,
@@ -212,7 +280,6 @@ class SimBridge(Service):
                 intrinsics=intrinsics,
             ),
         )
-        self._publish_time()
         return Image(
             image_id=image_id, time_s=cap.time_s, rgb=cap.rgb, pose=pose, intrinsics=intrinsics
         )
@@ -226,9 +293,15 @@ class SimBridge(Service):
         )
 
     async def _advance(self, req: AdvanceRequest) -> AdvanceReply:
-        await self._run(self.sim.advance, req.seconds)
-        self._publish_time()
-        return AdvanceReply(time_s=self.sim.time_s)
+        return await self._request(
+            "advance",
+            False,
+            lambda: self.sim.advance(req.seconds),
+            lambda _: AdvanceReply(time_s=self.sim.time_s),
+        )
+
+    async def _history(self, req: HistoryRequest) -> HistoryReply:
+        return self.history.page(req)
 
     def _regions(self) -> list[Region]:
         return [

@@ -36,9 +36,11 @@ import ctypes
 import math
 import os
 import sys
+import tempfile
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -1037,6 +1039,61 @@ class Simulation:
             )
         self._place(x, y, heading)
         return self.pose()
+
+    # ------------------------------------------------------------------------------------
+    # Checkpoint and restore (issue #14: the simulator may die mid-mission)
+    # ------------------------------------------------------------------------------------
+
+    def physics_state(self) -> bytes:
+        """pybullet's own serialisation of every body, joint and contact (``saveBullet``):
+        with the fields of `snapshot` it restores a simulation bit for bit."""
+        self._check_open()
+        fd, name = tempfile.mkstemp(suffix=".bullet")
+        os.close(fd)
+        try:
+            pb.saveBullet(name, physicsClientId=self._cid)
+            return Path(name).read_bytes()
+        finally:
+            os.unlink(name)
+
+    def snapshot(self, physics: bytes | None = None) -> dict[str, Any]:
+        """The simulation's whole dynamic state (take it parked, between requests).
+
+        ``physics`` reuses a `physics_state` taken since the last drive or placement (slews,
+        captures and advances move no body: the mast head's joints are set from ``mast``).
+        """
+        return {
+            "physics": physics if physics is not None else self.physics_state(),
+            "steps": self._steps,
+            "parked_s": self._parked_s,
+            "odometer_m": self._odometer,
+            "mast": list(self._mast),
+            "steer": [float(a) for a in self._steer],
+        }
+
+    def restore(self, snap: dict[str, Any]) -> None:
+        """Put a simulation of the same world and config into the state of `snapshot`.
+
+        pybullet restores the bodies, joints and contact manifolds from its serialisation
+        (measured: a drive after a restore in a fresh process is bit-identical to the drive
+        without one, tests/unit/test_simulation.py); the clock, odometer, mast and the held
+        steering are this object's, and the wheels are at rest (braked) as after every drive.
+        """
+        self._check_open()
+        fd, name = tempfile.mkstemp(suffix=".bullet")
+        try:
+            with os.fdopen(fd, "wb") as fh:
+                fh.write(snap["physics"])
+            pb.restoreState(fileName=name, physicsClientId=self._cid)
+        finally:
+            os.unlink(name)
+        self._steps = int(snap["steps"])
+        self._parked_s = float(snap["parked_s"])
+        self._odometer = float(snap["odometer_m"])
+        self._steer = np.asarray(snap["steer"], dtype=float)
+        self._set_mast_joints(*(float(a) for a in snap["mast"]))
+        self._command(self._steer, np.zeros(len(self._wheel_j)))
+        self._mount_head()
 
     def close(self) -> None:
         """Disconnect the pybullet client (idempotent)."""

@@ -9,6 +9,17 @@ writes ``<out>/report.json`` (scoring in `services.evaluator.scoring`, metrics o
 in `services.evaluator.metrics`, the run's metadata from ``<out>/run.json``), draws the final
 figures (`services.evaluator.figures`) and exits 0. If it is stopped before the mission ends it
 writes ``<out>/report_partial.json`` instead.
+
+Restartable (issue #14). What it scores from is not kept here but where it is published: every
+publisher of these messages logs them first (`common.durable.PublicationLog`). At every start
+the evaluator declares its subscriptions, then reads each publisher's history (``*_history``)
+and only then takes the live messages, each message once (`common.durable.Receipts`: a page
+that overlaps what was heard live, a publisher that redid its work). So a restarted evaluator
+rebuilds everything it had heard, and also what was published while it was down. A restart is
+known by its own state file (mission id); then it waits for every publisher's history (bounded)
+and keeps the figure marks already saved (``fig_*.npz``); a mark crossed while it was down is
+taken when it is back (Phi_c of a later moment, as any mark is taken when the evaluator
+notices it).
 """
 
 from __future__ import annotations
@@ -25,12 +36,14 @@ from pydantic import Field
 
 from common import runinfo
 from common.bus import BusError
+from common.durable import Checkpoint, Receipts, read_history
 from common.ergodic import Basis
 from common.geometry import DEM, PinholeIntrinsics
 from common.messages import (
     Detection,
     Empty,
     GroundTruth,
+    HistoryRequest,
     ImageLabel,
     ImageTruth,
     MapEvent,
@@ -42,8 +55,10 @@ from common.messages import (
     PlanEvent,
     PriorUpdate,
     RoverState,
+    decode,
 )
 from common.service import Service, ServiceConfig
+from common.wiring import server_of
 from services.evaluator import figures
 from services.evaluator.consistency import Observed, disagreements
 from services.evaluator.metrics import (
@@ -113,6 +128,21 @@ class EvaluatorConfig(ServiceConfig):
     footprint_wait_s: float = Field(
         60.0, gt=0.0, description="wall time to wait for the last image footprints at the end [s]"
     )
+    history_wait_s: float = Field(
+        60.0,
+        ge=0.0,
+        description="after a restart: wall time to wait for each publisher's history [s]",
+    )
+
+
+#: Where the evaluator's inputs are logged: history key -> the topics it reads there.
+HISTORIES: dict[str, tuple[str, ...]] = {
+    "sim_history": ("odometry", "image_truth"),
+    "perception_history": ("image_labels", "detections"),
+    "map_history": ("map_events",),
+    "executive_history": ("mission_status", "plan_events", "mission_done"),
+    "link_history": ("uplink_all",),
+}
 
 
 @dataclass
@@ -184,26 +214,87 @@ class EvaluatorService(Service):
         self._pending: asyncio.Queue[PendingImage] = asyncio.Queue()
         self.footprint_cpu_s = 0.0
         self.footprints_mapped = 0
+        self.history_missing: list[str] = []  # histories a restarted evaluator could not read
 
     # -- wiring ------------------------------------------------------------------------------
     async def start(self) -> None:
         self.out.mkdir(parents=True, exist_ok=True)
-        for attr, handler in (
-            ("odometry", self._on_odometry),
-            ("detections", self._on_detection),
-            ("image_truth", self._on_image_truth),
-            ("image_labels", self._on_image_label),
-            ("mission_status", self._on_status),
-            ("plan_events", self._on_plan),
-            ("map_events", self._on_map_event),
-            ("mission_done", self._on_done),
-            ("uplink_prior", self._on_prior),
-        ):
-            self.spawn(self._consume(self.subscribe(attr), handler), f"{attr} listener")
+        self.receipts = Receipts()
+        marker = Checkpoint(self.state_path("evaluator.checkpoint"), self.cfg.mission_id)
+        restarted = marker.load() is not None
+        if not restarted:
+            marker.save({"started": True})
+        handlers = {
+            "odometry": self._on_odometry,
+            "detections": self._on_detection,
+            "image_truth": self._on_image_truth,
+            "image_labels": self._on_image_label,
+            "mission_status": self._on_status,
+            "plan_events": self._on_plan,
+            "map_events": self._on_map_event,
+            "mission_done": self._on_done,
+            "uplink_prior": self._on_prior,
+        }
+        # declared first: from here on nothing published is missed, it waits in the queue
+        subs = {attr: self.subscribe(attr) for attr in handlers}
         self.spawn(self._fetch_truth(), "ground truth")
         self.spawn(self._map_footprints(), "image footprints")
-        self.spawn(self._figure_marks(), "figure marks")
         await self._initial_pose()
+        await self._catch_up(restarted)
+        for attr, handler in handlers.items():
+            self.spawn(self._consume(subs[attr], handler), f"{attr} listener")
+        self.spawn(self._figure_marks(restarted), "figure marks")
+
+    def _take(self, msg: Message, handler: Any) -> None:
+        """Hand ``msg`` to ``handler`` the first time it is heard (live or from a history)."""
+        if self.receipts.first(msg):
+            handler(msg)
+
+    async def _catch_up(self, restarted: bool) -> None:
+        """Everything the mission published before the live messages are taken: each
+        publisher's history (`HISTORIES`), in publication order. At a first start only the
+        publishers already up can have published; after a restart each is waited for."""
+        handlers = {
+            "odometry": (RoverState, self._on_odometry),
+            "image_truth": (ImageTruth, self._on_image_truth),
+            "image_labels": (ImageLabel, self._on_image_label),
+            "detections": (Detection, self._on_detection),
+            "map_events": (MapEvent, self._on_map_event),
+            "mission_status": (MissionStatus, self._on_status),
+            "plan_events": (PlanEvent, self._on_plan),
+            "mission_done": (MissionDone, self._on_done),
+            "uplink_all": (PriorUpdate, self._on_prior),
+        }
+        for key_attr, topics in HISTORIES.items():
+            owner = server_of(key_attr)
+            token = self.keys.alive(owner)
+            if not await self.bus.alive(token):
+                if not restarted:
+                    continue  # not up yet: it has published nothing
+                if await self.bus.wait_alive([token], self.cfg.history_wait_s):
+                    self.log.error("no history from %s: it stayed away", owner)
+                    self.history_missing.append(owner)
+                    continue
+            counts = []
+            for topic in topics:
+                msg_type, handler = handlers[topic]
+
+                async def page(req: HistoryRequest, key_attr: str = key_attr) -> Any:
+                    return await self.call(key_attr, req, self.cfg.request_timeout_s)
+
+                try:
+                    entries = await read_history(page, topic)
+                except BusError as exc:
+                    self.log.error("history of %s from %s: %s", topic, owner, exc)
+                    self.history_missing.append(f"{owner}:{topic}")
+                    continue
+                if topic == "uplink_all":
+                    entries = [e for e in entries if e.key == self.keys.uplink_prior]
+                for entry in entries:
+                    self._take(decode(entry.payload, msg_type), handler)
+                counts.append(f"{topic} {len(entries)}")
+            if restarted or any(not c.endswith(" 0") for c in counts):
+                self.log.info("history from %s: %s", owner, ", ".join(counts))
 
     async def _initial_pose(self) -> None:
         """The rover's pose before the executive moves it (it starts after this token), so the
@@ -211,17 +302,17 @@ class EvaluatorService(Service):
         deadline = time.monotonic() + self.cfg.pose_wait_s
         while time.monotonic() < deadline:
             try:
-                self._on_odometry(await self.call("pose", Empty(), self.cfg.request_timeout_s))
+                pose = await self.call("pose", Empty(), self.cfg.request_timeout_s)
+                self._take(pose, self._on_odometry)
                 return
             except BusError as exc:
                 self.log.debug("pose not available yet: %s", exc)
                 await asyncio.sleep(0.2)
         self.log.warning("no initial pose: the path starts at the first odometry heard")
 
-    @staticmethod
-    async def _consume(sub: Any, handler: Any) -> None:
+    async def _consume(self, sub: Any, handler: Any) -> None:
         async for _key, msg in sub:
-            handler(msg)
+            self._take(msg, handler)
 
     def _on_odometry(self, s: RoverState) -> None:
         self.path.add(s.time_s, s.x, s.y)
@@ -351,9 +442,14 @@ class EvaluatorService(Service):
         figures.save_snapshot(self.out, name, t_s, snap.phi, snap.phi_version)
         return snap
 
-    async def _figure_marks(self) -> None:
+    async def _figure_marks(self, restarted: bool = False) -> None:
         marks = sorted(m for m in self.cfg.figure_minutes if 0.0 < m <= self.cfg.minutes)
         for m in marks:
+            saved = self.out / f"{figure_name(m)}.npz"
+            if restarted and saved.exists():  # taken before the restart
+                phi, version = figures.load_snapshot(saved)
+                self.snapshots.append(Snapshot(figure_name(m), m, m * 60.0, phi, version))
+                continue
             await self.clock.wait_until(m * 60.0)
             # the lock also keeps the drawing ahead of the final figures (one render at a time)
             async with self._snap_lock:
@@ -594,6 +690,7 @@ class EvaluatorService(Service):
             "path": view["path"],
             "series": series,
             "series_info": series_info,
+            "history_missing": list(self.history_missing),
             "run": self._run_info(),
         }
         return rep
@@ -628,7 +725,7 @@ class EvaluatorService(Service):
                 minutes=self.cfg.minutes,
             ),
         )
-        report = self.report(score, complete=not problems)
+        report = self.report(score, complete=not problems and not self.history_missing)
         report["consistency"] = problems
         if problems:
             for problem in problems:

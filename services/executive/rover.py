@@ -59,6 +59,13 @@ class Rover(Protocol):
         """Current mission time [s]."""
         ...
 
+    def begin(self, step: str, time_s: float) -> None:
+        """The requests from here on belong to ``step`` of the mission ("start", "s<k>" for
+        coarse step k, "end"), which begins at mission time ``time_s`` [s]: a resumed mission
+        redoes its step from there. The bus rover names its requests after the step, so the
+        servers answer a redone step's requests from their reply windows."""
+        ...
+
     async def pose(self) -> RoverState: ...
 
     async def phi_c(self) -> PhiCReply: ...

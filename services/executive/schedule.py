@@ -41,6 +41,13 @@ not retryable is not retried), then the step is skipped or falls back:
 A `ServiceGone` (a required service stayed away past the shell's wait bound) stops the mission
 with that reason, and so does a mission clock that does not move for ``max_stalled_steps``
 coarse steps. Pure logic: no bus and no asyncio here; `Rover` methods are awaited.
+
+Resuming (issue #14): at the start of every coarse step the mission's progress (`progress`:
+counters, pose, plan, track, mission time) goes to ``on_boundary`` (the shell checkpoints
+it), and `Rover.begin` names the step. A restarted executive resumes from the last progress and
+redoes that step from its beginning: its requests are the same, in the same order, under the
+same names, so the servers answer those they had done from their reply windows and nothing is
+applied twice; the counters come out as in a run without the restart.
 """
 
 from __future__ import annotations
@@ -48,8 +55,8 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Awaitable, Callable
-from dataclasses import dataclass, replace
-from typing import Literal, TypeVar
+from dataclasses import asdict, dataclass, replace
+from typing import Any, Literal, TypeVar
 
 import numpy as np
 from pydantic import BaseModel, Field, field_validator, model_validator
@@ -64,6 +71,8 @@ from common.messages import (
     PlanEvent,
     PlannerStatus,
     RoverState,
+    decode,
+    encode,
 )
 from common.time_model import TimeModel
 from services.executive.methods import METHODS, CameraMethod
@@ -267,14 +276,39 @@ class MissionStopped(Exception):
     """The mission cannot go on (clock stalled, cannot start); carries the reason."""
 
 
-class Mission:
-    """Algorithm 1 over a `Rover`: call `run` once; it returns the `MissionDone` summary."""
+def _array_out(a: np.ndarray | None) -> dict[str, Any] | None:
+    if a is None:
+        return None
+    a = np.ascontiguousarray(a, dtype=np.float64)
+    return {"shape": list(a.shape), "data": a.tobytes()}
 
-    def __init__(self, rover: Rover, config: MissionConfig, time_model: TimeModel) -> None:
+
+def _array_in(d: dict[str, Any] | None) -> np.ndarray | None:
+    if d is None:
+        return None
+    return np.frombuffer(d["data"], dtype=np.float64).reshape(d["shape"]).copy()
+
+
+class Mission:
+    """Algorithm 1 over a `Rover`: call `run` once; it returns the `MissionDone` summary.
+
+    ``on_boundary`` receives the mission's `progress` at the start of every coarse step (the
+    shell checkpoints it); ``resume`` is such a progress to go on from instead of starting.
+    """
+
+    def __init__(
+        self,
+        rover: Rover,
+        config: MissionConfig,
+        time_model: TimeModel,
+        on_boundary: Callable[[dict[str, Any]], None] | None = None,
+        resume: dict[str, Any] | None = None,
+    ) -> None:
         self.rover = rover
         self.config = config
         self.time_model = time_model
         self.camera: CameraMethod = METHODS[config.method](config)
+        self.on_boundary = on_boundary
         self.count = Counters()
         self.state: RoverState | None = None
         self.mast: tuple[float, float] | None = None
@@ -284,16 +318,66 @@ class Mission:
         self.steps_since_planner = 0  # body steps since the planner's last adopted plan
         self.body_track: list[tuple[float, float]] = []  # position at every coarse step [m]
         self._stalled = 0
+        self._resume = resume
+
+    # progress (checkpoint and resume) --------------------------------------------------
+    def progress(self) -> dict[str, Any]:
+        """Everything the mission knows at a coarse step's start, as plain data (msgpack)."""
+        return {
+            "step": f"s{self.count.coarse_steps}",
+            "time_s": self.rover.now(),
+            "count": asdict(self.count),
+            "state": None if self.state is None else encode(self.state),
+            "mast": None if self.mast is None else list(self.mast),
+            "phi_c": _array_out(self.phi_c),
+            "plan": _array_out(self.plan),
+            "next_index": self.next_index,
+            "steps_since_planner": self.steps_since_planner,
+            "body_track": [list(p) for p in self.body_track],
+            "stalled": self._stalled,
+        }
+
+    def _restore(self, p: dict[str, Any]) -> None:
+        self.count = Counters(**p["count"])
+        self.state = None if p["state"] is None else decode(p["state"], RoverState)
+        self.mast = None if p["mast"] is None else (float(p["mast"][0]), float(p["mast"][1]))
+        self.phi_c = _array_in(p["phi_c"])
+        self.plan = _array_in(p["plan"])
+        self.next_index = int(p["next_index"])
+        self.steps_since_planner = int(p["steps_since_planner"])
+        self.body_track = [(float(x), float(y)) for x, y in p["body_track"]]
+        self._stalled = int(p["stalled"])
+        self.rover.begin(p["step"], float(p["time_s"]))
+        log.warning(
+            "resuming at coarse step %d (%s), mission time %.1f s: %d images, %d detections",
+            self.count.coarse_steps,
+            p["step"],
+            float(p["time_s"]),
+            self.count.images,
+            self.count.detections,
+        )
+
+    def _boundary(self) -> None:
+        """A coarse step begins: name it, hand the progress to ``on_boundary``."""
+        progress = self.progress()
+        self.rover.begin(progress["step"], progress["time_s"])
+        if self.on_boundary is not None:
+            self.on_boundary(progress)
 
     # top level -------------------------------------------------------------------------
     async def run(self) -> MissionDone:
         """Explore until the mission end time; never raises on a failed operation."""
         reason = "end of mission"
         try:
-            await self._wait_for_start()
-            await self._refresh_pose()
-            await self._replan("initial")
+            if self._resume is None:
+                self.rover.begin("start", self.rover.now())
+                await self._wait_for_start()
+                await self._refresh_pose()
+                await self._replan("initial")
+            else:
+                self._restore(self._resume)
             while not self.over():
+                self._boundary()
                 await self._coarse_step()
         except MissionStopped as exc:
             reason = str(exc)
@@ -301,6 +385,7 @@ class Mission:
         except ServiceGone as exc:
             reason = f"service {exc.service} gone: {exc.reason}"
             log.error("mission stopped: %s", reason)
+        self.rover.begin("end", self.rover.now())
         self._report("done")
         c = self.count
         log.info(

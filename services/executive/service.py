@@ -3,15 +3,25 @@
 ``python -m services.executive [--set method="fixed"] [--set minutes=90]``
 
 Waits (bounded) for the liveliness tokens of the services it drives, then runs the mission to
-its end time and exits 0 after publishing `MissionDone`. Every request has a wall-clock timeout
+its end time and exits 0 after publishing `MissionDone` (or, with ``stay_after_done``, keeps
+serving its history until it is stopped). Every request has a wall-clock timeout
 (``timeouts``); a service that vanishes (no responder) is waited for up to ``service_wait_s``,
-then the mission stops with that reason. Mission time comes from the simulator's clock ticks
-and the time stamps of its replies, never from wall time.
+then the mission stops with that reason. Mission time is the time stamp of the simulator's
+latest reply (the mission's decisions are taken between replies), never wall time.
+
+Durable (issue #14): the mission's progress is checkpointed at the start of every coarse step
+(`schedule.Mission.progress`, fsynced, tagged with the mission id); a restarted executive
+resumes there and redoes the step. Its requests are named after the step and their order in
+it (``<mission>:<step>:<n>``; a retry after a failure keeps its name), so the servers answer
+the requests they had done from their reply windows, and its mission time comes from those
+replies, so the redone step is the same step. What it publishes (status, plans, downlinks,
+`MissionDone`) is logged first (``executive_history``): a subscriber that was down reads it.
 """
 
 from __future__ import annotations
 
 import asyncio
+import hashlib
 import time
 from collections import defaultdict
 from typing import Any
@@ -20,6 +30,7 @@ import numpy as np
 from pydantic import BaseModel, Field
 
 from common.bus import BusError, NoResponder, RemoteError, RequestTimeout
+from common.durable import Checkpoint, PublicationLog
 from common.keys import service_from_alive_key
 from common.messages import (
     AdvanceReply,
@@ -35,9 +46,12 @@ from common.messages import (
     FinePlanReply,
     FinePlanRequest,
     GroundImaged,
+    HistoryReply,
+    HistoryRequest,
     Image,
     MapUpdateReply,
     Message,
+    MissionDone,
     MissionStatus,
     PhiCReply,
     PhiCRequest,
@@ -47,6 +61,8 @@ from common.messages import (
     PointCameraRequest,
     RoverState,
     SweepRequest,
+    decode,
+    encode,
 )
 from common.service import Service, ServiceConfig
 from common.wiring import server_of
@@ -103,16 +119,52 @@ class ExecutiveConfig(ServiceConfig, MissionConfig):
         description="wait for the uplinked science prior to be on board (Phi_c version >= 1) "
         "before the first plan; the rover never waits longer [s wall]",
     )
+    stay_after_done: bool = Field(
+        False,
+        description="after MissionDone keep serving the history until stopped, so a "
+        "subscriber restarted later still reads the mission's last word (deploy/up.py)",
+    )
+
+
+#: What the executive publishes that a restarted subscriber must be able to read again.
+LOGGED_TOPICS = (
+    "mission_status",
+    "plan_events",
+    "mission_done",
+    "downlink_status",
+    "downlink_detections",
+)
 
 
 class BusRover:
-    """`rover.Rover` over the bus: one request per operation, bus errors as RoverError."""
+    """`rover.Rover` over the bus: one request per operation, bus errors as RoverError.
+
+    Requests are named ``<mission tag>:<step>:<n>``: the n-th operation of the step named by
+    `begin`; a request that repeats the one that just failed (a retry) keeps its name. Mission
+    time is the latest time stamp of a simulator reply (`now`), from the step's start on.
+    """
 
     def __init__(self, service: ExecutiveService) -> None:
         self.svc = service
         self.config: ExecutiveConfig = service.config  # type: ignore[assignment]
         self.wall_s: defaultdict[str, float] = defaultdict(float)
         self.calls: defaultdict[str, int] = defaultdict(int)
+        self.time_s = 0.0
+        self._tag = hashlib.blake2b(self.config.mission_id.encode(), digest_size=4).hexdigest()
+        self._step = "start"
+        self._ops = 0
+        self._failed: tuple[str, bytes, str] | None = None  # key, request digest, its id
+
+    def begin(self, step: str, time_s: float) -> None:
+        self._step, self._ops, self._failed = step, 0, None
+        self.time_s = time_s
+
+    def _request_id(self, key_attr: str, msg: Message) -> tuple[str, bytes]:
+        digest = hashlib.blake2b(encode(msg), digest_size=16).digest()
+        if self._failed is not None and self._failed[:2] == (key_attr, digest):
+            return self._failed[2], digest  # the retry of the request that just failed
+        self._ops += 1
+        return f"{self._tag}:{self._step}:{self._ops}", digest
 
     def wall_summary(self) -> str:
         """Where the mission's wall time went: seconds and calls per request kind, largest
@@ -125,7 +177,7 @@ class BusRover:
         return f"wall time in requests {total:.1f} s: " + ", ".join(parts)
 
     def now(self) -> float:
-        return self.svc.clock.now
+        return self.time_s
 
     async def _call(self, key_attr: str, msg: Message) -> Any:
         """One request; a vanished service is waited for (once) before giving up.
@@ -134,12 +186,21 @@ class BusRover:
             RoverError: timeout, remote error, or no responder although the service is alive.
             ServiceGone: no responder and no liveliness token for ``service_wait_s``.
         """
+        request_id, digest = self._request_id(key_attr, msg)
+        self._failed = (key_attr, digest, request_id)  # until it succeeds
+        reply = await self._call_as(key_attr, msg, request_id)
+        self._failed = None
+        return reply
+
+    async def _call_as(self, key_attr: str, msg: Message, request_id: str) -> Any:
         timeout = getattr(self.config.timeouts, key_attr)
         owner = server_of(key_attr)
         for waited in (False, True):
             t0 = time.perf_counter()
             try:
-                return await self.svc.call(key_attr, msg, timeout=timeout)
+                return await self.svc.call(
+                    key_attr, msg, timeout=timeout, request_id=request_id
+                )
             except RequestTimeout as exc:
                 await self._wait_for(owner, key_attr, "no answer", exc)
                 raise RoverError(key_attr, str(exc)) from exc
@@ -169,7 +230,7 @@ class BusRover:
         self.svc.log.info("%s is back", owner)
 
     def _stamp(self, time_s: float) -> None:
-        self.svc.clock.observe(time_s)
+        self.time_s = max(self.time_s, time_s)
 
     async def pose(self) -> RoverState:
         state: RoverState = await self._call("pose", Empty())
@@ -220,7 +281,7 @@ class BusRover:
     async def classify(self, image: Image) -> Classification:
         reply: Classification = await self._call("classify", image)
         if reply.detection is not None:  # the ground hears of every rock, a light time later
-            self.svc.publish("downlink_detections", reply.detection)
+            self.svc.publish_logged("downlink_detections", reply.detection)
         return reply
 
     async def update(self, detection: Detection, sweep_id: str | None) -> MapUpdateReply:
@@ -250,11 +311,11 @@ class BusRover:
         return reply
 
     def plan_adopted(self, event: PlanEvent) -> None:
-        self.svc.publish("plan_events", event)
+        self.svc.publish_logged("plan_events", event)
 
     def status(self, status: MissionStatus) -> None:
-        self.svc.publish("mission_status", status)
-        self.svc.publish("downlink_status", status)
+        self.svc.publish_logged("mission_status", status)
+        self.svc.publish_logged("downlink_status", status)
 
 
 class ExecutiveService(Service):
@@ -262,6 +323,40 @@ class ExecutiveService(Service):
 
     name = "executive"
     config_type = ExecutiveConfig
+
+    async def start(self) -> None:
+        mission = self.config.mission_id
+        self.checkpoint = Checkpoint(self.state_path("mission.checkpoint"), mission)
+        self.history = PublicationLog(
+            self.state_path("published.journal"), mission, LOGGED_TOPICS
+        )
+        self.saved = self.checkpoint.load()
+        if self.saved is not None:
+            self.history.rewind(self.saved["published"])
+        self.rover = BusRover(self)
+        self.serve("executive_history", self._history)
+
+    async def shutdown(self) -> None:
+        self.history.close()
+
+    async def _history(self, req: HistoryRequest) -> HistoryReply:
+        return self.history.page(req)
+
+    def publish_logged(self, topic: str, msg: Message) -> None:
+        """Publish on ``topic``, logged first (``executive_history``)."""
+        self.history.record(topic, self.keys.key(topic), msg, self.rover.now())
+        self.publish(topic, msg)
+
+    def _save(self, progress: dict[str, Any] | None, done: MissionDone | None = None) -> None:
+        """Checkpoint the mission's progress (or its end), after the log it goes with."""
+        self.history.sync()
+        self.checkpoint.save(
+            {
+                "progress": progress,
+                "done": None if done is None else encode(done),
+                "published": self.history.position(),
+            }
+        )
 
     async def _wait_for_prior(self, wait_s: float) -> None:
         """Bounded wait until the map server has applied an update (the prior) [s wall]."""
@@ -286,19 +381,31 @@ class ExecutiveService(Service):
         missing = await self.bus.wait_alive(
             [self.keys.alive(n) for n in names], timeout=config.startup_timeout_s
         )
-        if missing:
+        saved = self.saved
+        if saved is not None and saved["done"] is not None:
+            done = decode(saved["done"], MissionDone)
+            self.log.warning("restarted after the mission's end: publishing MissionDone again")
+        elif missing:
             reason = "services not alive at start: " + ", ".join(
                 service_from_alive_key(k) for k in missing
             )
             self.log.error("mission not started: %s", reason)
             done = Counters().done(self.clock.now, config.method, reason)
         else:
-            await self._wait_for_prior(config.prior_wait_s)
+            resume = None if saved is None else saved["progress"]
+            if resume is None:
+                await self._wait_for_prior(config.prior_wait_s)
             self.log.info(
                 "method %s, %.1f min, seed %d", config.method, config.minutes, config.seed
             )
-            rover = BusRover(self)
-            done = await Mission(rover, config, config.time_model).run()
-            self.log.info(rover.wall_summary())
-        self.publish("mission_done", done)
+            mission = Mission(
+                self.rover, config, config.time_model, on_boundary=self._save, resume=resume
+            )
+            done = await mission.run()
+            self._save(mission.progress(), done)
+            self.log.info(self.rover.wall_summary())
+        self.publish_logged("mission_done", done)
+        if config.stay_after_done:
+            self.log.info("mission done: serving the history until stopped")
+            await self.stopping.wait()
         await asyncio.sleep(config.linger_s)

@@ -22,8 +22,17 @@ carries its own send time (clamped to now) and the link delivers its inner messa
 are held in a queue ordered by arrival time and released as the mission clock passes it.
 Blackout windows hold (default) or drop what is sent inside them. Rover-side deliveries wait
 (wall-time bounded) until the services in ``wait_for`` are alive, so nothing due at t = 0
-reaches a key before its subscriber exists. The queue is not persisted: messages in flight are
-lost if the link restarts.
+reaches a key before its subscriber exists.
+
+Durable (issue #14). The link journals every message it takes before queueing it and every
+delivery after publishing it (``link.journal``, fsynced, mission id): a restarted link
+re-queues what was in flight and delivers each at its mission time. It takes each message
+once (a message heard again, from a restarted sender, is dropped), reads at its start what
+the executive and the ground station sent while it was down (their histories; only of those
+that are up), and logs what it delivers (``link_history``) for the ground station and the
+evaluator. A delivery interrupted by a crash is delivered again (at least once; the
+receivers take a message once). The ground station logs what it sent (``ground_history``)
+and rebuilds what it heard from the link's log at every start.
 """
 
 from __future__ import annotations
@@ -32,23 +41,35 @@ import asyncio
 import contextlib
 import logging
 import time
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 from pydantic import Field
 
 from common.bus import BusError
 from common.codec import DecodeError
+from common.durable import (
+    Checkpoint,
+    PublicationLog,
+    Receipts,
+    check_mission,
+    read_history,
+)
+from common.journal import Journal
 from common.messages import (
     Detection,
     Empty,
+    HistoryReply,
+    HistoryRequest,
     LinkFrame,
+    Message,
     MissionStatus,
     OrbitalData,
     decode,
     encode,
 )
 from common.service import Service, ServiceConfig
-from services.ground.lighttime import LightTimeQueue, LinkError
+from common.wiring import server_of
+from services.ground.lighttime import Delivery, LightTimeQueue, LinkError
 from services.ground.station import GroundLedger, prior_from_orbital
 
 
@@ -73,11 +94,63 @@ class GroundService(Service):
     config_type = GroundConfig
 
     async def start(self) -> None:
-        self.ledger = GroundLedger()
-        self.spawn(self._listen(self.subscribe("ground_received_all")), "downlink listener")
         cfg: GroundConfig = self.config  # type: ignore[assignment]
-        if cfg.send_prior:
+        self.ledger = GroundLedger()
+        self.receipts = Receipts()
+        marker = Checkpoint(self.state_path("ground.checkpoint"), cfg.mission_id)
+        restarted = marker.load() is not None
+        if not restarted:
+            marker.save({"started": True})
+        self.history = PublicationLog(
+            self.state_path("published.journal"), cfg.mission_id, ("ground_prior",)
+        )
+        self.serve("ground_history", self._history)
+        heard = self.subscribe("ground_received_all")  # declared first, taken after the catch-up
+        await self._catch_up(restarted)
+        self.spawn(self._listen(heard), "downlink listener")
+        sent = self.history.entries["ground_prior"]
+        if sent:  # sent before a restart: again, at least once (the link takes it once)
+            for entry in sent:
+                self.bus.publish_raw(entry.key, entry.payload)
+            self.log.info("restarted: the prior was uplinked before, sent again (taken once)")
+        elif cfg.send_prior:
             self.spawn(self._uplink_prior(cfg), "prior uplink")
+
+    async def shutdown(self) -> None:
+        if hasattr(self, "ledger"):
+            self.log.info(
+                "heard %d statuses and %d detections",
+                self.ledger.statuses,
+                len(self.ledger.detections),
+            )
+            self.history.close()
+
+    async def _history(self, req: HistoryRequest) -> HistoryReply:
+        return self.history.page(req)
+
+    async def _catch_up(self, restarted: bool) -> None:
+        """What the link delivered to the ground so far (its log): at a first start only if the
+        link is up already, after a restart waiting for it (bounded)."""
+        cfg: GroundConfig = self.config  # type: ignore[assignment]
+        token = self.keys.alive("link")
+        up = await self.bus.alive(token)
+        if not up and restarted:
+            up = not await self.bus.wait_alive([token], cfg.link_wait_s)
+        if not up:
+            return
+
+        async def page(req: HistoryRequest) -> HistoryReply:
+            return await self.call("link_history", req, timeout=10.0)
+
+        try:
+            entries = await read_history(page, "ground_received_all")
+        except BusError as exc:
+            self.log.error("could not read what the link delivered: %s", exc)
+            return
+        for entry in entries:
+            self._on_heard(entry.key, decode(entry.payload), entry.t_s)
+        if entries:
+            self.log.info("read %d messages the link had delivered", len(entries))
 
     async def _orbital(self, timeout_s: float) -> OrbitalData:
         deadline = time.monotonic() + timeout_s
@@ -97,7 +170,10 @@ class GroundService(Service):
         prior = prior_from_orbital(orbital, cfg.prior_scale)
         if await self.bus.wait_alive([self.keys.alive("link")], cfg.link_wait_s):
             self.log.warning("link not alive after %.0f s: uplinking anyway", cfg.link_wait_s)
-        self.publish("ground_prior", LinkFrame(sent_s=cfg.prior_sent_at_s, payload=encode(prior)))
+        frame = LinkFrame(sent_s=cfg.prior_sent_at_s, payload=encode(prior))
+        self.history.record("ground_prior", self.keys.ground_prior, frame, self.clock.now)
+        self.history.sync()
+        self.publish("ground_prior", frame)
         self.log.info(
             "uplinked prior: %s x%g (counts as sent at %.1f min)",
             ", ".join(r.name for r in prior.regions),
@@ -107,22 +183,19 @@ class GroundService(Service):
 
     async def _listen(self, sub: Any) -> None:
         async for key, msg in sub:
-            now = self.clock.now
-            if isinstance(msg, MissionStatus):
-                self.log.info(self.ledger.on_status(msg, now))
-            elif isinstance(msg, Detection):
-                self.log.info(self.ledger.on_detection(msg, now))
-            else:
-                self.ledger.other += 1
-                self.log.info("received %s on %s at %.1f min", msg.SCHEMA, key, now / 60.0)
+            self._on_heard(key, msg, self.clock.now)
 
-    async def shutdown(self) -> None:
-        if hasattr(self, "ledger"):
-            self.log.info(
-                "heard %d statuses and %d detections",
-                self.ledger.statuses,
-                len(self.ledger.detections),
-            )
+    def _on_heard(self, key: str, msg: Message, now: float) -> None:
+        """A downlinked message, taken once (the link may deliver one again after a restart)."""
+        if not self.receipts.first(msg):
+            return
+        if isinstance(msg, MissionStatus):
+            self.log.info(self.ledger.on_status(msg, now))
+        elif isinstance(msg, Detection):
+            self.log.info(self.ledger.on_detection(msg, now))
+        else:
+            self.ledger.other += 1
+            self.log.info("received %s on %s at %.1f min", msg.SCHEMA, key, now / 60.0)
 
 
 # -------------------------------------------------------------------------------------------
@@ -153,6 +226,12 @@ class LinkService(Service):
     name = "link"
     config_type = LinkConfig
 
+    #: Histories read at start: history key -> (topic, direction) sent while the link was down.
+    SOURCES: ClassVar[dict[str, tuple[tuple[str, str], ...]]] = {
+        "executive_history": (("downlink_status", "downlink"), ("downlink_detections", "downlink")),
+        "ground_history": (("ground_prior", "uplink"),),
+    }
+
     async def start(self) -> None:
         cfg: LinkConfig = self.config  # type: ignore[assignment]
         self.queue = {
@@ -163,8 +242,20 @@ class LinkService(Service):
         }
         self._wake = asyncio.Event()
         self._uplink_open = asyncio.Event()
-        for direction, key_attr in (("uplink", "ground_uplink_all"), ("downlink", "downlink_all")):
-            sub = self.subscribe(key_attr)  # wildcard, any message type
+        self.receipts = Receipts()
+        self.history = PublicationLog(
+            self.state_path("published.journal"),
+            cfg.mission_id,
+            ("uplink_all", "ground_received_all"),
+        )
+        self.journal = Journal(self.state_path("link.journal"))
+        self._messages = self._restore()
+        subs = {  # wildcards, any message type; declared first, taken after the catch-up
+            "uplink": self.subscribe("ground_uplink_all"),
+            "downlink": self.subscribe("downlink_all"),
+        }
+        await self._catch_up()
+        for direction, sub in subs.items():
             self.spawn(self._receive(direction, sub), f"{direction} receiver")
         self.spawn(self._open_uplink(cfg), "waiting for on-board services")
         self.log.info(
@@ -174,6 +265,119 @@ class LinkService(Service):
             cfg.blackout_policy,
         )
 
+    async def shutdown(self) -> None:
+        for direction, q in getattr(self, "queue", {}).items():
+            self.log.info(
+                "%s: %d delivered, %d dropped, %d still in flight (journaled)",
+                direction,
+                q.delivered,
+                q.dropped,
+                len(q),
+            )
+        if hasattr(self, "journal"):
+            self.journal.close()
+            self.history.close()
+
+    # durable queue -------------------------------------------------------------------------
+    def _restore(self) -> int:
+        """Re-queue what the journal holds in flight; the number of messages ever taken."""
+        records = list(self.journal.replay())
+        missions = [r.get("mission") for r in records]
+        check_mission(self.journal.path, missions, self.config.mission_id)
+        delivered = {r["n"] for r in records if r.get("kind") == "delivered"}
+        taken = 0
+        for r in records:
+            if r.get("kind") != "push":
+                continue
+            taken = max(taken, r["n"] + 1)
+            self.receipts.mark(r["heard"])
+            if r["n"] not in delivered:
+                self.queue[r["dir"]].push(r["sent_s"], r["key"], (r["n"], decode(r["msg"])))
+        if records:
+            self.log.warning(
+                "restored from the journal: %d messages taken, %d in flight",
+                taken,
+                sum(len(q) for q in self.queue.values()),
+            )
+        return taken
+
+    def _take(self, direction: str, key: str, heard: Message, sent: float, inner: Message) -> None:
+        """Journal a message heard on ``key`` (sent at ``sent`` [s]), then queue it once."""
+        heard_bytes = encode(heard)
+        if not self.receipts.first(heard_bytes):
+            self.log.info("%s: %s heard again on %s, taken once", direction, inner.SCHEMA, key)
+            return
+        out = self._out_key(direction, key)
+        queue = self.queue[direction]
+        arrival = queue.delivery_time(sent)
+        if arrival is None:
+            queue.push(sent, out, inner)  # counted as dropped
+            self.log.warning(
+                "%s: %s sent at %.1f s lost in a blackout", direction, inner.SCHEMA, sent
+            )
+            return
+        n = self._messages
+        self.journal.append(
+            {
+                "mission": self.config.mission_id,
+                "kind": "push",
+                "n": n,
+                "dir": direction,
+                "sent_s": sent,
+                "key": out,
+                "msg": encode(inner),
+                "heard": self.receipts.digest(heard_bytes),
+            }
+        )
+        self._messages += 1
+        try:
+            queue.push(sent, out, (n, inner))
+        except LinkError as exc:
+            self.log.error("%s: %s dropped: %s", direction, inner.SCHEMA, exc)
+            return
+        level = logging.INFO if direction == "uplink" else logging.DEBUG  # uplinks are rare
+        self.log.log(
+            level,
+            "%s: %s sent %.1f s, arrives %.1f s on %s",
+            direction,
+            inner.SCHEMA,
+            sent,
+            arrival,
+            out,
+        )
+        self._wake.set()
+
+    async def _catch_up(self) -> None:
+        """What the executive and the ground sent while the link was down (those that are up)."""
+        for key_attr, topics in self.SOURCES.items():
+            owner = server_of(key_attr)
+            if not await self.bus.alive(self.keys.alive(owner)):
+                continue
+
+            async def page(req: HistoryRequest, key_attr: str = key_attr) -> HistoryReply:
+                return await self.call(key_attr, req, timeout=10.0)
+
+            for topic, direction in topics:
+                try:
+                    entries = await read_history(page, topic)
+                except BusError as exc:
+                    self.log.error("history of %s from %s: %s", topic, owner, exc)
+                    continue
+                for entry in entries:
+                    self._heard(direction, entry.key, decode(entry.payload), entry.t_s)
+
+    def _heard(self, direction: str, key: str, msg: Message, now: float) -> None:
+        sent, inner = now, msg
+        if isinstance(msg, LinkFrame):
+            try:
+                inner = decode(msg.payload)
+            except DecodeError as exc:
+                self.log.error("%s on %s: bad LinkFrame payload: %s", direction, key, exc)
+                return
+            sent = min(msg.sent_s, now)
+        self._take(direction, key, msg, sent, inner)
+
+    # relay ---------------------------------------------------------------------------------
     def _out_key(self, direction: str, key: str) -> str:
         if direction == "uplink":
             suffix = key.removeprefix(self.keys.ground_uplink("")).lstrip("/")
@@ -195,37 +399,24 @@ class LinkService(Service):
 
     async def _receive(self, direction: str, sub: object) -> None:
         async for key, msg in sub:  # type: ignore[attr-defined]
-            now = self.clock.now
-            sent, inner = now, msg
-            if isinstance(msg, LinkFrame):
-                try:
-                    inner = decode(msg.payload)
-                except DecodeError as exc:
-                    self.log.error("%s on %s: bad LinkFrame payload: %s", direction, key, exc)
-                    continue
-                sent = min(msg.sent_s, now)
-            out = self._out_key(direction, key)
-            try:
-                arrival = self.queue[direction].push(sent, out, inner)
-            except LinkError as exc:
-                self.log.error("%s: %s dropped: %s", direction, inner.SCHEMA, exc)
-                continue
-            if arrival is None:
-                self.log.warning(
-                    "%s: %s sent at %.1f s lost in a blackout", direction, inner.SCHEMA, sent
-                )
-                continue
-            level = logging.INFO if direction == "uplink" else logging.DEBUG  # uplinks are rare
-            self.log.log(
-                level,
-                "%s: %s sent %.1f s, arrives %.1f s on %s",
-                direction,
-                inner.SCHEMA,
-                sent,
-                arrival,
-                out,
-            )
-            self._wake.set()
+            self._heard(direction, key, msg, self.clock.now)
+
+    def _deliver(self, direction: str, d: Delivery, now: float) -> None:
+        """Publish a due message (logged first), then journal its delivery."""
+        n, msg = d.payload
+        topic = "uplink_all" if direction == "uplink" else "ground_received_all"
+        self.history.record(topic, d.key, msg, now)
+        self.publish(topic, msg, key=d.key)
+        self.journal.append({"mission": self.config.mission_id, "kind": "delivered", "n": n})
+        self.log.log(
+            logging.INFO if direction == "uplink" else logging.DEBUG,
+            "%s: delivered %s on %s at %.1f s (sent %.1f s)",
+            direction,
+            msg.SCHEMA,
+            d.key,
+            now,
+            d.sent_s,
+        )
 
     async def run(self) -> None:
         """Release due messages whenever the mission clock moves or a message comes in."""
@@ -234,18 +425,8 @@ class LinkService(Service):
             now = self.clock.now
             directions = ["downlink"] + (["uplink"] if self._uplink_open.is_set() else [])
             for direction in directions:
-                out = "uplink_all" if direction == "uplink" else "ground_received_all"
                 for d in self.queue[direction].due(now):
-                    self.publish(out, d.payload, key=d.key)
-                    self.log.log(
-                        logging.INFO if direction == "uplink" else logging.DEBUG,
-                        "%s: delivered %s on %s at %.1f s (sent %.1f s)",
-                        direction,
-                        d.payload.SCHEMA,
-                        d.key,
-                        now,
-                        d.sent_s,
-                    )
+                    self._deliver(direction, d, now)
             pending = [self.queue[d].next_due() for d in directions]
             nxt = min((t for t in pending if t is not None), default=None)
             waiters = [asyncio.ensure_future(self._wake.wait())]
@@ -258,13 +439,3 @@ class LinkService(Service):
                     w.cancel()
                     with contextlib.suppress(asyncio.CancelledError):
                         await w
-
-    async def shutdown(self) -> None:
-        for direction, q in getattr(self, "queue", {}).items():
-            self.log.info(
-                "%s: %d delivered, %d dropped, %d still in flight (lost)",
-                direction,
-                q.delivered,
-                q.dropped,
-                len(q),
-            )

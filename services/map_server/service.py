@@ -7,7 +7,8 @@ journal to the same map version and the same detections; a journal of another mi
 refused. A request whose deadline passed before the commit is dropped (``expired``), a prior is
 applied once per ``prior_id``, and a request that needs the terrain model before it arrived is
 answered ``unavailable`` at once. Phi_f lives for one sweep (paper Sec. III-C: the camera's
-information is frozen during a sweep) and is rebuilt when a new sweep id arrives.
+information is frozen during a sweep) and is rebuilt when a new sweep id arrives. Every map
+event is logged before it is published (``map_history``), for a subscriber that was down.
 """
 
 from __future__ import annotations
@@ -18,12 +19,16 @@ import logging
 from pydantic import Field
 
 from common.bus import BusError, Subscription, Unavailable, check_deadline
+from common.durable import PublicationLog, check_mission
 from common.geometry import DEM, PinholeIntrinsics
+from common.journal import Journal
 from common.mast import fine_cell_bearing
 from common.messages import (
     DetectionUpdate,
     Empty,
     GroundImaged,
+    HistoryReply,
+    HistoryRequest,
     MapEvent,
     MapEventKind,
     MapUpdateReply,
@@ -34,7 +39,6 @@ from common.messages import (
     SweepRequest,
 )
 from common.service import Service, ServiceConfig
-from services.map_server.journal import Journal
 from services.map_server.maps import (
     AnyUpdate,
     FineSweep,
@@ -63,10 +67,6 @@ class MapServerConfig(ServiceConfig):
     )
 
 
-class ForeignJournal(RuntimeError):
-    """The state directory holds another mission's journal."""
-
-
 class MapServer(Service):
     name = "map_server"
     config_type = MapServerConfig
@@ -76,13 +76,10 @@ class MapServer(Service):
     async def start(self) -> None:
         self.journal = Journal(self.state_path(self.config.journal_name))
         records = list(self.journal.replay())
-        foreign = {record_mission(r) for r in records} - {self.config.mission_id}
-        if foreign:
-            raise ForeignJournal(
-                f"{self.journal.path} holds mission {sorted(map(str, foreign))}, this is "
-                f"mission {self.config.mission_id!r}: use a fresh state directory (or resume "
-                "that mission)"
-            )
+        check_mission(self.journal.path, map(record_mission, records), self.config.mission_id)
+        self.history = PublicationLog(
+            self.state_path("published.journal"), self.config.mission_id, ("map_events",)
+        )
         self.state = MapState.from_records(records, self.config.maps)
         self.sweep_id: str | None = None
         self.sweep: FineSweep | None = None
@@ -94,13 +91,16 @@ class MapServer(Service):
                 len(self.state.detections),
                 len(records),
             )
-            self.publish(
-                "map_events",
+            self._publish_event(
                 MapEvent(
-                    version=self.state.version, kind="recovered", detail=f"{len(records)} records"
-                ),
+                    version=self.state.version,
+                    kind="recovered",
+                    detail=f"{len(records)} records",
+                    time_s=self.clock.now,
+                )
             )
         self.serve("map_update", self._on_update)
+        self.serve("map_history", self._history)
         self.serve("phi_c", self._on_phi_c)
         self.serve("phi_f", self._on_phi_f)
         fetch = self.spawn(self._fetch_dem(), "DEM fetch")
@@ -113,6 +113,14 @@ class MapServer(Service):
 
     async def shutdown(self) -> None:
         self.journal.close()
+        self.history.close()
+
+    def _publish_event(self, event: MapEvent) -> None:
+        self.history.record("map_events", self.keys.map_events, event, event.time_s)
+        self.publish("map_events", event)
+
+    async def _history(self, req: HistoryRequest) -> HistoryReply:
+        return self.history.page(req)
 
     # updates -------------------------------------------------------------------------------
     def _commit(self, update: AnyUpdate, kind: MapEventKind, detail: str) -> MapUpdateReply:
@@ -126,11 +134,10 @@ class MapServer(Service):
         self.journal.append(journal_record(update, self.config.mission_id))
         applied = self.state.adopt(prepared)
         event_kind = kind if applied else "clipped"
-        self.publish(
-            "map_events",
+        self._publish_event(
             MapEvent(
                 version=self.state.version, kind=event_kind, detail=detail, time_s=self.clock.now
-            ),
+            )
         )
         return MapUpdateReply(version=self.state.version, applied=applied, detail=detail)
 

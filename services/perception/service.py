@@ -13,7 +13,9 @@ problem, which the bus turns into an "invalid" error reply; the service keeps ru
 whose metadata does not match the model are refused at start (exit code 2).
 
 Inference (~1 ms) and the single ray cast run directly on the event loop: cheaper than a thread
-hop and the bus answers queries one at a time anyway.
+hop and the bus answers queries one at a time anyway. Labels and detections are logged before
+they are published (``perception_history``), for a subscriber that was down; a restarted
+perception service answers a retried image again, identically (inference is deterministic).
 """
 
 from __future__ import annotations
@@ -25,8 +27,18 @@ from typing import Literal
 from pydantic import Field
 
 from common.bus import BusError
+from common.durable import PublicationLog
 from common.geometry import DEM
-from common.messages import Classification, DemReply, Empty, Image, ImageLabel
+from common.messages import (
+    Classification,
+    DemReply,
+    Empty,
+    HistoryReply,
+    HistoryRequest,
+    Image,
+    ImageLabel,
+    Message,
+)
 from common.service import Service, ServiceConfig
 from services.perception.registry import WEIGHTS_DIR
 
@@ -92,7 +104,13 @@ class PerceptionService(Service):
         self.dem: DEM | None = None
         self.images = 0
         self.detections = 0
+        self.history = PublicationLog(
+            self.state_path("published.journal"),
+            cfg.mission_id,
+            ("image_labels", "detections"),
+        )
         self.serve("classify", self._classify)
+        self.serve("perception_history", self._history)
         fetch = self.spawn(self._fetch_dem(), "DEM fetch")
         done, _ = await asyncio.wait({fetch}, timeout=cfg.dem_wait_s)
         if not done:
@@ -101,6 +119,17 @@ class PerceptionService(Service):
                 "it (detections have position None) and still retrying",
                 cfg.dem_wait_s,
             )
+
+    async def shutdown(self) -> None:
+        if hasattr(self, "history"):
+            self.history.close()
+
+    async def _history(self, req: HistoryRequest) -> HistoryReply:
+        return self.history.page(req)
+
+    def _publish_logged(self, topic: str, msg: Message, t_s: float) -> None:
+        self.history.record(topic, self.keys.key(topic), msg, t_s)
+        self.publish(topic, msg)
 
     async def _fetch_dem(self) -> None:
         t0 = time.monotonic()
@@ -142,7 +171,7 @@ class PerceptionService(Service):
             cfg.rotation_tolerance,
         )
         self.images += 1
-        self.publish(
+        self._publish_logged(
             "image_labels",
             ImageLabel(
                 image_id=msg.image_id,
@@ -150,10 +179,11 @@ class PerceptionService(Service):
                 confidence=reply.confidence,
                 time_s=msg.time_s,
             ),
+            msg.time_s,
         )
         if reply.detection is not None:
             self.detections += 1
-            self.publish("detections", reply.detection)
+            self._publish_logged("detections", reply.detection, msg.time_s)
             self.log.info(
                 "%s: %s %.2f at %s",
                 msg.image_id,

@@ -120,6 +120,7 @@ class FakeRover:
         self.drives = 0
         self.plans: list[PlanEvent] = []
         self.statuses: list[MissionStatus] = []
+        self.steps_begun: list[tuple[str, float]] = []  # Rover.begin calls
 
     # bookkeeping -----------------------------------------------------------------------
     def _enter(self, op: str, *args: object) -> int:
@@ -175,6 +176,9 @@ class FakeRover:
     # rover.Rover --------------------------------------------------------------------
     def now(self) -> float:
         return self.t
+
+    def begin(self, step: str, time_s: float) -> None:
+        self.steps_begun.append((step, time_s))
 
     async def pose(self) -> RoverState:
         self._enter("pose")

@@ -1,4 +1,4 @@
-"""Unit tests for services.map_server.journal and journal-based recovery of MapState."""
+"""Unit tests for common.journal and journal-based recovery of MapState."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from services.map_server.journal import HEADER_SIZE, Journal, JournalError, encode_record
+from common.journal import HEADER_SIZE, Journal, JournalError, encode_record
 from services.map_server.maps import MapState, MapUpdateError
 
 RECORDS = [{"kind": "detection", "x": float(i), "y": 2.0 * i, "label": "igneous"} for i in range(5)]
@@ -59,7 +59,7 @@ def test_torn_tail_ignored_then_truncated_on_append(tmp_path, caplog, cut):
     with path.open("r+b") as f:  # crash mid-write of the last record: keep `cut` bytes of it
         f.truncate(last + cut)
     assert list(Journal(path).replay()) == RECORDS[:-1]
-    with caplog.at_level(logging.WARNING, logger="services.map_server.journal"):
+    with caplog.at_level(logging.WARNING, logger="common.journal"):
         _write(path, [{"kind": "after-crash"}])
     assert "truncating" in caplog.text
     assert path.stat().st_size == last + len(encode_record({"kind": "after-crash"}))
@@ -73,7 +73,7 @@ def test_corrupted_payload_byte_skipped_with_warning(tmp_path, caplog):
     data = bytearray(path.read_bytes())
     data[off] ^= 0x40
     path.write_bytes(bytes(data))
-    with caplog.at_level(logging.WARNING, logger="services.map_server.journal"):
+    with caplog.at_level(logging.WARNING, logger="common.journal"):
         got = list(Journal(path).replay())
     assert got == [RECORDS[i] for i in (0, 1, 3, 4)]
     assert "CRC mismatch" in caplog.text
@@ -89,7 +89,7 @@ def test_corrupted_header_resynchronises(tmp_path, caplog, byte):
     data = bytearray(path.read_bytes())
     data[_frame_offsets(RECORDS)[1] + byte] ^= 0xFF
     path.write_bytes(bytes(data))
-    with caplog.at_level(logging.WARNING, logger="services.map_server.journal"):
+    with caplog.at_level(logging.WARNING, logger="common.journal"):
         got = list(Journal(path).replay())
     assert got == [RECORDS[i] for i in (0, 2, 3, 4)]
     assert "corrupt header" in caplog.text

@@ -1,4 +1,7 @@
-"""Durable append-only journal of map updates (write-ahead log).
+"""Durable append-only journal of dict records (write-ahead log).
+
+Written for the map server's updates, shared by every service with durable state
+(`common.durable`).
 
 Each record is framed as
 
@@ -149,8 +152,11 @@ class Journal:
                 os.close(dfd)
         return fd
 
-    def append(self, record: dict[str, Any]) -> None:
-        """Write one record and fsync it; durable when this returns.
+    def append(self, record: dict[str, Any], sync: bool = True) -> None:
+        """Write one record and, with ``sync``, fsync it: durable when this returns.
+
+        Without ``sync`` the record is in the operating system's hands when this returns: a
+        process killed afterwards keeps it, a host that loses power may not (`sync` later).
 
         Raises:
             JournalError: record not a dict, not msgpack-serialisable or too large.
@@ -163,7 +169,13 @@ class Journal:
         while view:
             n = os.write(self._fd, view)
             view = view[n:]
-        os.fsync(self._fd)
+        if sync:
+            os.fsync(self._fd)
+
+    def sync(self) -> None:
+        """fsync what was appended without ``sync``."""
+        if self._fd is not None:
+            os.fsync(self._fd)
 
     def replay(self) -> Iterator[dict[str, Any]]:
         """The good records in append order (torn tail ignored, corrupt records skipped)."""
