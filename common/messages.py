@@ -381,9 +381,15 @@ class Image(Message):
     """A captured camera image with the pose and intrinsics perception needs."""
 
     MAX_BYTES: ClassVar[int] = 4 * 1024 * 1024  # up to 1024 x 1024 x 3 uint8 (sim's bound)
+    VERSION: ClassVar[int] = 2  # v2: ready_s
 
     image_id: Name
-    time_s: MissionTime
+    time_s: MissionTime = Field(description="mission time of the capture [s]")
+    ready_s: MissionTime | None = Field(
+        None,
+        description="mission time once the capture and its classification are charged: the "
+        "simulator's clock after the capture [s] (None: not told)",
+    )
     rgb: array((None, None, 3), dtypes=("uint8",), max_size=MAX_IMAGE_SIDE**2 * 3) = Field(
         description="(H, W, 3) uint8"
     )

@@ -89,9 +89,7 @@ KEYS: dict[str, Key] = {
     # ground truth: evaluator only
     "truth": Key("truth/rocks", "rock positions and classes", sealed=True),
     "image_truth": Key("truth/images", "true label of every captured image", sealed=True),
-    "sim_history": Key(
-        "truth/history", "odometry and image truth published so far", sealed=True, readonly=True
-    ),
+    "sim_history": Key("truth/history", "odometry and image truth published so far", sealed=True),
     # perception
     "classify": Key("perception/classify", "classify an image, project its rock"),
     "detections": Key("perception/detections", "rocks seen, projected onto the terrain"),
@@ -121,7 +119,7 @@ KEYS: dict[str, Key] = {
     "downlink_all": Key("downlink/**", "what the rover sends to the ground"),
     "downlink_status": Key("downlink/status", "status for the ground"),
     "downlink_detections": Key("downlink/detections", "detections for the ground"),
-    "link_history": Key("link/history", "what the link delivered on board so far", readonly=True),
+    "link_history": Key("link/history", "what the link delivered so far", readonly=True),
     # ground station side
     "ground_uplink_all": Key("uplink/**", "what the ground sends", scope="ground"),
     "ground_prior": Key("uplink/prior", "the science prior, sent", scope="ground"),

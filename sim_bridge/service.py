@@ -146,7 +146,11 @@ class SimBridge(Service):
             ("sim_history", self._history),
         ):
             self.serve(key, handler)
-        self._publish_time()
+        if restored is None:
+            self._publish_time()
+        else:  # the state of the last checkpoint again: published (and logged) before
+            self.publish("clock", ClockTick(mission_time_s=self.sim.time_s))
+            self.publish("odometry", self._state(self.sim.pose()))
         self.spawn(self._heartbeat(), "clock heartbeat")
 
     async def shutdown(self) -> None:
@@ -281,7 +285,12 @@ class SimBridge(Service):
             ),
         )
         return Image(
-            image_id=image_id, time_s=cap.time_s, rgb=cap.rgb, pose=pose, intrinsics=intrinsics
+            image_id=image_id,
+            time_s=cap.time_s,
+            ready_s=self.sim.time_s,
+            rgb=cap.rgb,
+            pose=pose,
+            intrinsics=intrinsics,
         )
 
     async def _pose(self, _: Empty) -> RoverState:

@@ -275,7 +275,7 @@ class BusRover:
 
     async def capture(self) -> Image:
         image: Image = await self._call("capture", Empty())
-        self._stamp(image.time_s)
+        self._stamp(image.time_s if image.ready_s is None else image.ready_s)
         return image
 
     async def classify(self, image: Image) -> Classification:

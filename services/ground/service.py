@@ -250,6 +250,7 @@ class LinkService(Service):
         )
         self.journal = Journal(self.state_path("link.journal"))
         self._messages = self._restore()
+        self.serve("link_history", self._history)
         subs = {  # wildcards, any message type; declared first, taken after the catch-up
             "uplink": self.subscribe("ground_uplink_all"),
             "downlink": self.subscribe("downlink_all"),
@@ -277,6 +278,9 @@ class LinkService(Service):
         if hasattr(self, "journal"):
             self.journal.close()
             self.history.close()
+
+    async def _history(self, req: HistoryRequest) -> HistoryReply:
+        return self.history.page(req)
 
     # durable queue -------------------------------------------------------------------------
     def _restore(self) -> int:

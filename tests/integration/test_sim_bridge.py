@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import asyncio
 import math
+import signal
 
 import numpy as np
 import pytest
 
-from common.bus import Bus, RemoteError
+from common.bus import Bus, BusError, RemoteError
+from common.durable import read_history
 from common.keys import RoverKeys
 from common.messages import (
     AdvanceReply,
@@ -18,12 +21,14 @@ from common.messages import (
     DriveRequest,
     Empty,
     GroundTruth,
+    HistoryReply,
     Image,
     ImageTruth,
     OrbitalData,
     PointCameraReply,
     PointCameraRequest,
     RoverState,
+    encode,
 )
 
 RID = "sim1"
@@ -96,3 +101,97 @@ async def test_sim_bridge_serves_the_rover(bus: Bus, start_service) -> None:
     # ground truth exists only on the truth key
     truth_all = await bus.request(KEYS.truth, Empty(), GroundTruth)
     assert len(truth_all.rocks) == 21
+
+
+async def _alive(bus: Bus, keys: RoverKeys, proc) -> None:
+    assert not await bus.wait_alive([keys.alive("sim_bridge")], timeout=60), proc.log()
+
+
+async def _gone(bus: Bus, keys: RoverKeys) -> None:
+    for _ in range(100):
+        if not await bus.alive(keys.alive("sim_bridge")):
+            return
+        await asyncio.sleep(0.1)
+    raise AssertionError("the killed bridge's liveliness token stayed")
+
+
+def _anonymous(image: Image) -> bytes:
+    """An image's encoding without its id (which names the rover)."""
+    return encode(image.model_copy(update={"image_id": "img"}))
+
+
+async def _odometry(bus: Bus, keys: RoverKeys) -> list[bytes]:
+    return [
+        e.payload
+        for e in await read_history(
+            lambda req: bus.request(keys.sim_history, req, HistoryReply), "odometry"
+        )
+    ]
+
+
+async def test_killed_mid_drive_the_bridge_restores_and_redoes_it(
+    bus: Bus, start_service
+) -> None:
+    """Issue #14: the same exchange twice, once as is and once with the bridge killed -9 in the
+    middle of a drive and restarted. The restarted bridge rebuilds the world from its seed and
+    restores its last checkpoint (after the request before the drive); the drive, asked again,
+    is redone from there and gives the same answer, bit for bit, as the drive that was never
+    interrupted; the mission goes on identically; its odometry history holds each sample once;
+    and a bridge of another mission refuses that state directory."""
+    ref_keys, keys = RoverKeys("simref"), RoverKeys("simkill")
+
+    async def before_drive(k: RoverKeys) -> tuple:
+        point = await bus.request(
+            k.point_camera, PointCameraRequest(yaw=0.6, pitch=-0.4), PointCameraReply
+        )
+        image = await bus.request(k.capture, Empty(), Image)
+        first = await bus.request(
+            k.drive, DriveRequest(x=55.0, y=52.0, timeout_s=60), DriveReply, timeout=60
+        )
+        return encode(point), _anonymous(image), first
+
+    long_drive = DriveRequest(x=47.0, y=58.0, timeout_s=120)
+
+    async def after_drive(k: RoverKeys) -> tuple:
+        adv = await bus.request(k.advance, AdvanceRequest(seconds=5.0), AdvanceReply)
+        image = await bus.request(k.capture, Empty(), Image)
+        return encode(adv), _anonymous(image)
+
+    mission = ("--set", 'mission_id="sim-a"')
+    ref = start_service("sim_bridge", "--set", 'mission_id="sim-ref"', rover_id="simref")
+    proc = start_service("sim_bridge", *mission, rover_id="simkill")
+    await _alive(bus, ref_keys, ref)
+    await _alive(bus, keys, proc)
+    expected = await before_drive(ref_keys)
+    expected_drive = encode(await bus.request(ref_keys.drive, long_drive, DriveReply, timeout=120))
+    expected_after = await after_drive(ref_keys)
+    expected_odometry = await _odometry(bus, ref_keys)
+    ref.stop()
+
+    got = await before_drive(keys)
+    assert got[:2] == expected[:2] and encode(got[2]) == encode(expected[2])
+    t_checkpoint = expected[2].state.time_s  # the bridge's state after the first drive
+    odometry = bus.subscribe(keys.odometry, RoverState)
+    in_flight = asyncio.ensure_future(bus.request(keys.drive, long_drive, DriveReply, timeout=60))
+    async for _key, state in odometry:  # the long drive is under way
+        if state.time_s > t_checkpoint + 2.0:
+            break
+    proc.signal(signal.SIGKILL)
+    with pytest.raises(BusError):
+        await in_flight
+    await _gone(bus, keys)
+
+    again = start_service("sim_bridge", *mission, rover_id="simkill")
+    await _alive(bus, keys, again)
+    restored = await bus.request(keys.pose, Empty(), RoverState)
+    assert restored.time_s == t_checkpoint and restored.x == expected[2].state.x
+    assert "restored from the checkpoint" in again.log()
+    redone = await bus.request(keys.drive, long_drive, DriveReply, timeout=120)
+    assert encode(redone) == expected_drive
+    assert await after_drive(keys) == expected_after
+    assert await _odometry(bus, keys) == expected_odometry  # each sample once, as published
+    again.stop()
+
+    other = start_service("sim_bridge", "--set", 'mission_id="sim-b"', rover_id="simkill")
+    assert await asyncio.to_thread(other.wait, 60) != 0
+    assert "holds mission ['sim-a'], this is mission 'sim-b'" in other.log()

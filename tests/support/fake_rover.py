@@ -237,10 +237,12 @@ class FakeRover:
 
     async def capture(self) -> Image:
         self._enter("capture")
+        t_capture = self.t
         self._spend(self.time_model.capture_classify_s)
         image = Image(
             image_id=f"img{self.images}",
-            time_s=self.t,
+            time_s=t_capture,
+            ready_s=self.t,
             rgb=np.zeros((2, 2, 3), np.uint8),
             pose=camera_pose(),
             intrinsics=Intrinsics(width=2, height=2, fx=1, fy=1, cx=1, cy=1),

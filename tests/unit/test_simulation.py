@@ -382,3 +382,56 @@ def test_drive_detours_around_a_rock_in_the_way(sim):
     result = sim.drive_to(float(goal[0]), float(goal[1]), timeout_s=120.0)
     assert result.reached and not result.flipped
     assert result.distance_m > 9.0  # went around, not through
+
+
+def _continue(sim: Simulation) -> tuple:
+    """Two drives and a capture from wherever ``sim`` is: everything they give, exactly."""
+    start = sim.pose()
+    a = sim.drive_to(start.x + 3.0, start.y - 2.0)
+    sim.point_camera(-0.4, -0.3)
+    b = sim.drive_to(start.x + 1.0, start.y + 3.0)
+    cap = sim.capture()
+    return (
+        [(r.final.x, r.final.y, r.final.z, r.final.heading, r.final.roll, r.elapsed_s)
+         for r in (a, b)],
+        (sim.time_s, sim.pose().odometer_m),
+        hashlib.sha256(cap.rgb.tobytes() + cap.segmentation.tobytes()).hexdigest(),
+    )
+
+
+def test_a_restored_simulation_goes_on_bit_for_bit(world, cache_dir, tmp_path):
+    """Issue #14: a snapshot between requests restored into a simulation freshly built from
+    the same seed continues exactly as the original does (pybullet's own serialisation of the
+    bodies, joints and contacts, plus clock, odometer, mast, steering); through the
+    checkpoint file too, and the committed reply answers its own request id only."""
+    from common.messages import AdvanceReply
+    from sim_bridge.checkpoint import SimCheckpoint
+
+    config = SimConfig(cache_dir=cache_dir)
+    original = Simulation(world, config)
+    fresh = Simulation(world, config)
+    from_file = Simulation(world, config)
+    try:
+        s0 = original.pose()
+        original.drive_to(s0.x + 4.0, s0.y + 1.0)  # wheels, suspension and contacts in use
+        original.point_camera(0.5, -0.2)
+        original.advance(7.0)
+        snap = original.snapshot()
+        t_snap = original.time_s
+        ck = SimCheckpoint(tmp_path / "sim.checkpoint", "m")
+        ck.images = 3
+        ck.commit(original, True, "rid-1", "advance", AdvanceReply(time_s=t_snap), {})
+        expected = _continue(original)
+
+        fresh.restore(snap)
+        assert _continue(fresh) == expected
+
+        again = SimCheckpoint(tmp_path / "sim.checkpoint", "m")
+        state = again.restore(from_file)
+        assert state is not None and again.images == 3
+        assert again.answer("rid-1", "advance") == AdvanceReply(time_s=t_snap)
+        assert again.answer("rid-2", "advance") is None and again.answer("rid-1", "drive") is None
+        assert _continue(from_file) == expected
+    finally:
+        for sim in (original, fresh, from_file):
+            sim.close()
