@@ -3,11 +3,21 @@
 from __future__ import annotations
 
 import asyncio
+import signal
 
 from common.bus import Bus
+from common.durable import read_history
 from common.keys import RoverKeys
-from common.messages import Classification, Image, MissionDone, MissionStatus, PlanEvent
-from tests.support.fake_rover import FakeRover, ServedRover
+from common.messages import (
+    Classification,
+    HistoryReply,
+    Image,
+    MissionDone,
+    MissionStatus,
+    PlanEvent,
+    encode,
+)
+from tests.support.fake_rover import SERVICES, FakeRover, ServedRover
 
 ROCK_IMAGE = 2  # the third image of the mission shows a rock
 
@@ -167,3 +177,73 @@ async def test_executive_stops_when_a_service_vanishes(bus: Bus, bus_config, sta
     assert done.images >= 4 and done.time_s < 90 * 60.0
     assert await asyncio.to_thread(proc.wait, 10.0) == 0, proc.log()
     assert "perception is not alive; waiting up to 1 s" in proc.log()
+
+
+async def _mission_with(bus: Bus, start_service, rover_id: str, kill_at_drive: int | None):
+    """One short bl-eto mission against a scripted stack; with ``kill_at_drive`` the executive
+    is killed -9 while that drive (1-based) is being done, then started again on its state."""
+    keys = RoverKeys(rover_id)
+    stack = FakeRover(rocks={2, 9}, start=(20.0, 30.0), plan_steps=48, plan_step_m=1.5)
+    served = ServedRover(bus, keys, stack)
+    gate, reached = asyncio.Event(), asyncio.Event()
+    handlers = served.handlers()
+    drive, drive_type = handlers.pop("drive")
+
+    async def paused_drive(req):
+        if kill_at_drive is not None and stack.drives + 1 == kill_at_drive:
+            reached.set()
+            await gate.wait()  # the executive is killed meanwhile; this answer finds no one
+        return await drive(req)
+
+    for attr, (handler, request) in [*handlers.items(), ("drive", (paused_drive, drive_type))]:
+        bus.serve(getattr(keys, attr), handler, request)
+    for name in SERVICES:
+        bus.declare_token(keys.alive(name))
+    done_sub = bus.subscribe(keys.mission_done, MissionDone)
+    args = (
+        "--set", 'method="bl-eto"', "--set", "minutes=3", "--set", "prior_wait_s=0",
+        "--set", f'mission_id="ex-{rover_id}"', "--set", "stay_after_done=true",
+    )
+    proc = start_service("services.executive", *args, rover_id=rover_id)
+    if kill_at_drive is not None:
+        await asyncio.wait_for(reached.wait(), 30.0)
+        proc.signal(signal.SIGKILL)
+        await asyncio.to_thread(proc.wait, 10.0)
+        for _ in range(100):  # the router drops the dead process's token
+            if not await bus.alive(keys.alive("executive")):
+                break
+            await asyncio.sleep(0.1)
+        gate.set()
+        proc = start_service("services.executive", *args, rover_id=rover_id)
+    try:
+        _, done = await asyncio.wait_for(done_sub.__anext__(), 30.0)
+    except TimeoutError:
+        raise AssertionError(proc.log()) from None
+    published = {}
+    for topic in ("mission_status", "plan_events", "downlink_detections"):
+        entries = await read_history(
+            lambda req: bus.request(keys.executive_history, req, HistoryReply), topic
+        )
+        published[topic] = [e.payload for e in entries]
+    proc.signal(signal.SIGTERM)  # it stays after MissionDone, serving its history
+    assert await asyncio.to_thread(proc.wait, 10.0) == 0, proc.log()
+    return done, stack, published, proc.log()
+
+
+async def test_a_killed_executive_resumes_its_step_and_does_nothing_twice(
+    bus: Bus, start_service
+) -> None:
+    """Issue #14: a mission whose executive is killed -9 in the middle of its third coarse
+    step (during the drive) and restarted ends with the same MissionDone as one that was not;
+    the restarted executive redoes that step from its checkpoint under the same request
+    names, so the stack answers it from its reply windows: every operation reached the stack
+    once, in the same order; what the executive published (status, plans, downlinks) is in its
+    history once."""
+    ref_done, ref_stack, ref_published, _ = await _mission_with(bus, start_service, "exr", None)
+    done, stack, published, log = await _mission_with(bus, start_service, "exk", 3)
+    assert "resuming at coarse step 2" in log
+    assert encode(done) == encode(ref_done) and done.coarse_steps >= 5
+    assert done.detections == 2 and done.images == ref_stack.images
+    assert stack.calls.__len__() == ref_stack.calls.__len__()
+    assert repr(stack.calls) == repr(ref_stack.calls)  # each op once (arrays: by their repr)
+    assert published == ref_published

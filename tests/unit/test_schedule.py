@@ -431,3 +431,39 @@ def test_call_trace_matches_the_recorded_schedule(scenario: str) -> None:
             assert a == b, f"{key}[{i}]"
         assert len(got[key]) == len(expected[key]), key
     assert got["done"] == expected["done"]
+
+
+# --------------------------------------------------------------------------------------------
+# resuming (issue #14)
+
+
+@pytest.mark.parametrize("method", ["bl-eto", "random", "fixed"])
+async def test_a_mission_resumed_at_a_step_goes_on_as_if_it_never_stopped(
+    method: str, tmp_path: Path
+) -> None:
+    """The progress handed over at a coarse step's start, checkpointed and read back, resumes
+    a mission on a rover in the same state (here: a copy of the fake taken at that moment) to
+    the same end: the same calls after that step's start and the same MissionDone."""
+    import copy
+
+    from common.durable import Checkpoint
+    from common.messages import encode
+
+    rover = FakeRover(rocks={2, 9, 14}, plan_steps=48, plan_step_m=1.5)
+    saved: dict[str, tuple[dict, FakeRover]] = {}
+
+    def keep(progress: dict) -> None:
+        saved[progress["step"]] = (copy.deepcopy(progress), copy.deepcopy(rover))
+
+    config = MissionConfig(method=method, minutes=4)
+    done = await Mission(rover, config, TimeModel(), on_boundary=keep).run()
+    assert list(saved) == [f"s{k}" for k in range(len(saved))]  # every step's start
+    assert done.coarse_steps <= len(saved) <= done.coarse_steps + 1  # + a last cut short
+    progress, at = saved["s3"]
+    ck = Checkpoint(tmp_path / "m.checkpoint", "m")
+    ck.save(progress)
+    n = len(at.calls)
+    again = await Mission(at, config, TimeModel(), resume=ck.load()).run()
+    assert encode(again) == encode(done)
+    assert repr(at.calls[n:]) == repr(rover.calls[n:]) and len(at.calls) == len(rover.calls)
+    assert at.steps_begun[-1][0] == "end" and ("s3", progress["time_s"]) in at.steps_begun
