@@ -261,6 +261,7 @@ NODES: dict[str, tuple[Port, ...]] = {
     ),
     "evaluator": (
         CLOCK,
+        WATCH,  # which publishers are up: whose history to read at start
         call("truth", Empty, GroundTruth),
         call("pose", Empty, RoverState),
         call("phi_c", PhiCRequest, PhiCReply),

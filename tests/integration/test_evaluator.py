@@ -6,7 +6,9 @@ from __future__ import annotations
 import asyncio
 import json
 import math
+import signal
 from pathlib import Path
+from typing import ClassVar
 
 import cv2
 import numpy as np
@@ -14,6 +16,7 @@ import numpy as np
 from common import runinfo
 from common.bus import Bus
 from common.clock import ClockSource
+from common.durable import PublicationLog
 from common.geometry import camera_rotation
 from common.keys import RoverKeys
 from common.messages import (
@@ -22,12 +25,18 @@ from common.messages import (
     Detection,
     Empty,
     GroundTruth,
+    HistoryReply,
+    HistoryRequest,
     ImageLabel,
     ImageTruth,
     Intrinsics,
+    MapEvent,
+    Message,
     MissionDone,
+    MissionStatus,
     PhiCReply,
     PhiCRequest,
+    PlanEvent,
     PriorUpdate,
     Region,
     RockTruth,
@@ -298,3 +307,180 @@ async def test_evaluator_refuses_a_summary_that_contradicts_what_it_saw(
     assert rep["complete"] is False
     assert any("5 images reported, 0 captured" in p for p in rep["consistency"])
     assert "disagrees with what was observed" in proc.log()
+
+
+class Publishers:
+    """The test plays every publisher the evaluator hears, as the services do: each message
+    is logged (`PublicationLog`, served as that service's history) and then published."""
+
+    TOPICS: ClassVar[dict[str, tuple[str, tuple[str, ...]]]] = {
+        "sim_history": ("sim_bridge", ("odometry", "image_truth")),
+        "perception_history": ("perception", ("image_labels", "detections")),
+        "map_history": ("map_server", ("map_events",)),
+        "executive_history": ("executive", ("mission_status", "plan_events", "mission_done")),
+        "link_history": ("link", ("uplink_all",)),
+    }
+
+    def __init__(self, bus: Bus, keys: RoverKeys, state: Path) -> None:
+        self.bus, self.keys, self.clock = bus, keys, ClockSource(bus, keys)
+        self.logs: dict[str, PublicationLog] = {}
+        for key_attr, (service, topics) in self.TOPICS.items():
+            log = PublicationLog(state / f"{service}.journal", "test", topics)
+            self.logs.update({t: log for t in topics})
+
+            async def history(req: HistoryRequest, log: PublicationLog = log) -> HistoryReply:
+                return log.page(req)
+
+            bus.serve(keys.key(key_attr), history, HistoryRequest)
+            bus.declare_token(keys.alive(service))
+
+    def publish(self, topic: str, msg: Message, key: str | None = None) -> None:
+        key = key or self.keys.key(topic)
+        self.logs[topic].record(topic, key, msg, self.clock.now)
+        self.bus.publish(key, msg)
+
+
+def _scripted_mission(keys: RoverKeys) -> list[list[tuple[str, Message] | float]]:
+    """Three parts of a scripted mission: (topic, message) to publish, or a clock tick [s]."""
+    region = Region(name="a", x_min=10, x_max=30, y_min=10, y_max=30)
+
+    def odometry(t: float, x: float, y: float) -> tuple[str, Message]:
+        state = RoverState(
+            time_s=t, x=x, y=y, z=0.0, heading=0.0, odometer_m=x - 10.0,
+            camera_position=np.array([x, y, 1.05]),
+        )
+        return "odometry", state
+
+    def image(image_id: str, label: str, t: float, xy, seen: str | None) -> list:
+        out: list = [("image_truth", image_truth(image_id, label, t, xy))]
+        out.append(("image_labels", ImageLabel(image_id=image_id, label=seen or "background",
+                                               confidence=0.8, time_s=t)))
+        if seen is not None:
+            out.append(("detections", detection(image_id, t, xy)))
+            out.append(("map_events", MapEvent(version=2, kind="detection", time_s=t)))
+        return out
+
+    def status(t: float, step: int, images: int) -> tuple[str, Message]:
+        return "mission_status", MissionStatus(
+            time_s=t, method="fixed", phase="exploring", coarse_step=step, images=images
+        )
+
+    plan = PlanEvent(time_s=0.0, states=np.zeros((3, 3)), ergodic_metric=0.1, reason="initial")
+    done = MissionDone(
+        time_s=200.0, method="fixed", reason="end of mission", images=3, detections=2,
+        coarse_replans=1, fine_replans=0, coarse_steps=3,
+    )
+    return [
+        [
+            ("uplink_all", PriorUpdate(prior_id="p-ev", regions=[region], scale=50.0)),
+            ("map_events", MapEvent(version=1, kind="prior", time_s=0.0)),
+            ("plan_events", plan),
+            *[odometry(10.0 * i, 10.0 + 3.0 * i, 10.0) for i in range(6)],
+            *image("img1", "igneous", 50.0, (22.0, 23.0), "igneous"),  # found rock 0
+            status(50.0, 1, 1),
+            60.0,
+        ],
+        [
+            *[odometry(10.0 * i, 10.0 + 3.0 * i, 10.0) for i in range(6, 14)],
+            *image("img2", "background", 70.0, (40.0, 40.0), "igneous"),  # false
+            ("plan_events", plan.model_copy(update={"time_s": 70.0, "reason": "detection"})),
+            status(100.0, 2, 2),
+            130.0,
+        ],
+        [
+            *[odometry(10.0 * i, 10.0 + 3.0 * i, 10.0) for i in range(14, 20)],
+            *image("img3", "background", 150.0, (60.0, 80.0), None),
+            status(190.0, 3, 3),
+            200.0,
+            ("mission_done", done),
+        ],
+    ]
+
+
+async def _evaluate(bus: Bus, start_service, tmp_path: Path, rover_id: str, kill: bool) -> dict:
+    keys = RoverKeys(rover_id)
+    out = tmp_path / rover_id
+    phi_asked = asyncio.Queue()
+
+    async def truth(_: Empty) -> GroundTruth:
+        rocks = [
+            RockTruth(id=0, x=20, y=20, z=0, kind="igneous", size_m=0.4),
+            RockTruth(id=1, x=60, y=60, z=0, kind="sedimentary", size_m=0.3),
+        ]
+        region = Region(name="a", x_min=10, x_max=30, y_min=10, y_max=30)
+        return GroundTruth(rocks=rocks, regions=[region], size_m=100.0)
+
+    async def phi_c(_: PhiCRequest) -> PhiCReply:
+        phi_asked.put_nowait(pubs.clock.now)
+        return PhiCReply(version=3, phi=np.ones((100, 100)))
+
+    async def dem(_: Empty) -> DemReply:
+        return DemReply(heights=np.zeros((101, 101)), size_m=100.0)
+
+    async def pose(_: Empty) -> RoverState:
+        return RoverState(
+            time_s=0.0, x=10.0, y=10.0, z=0.0, heading=0.0, camera_position=np.array([10, 10, 1.0])
+        )
+
+    for attr, handler, request in (
+        ("truth", truth, Empty), ("phi_c", phi_c, PhiCRequest), ("dem", dem, Empty),
+        ("pose", pose, Empty),
+    ):
+        bus.serve(keys.key(attr), handler, request)
+    pubs = Publishers(bus, keys, tmp_path / f"{rover_id}-logs")
+    out.mkdir()
+    runinfo.write(out, {"seed": 7})
+    args = (
+        "--set", f'out="{out}"', "--set", "seed=7", "--set", 'method="fixed"',
+        "--set", "minutes=3.0", "--set", "figure_minutes=[1, 2]", "--set", "figure_px=200",
+        "--set", "settle_s=0.3", "--set", f'mission_id="ev-{rover_id}"',
+    )
+    proc = start_service("services.evaluator", *args, rover_id=rover_id)
+    assert not await bus.wait_alive([keys.alive("evaluator")], timeout=WAIT), proc.log()
+    for n, part in enumerate(_scripted_mission(keys)):
+        if kill and n == 1:  # killed -9 once the 1-min mark is saved; part 2 goes unheard
+            while not (out / "fig_001min.npz").exists():
+                await asyncio.sleep(0.05)
+            proc.signal(signal.SIGKILL)
+            await asyncio.to_thread(proc.wait, WAIT)
+            for _ in range(100):
+                if not await bus.alive(keys.alive("evaluator")):
+                    break
+                await asyncio.sleep(0.1)
+        if kill and n == 2:
+            proc = start_service("services.evaluator", *args, rover_id=rover_id)
+            assert not await bus.wait_alive([keys.alive("evaluator")], timeout=WAIT), proc.log()
+            pubs.clock.set(pubs.clock.now)  # tell the newcomer the time: past the 2-min mark
+            assert await asyncio.wait_for(phi_asked.get(), WAIT) >= 120.0
+        for item in part:
+            if isinstance(item, float):
+                pubs.clock.set(item)
+                if item == 60.0 or (item == 130.0 and not kill):  # a mark taken, as a report
+                    assert await asyncio.wait_for(phi_asked.get(), WAIT) >= item  # takes it
+            else:
+                topic, msg = item
+                key = keys.uplink_prior if topic == "uplink_all" else None
+                pubs.publish(topic, msg, key)
+    assert await asyncio.to_thread(proc.wait, WAIT) == 0, proc.log()
+    rep = json.loads((out / "report.json").read_text())
+    return rep, proc.log()
+
+
+async def test_a_killed_evaluator_rebuilds_what_it_heard_and_what_it_missed(
+    bus: Bus, start_service, tmp_path: Path
+) -> None:
+    """Issue #14: the same scripted mission scored twice, once with the evaluator killed -9
+    after the 1-minute mark and restarted only after a third of the mission went by unheard
+    (a detection, a false one, images, a replan, statuses, the 2-minute mark). The restarted
+    evaluator reads every publisher's history, takes each message once, keeps its saved mark,
+    and writes the same report as the evaluator that heard everything live."""
+    expected, _ = await _evaluate(bus, start_service, tmp_path, "evr", kill=False)
+    got, log = await _evaluate(bus, start_service, tmp_path, "evk", kill=True)
+    assert "history from sim_bridge: odometry 14, image_truth 2" in log, log
+    assert expected["complete"] and expected["rocks_found"] == 1
+    assert expected["false_detections"] == 1 and expected["images"] == 3
+    assert expected["plans_adopted"] == 2 and expected["odometry_samples"] == 20
+    volatile = {"wall_s", "figures"}
+    assert {k: v for k, v in got.items() if k not in volatile} == {
+        k: v for k, v in expected.items() if k not in volatile
+    }
