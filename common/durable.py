@@ -237,10 +237,11 @@ async def read_history(
 
 
 class Receipts:
-    """Which messages were taken already, known by a digest of their encoding.
+    """Which messages were taken already, known by a digest of their key and encoding.
 
     A republished message is byte for byte the first one (the same seed gives the same mission;
-    a restored publisher redoes its work identically), so its encoding names it.
+    a restored publisher redoes its work identically), so its encoding names it; the same
+    message on another key is another message.
     """
 
     def __init__(self) -> None:
@@ -248,18 +249,23 @@ class Receipts:
         self.duplicates = 0
 
     @staticmethod
-    def digest(payload: bytes) -> bytes:
-        return hashlib.blake2b(payload, digest_size=16).digest()
+    def digest(msg: Message | bytes, key: str = "") -> bytes:
+        """The name of ``msg`` (a message or its encoding) heard on ``key``."""
+        payload = msg if isinstance(msg, bytes) else encode(msg)
+        return hashlib.blake2b(key.encode() + b"\0" + payload, digest_size=16).digest()
 
     def mark(self, digest: bytes) -> None:
         """Count as seen the message of ``digest`` (one taken before a restart)."""
         self._seen.add(digest)
 
-    def first(self, msg: Message | bytes) -> bool:
-        """True the first time ``msg`` (a message or its encoding) is seen."""
-        d = self.digest(msg if isinstance(msg, bytes) else encode(msg))
-        if d in self._seen:
+    def take(self, digest: bytes) -> bool:
+        """True the first time ``digest`` is seen."""
+        if digest in self._seen:
             self.duplicates += 1
             return False
-        self._seen.add(d)
+        self._seen.add(digest)
         return True
+
+    def first(self, msg: Message | bytes, key: str = "") -> bool:
+        """True the first time ``msg`` is seen on ``key``."""
+        return self.take(self.digest(msg, key))

@@ -187,7 +187,7 @@ class GroundService(Service):
 
     def _on_heard(self, key: str, msg: Message, now: float) -> None:
         """A downlinked message, taken once (the link may deliver one again after a restart)."""
-        if not self.receipts.first(msg):
+        if not self.receipts.first(msg, key):
             return
         if isinstance(msg, MissionStatus):
             self.log.info(self.ledger.on_status(msg, now))
@@ -307,8 +307,8 @@ class LinkService(Service):
 
     def _take(self, direction: str, key: str, heard: Message, sent: float, inner: Message) -> None:
         """Journal a message heard on ``key`` (sent at ``sent`` [s]), then queue it once."""
-        heard_bytes = encode(heard)
-        if not self.receipts.first(heard_bytes):
+        name = self.receipts.digest(heard, key)
+        if not self.receipts.take(name):
             self.log.info("%s: %s heard again on %s, taken once", direction, inner.SCHEMA, key)
             return
         out = self._out_key(direction, key)
@@ -330,7 +330,7 @@ class LinkService(Service):
                 "sent_s": sent,
                 "key": out,
                 "msg": encode(inner),
-                "heard": self.receipts.digest(heard_bytes),
+                "heard": name,
             }
         )
         self._messages += 1

@@ -123,5 +123,6 @@ def test_a_redo_after_rewind_is_recognised_not_logged_twice(tmp_path: Path, capl
 def test_receipts_take_a_message_once() -> None:
     r = Receipts()
     assert r.first(_state(1.0)) and not r.first(_state(1.0)) and r.first(_state(2.0))
-    r.mark(Receipts.digest(b"raw"))
-    assert not r.first(b"raw") and r.duplicates == 2
+    assert r.first(_state(1.0), "another/key")  # the same message elsewhere is another one
+    r.mark(Receipts.digest(b"raw", "k"))  # taken before a restart
+    assert not r.first(b"raw", "k") and r.first(b"raw") and r.duplicates == 2
