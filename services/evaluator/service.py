@@ -239,7 +239,8 @@ class EvaluatorService(Service):
         subs = {attr: self.subscribe(attr) for attr in handlers}
         self.spawn(self._fetch_truth(), "ground truth")
         self.spawn(self._map_footprints(), "image footprints")
-        await self._initial_pose()
+        if not restarted:  # after a restart the start is in the simulator's history
+            await self._initial_pose()
         await self._catch_up(restarted)
         for attr, handler in handlers.items():
             self.spawn(self._consume(subs[attr], handler), f"{attr} listener")

@@ -2,15 +2,20 @@
 
 Runs ``python deploy/up.py`` twice on the same seed: images were captured and classified, the
 maps changed, the report is consistent, and the second run gives the same report apart from
-wall time.
+wall time. A third run on that seed has the simulator, the executive, the evaluator and the
+link killed -9 along the way (issue #14) and gives the same report too.
 """
 
 from __future__ import annotations
 
 import json
+import os
+import re
+import signal
 import socket
 import subprocess
 import sys
+import threading
 from pathlib import Path
 
 import pytest
@@ -25,20 +30,60 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+def _argv(out: Path) -> list[str]:
+    return [sys.executable, "deploy/up.py", "--method", "bl-eto", "--seed", "1", "--minutes",
+            str(MINUTES), "--out", str(out), "--port", str(_free_port()), "--quiet"]
+
+
 def _mission(out: Path) -> dict:
-    result = subprocess.run(
-        [sys.executable, "deploy/up.py", "--method", "bl-eto", "--seed", "1", "--minutes",
-         str(MINUTES), "--out", str(out), "--port", str(_free_port()), "--quiet"],
-        cwd=REPO, capture_output=True, text=True, timeout=600,
-    )
+    result = subprocess.run(_argv(out), cwd=REPO, capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stderr[-4000:]
     return json.loads((out / "report.json").read_text())
 
 
+def _mission_with_kills(out: Path, kills: list[tuple[float, str]]) -> tuple[dict, str]:
+    """A mission whose services named in ``kills`` are killed -9 once mission time (as the
+    launcher prints it) passes their minute; up.py restarts them. The report and up.py's log."""
+    proc = subprocess.Popen(
+        _argv(out), cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    pids: dict[str, int] = {}
+    log: list[str] = []
+
+    def read_log() -> None:
+        assert proc.stderr is not None
+        for line in proc.stderr:
+            log.append(line)
+            started = re.search(r"started (\S+) \(pid (\d+)\)", line)
+            if started:
+                pids[started.group(1)] = int(started.group(2))
+
+    reader = threading.Thread(target=read_log, daemon=True)
+    reader.start()
+    pending = sorted(kills)
+    try:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            progress = re.match(r"\[mission\]\s+([\d.]+)/", line)
+            while progress and pending and float(progress.group(1)) >= pending[0][0]:
+                os.kill(pids[pending.pop(0)[1]], signal.SIGKILL)
+        assert proc.wait(timeout=600) == 0, "".join(log)[-4000:]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    reader.join(timeout=10)
+    assert not pending, f"the mission ended before {pending} were killed"
+    return json.loads((out / "report.json").read_text()), "".join(log)
+
+
 @pytest.fixture(scope="module")
-def reports(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, dict, Path]:
-    base = tmp_path_factory.mktemp("missions")
-    return _mission(base / "a"), _mission(base / "b"), base / "a"
+def missions(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return tmp_path_factory.mktemp("missions")
+
+
+@pytest.fixture(scope="module")
+def reports(missions: Path) -> tuple[dict, dict, Path]:
+    return _mission(missions / "a"), _mission(missions / "b"), missions / "a"
 
 
 def test_short_mission_end_to_end(reports: tuple[dict, dict, Path]) -> None:
@@ -63,3 +108,26 @@ def test_same_seed_same_mission(reports: tuple[dict, dict, Path]) -> None:
     a_stable = {k: v for k, v in a.items() if k not in volatile}
     b_stable = {k: v for k, v in b.items() if k not in volatile}
     assert a_stable == b_stable
+
+
+def test_processes_killed_mid_mission_lose_nothing(
+    reports: tuple[dict, dict, Path], missions: Path
+) -> None:
+    """Issue #14: the simulator killed -9 after 1 mission minute, the executive and the
+    evaluator together after 2, the link after 3: each is restarted by the launcher and picks
+    up where it was, and the report is the report of the mission that was not disturbed."""
+    expected = reports[0]
+    out = missions / "killed"
+    kills = [(1.0, "sim_bridge"), (2.0, "executive"), (2.0, "evaluator"), (3.0, "link")]
+    report, log = _mission_with_kills(out, kills)
+    for _, name in kills:
+        assert f"{name} exited with code -9: restart 1/3" in log, name
+    logs = {name: (out / "logs" / f"{name}.log").read_text() for _, name in kills}
+    assert "restored from the checkpoint" in logs["sim_bridge"]
+    assert "resuming at coarse step" in logs["executive"]
+    assert "history from executive" in logs["evaluator"]
+    assert "restored from the journal" in logs["link"]
+    volatile = {"wall_s"}
+    assert {k: v for k, v in report.items() if k not in volatile} == {
+        k: v for k, v in expected.items() if k not in volatile
+    }
