@@ -16,6 +16,7 @@ and its messages are published, fsynced, before its reply is sent.
 from __future__ import annotations
 
 import os
+import time
 from typing import Any
 
 from common.durable import Checkpoint
@@ -31,6 +32,8 @@ class SimCheckpoint:
         self.images = 0  # images captured so far (the next image's number - 1)
         self._physics: bytes | None = None  # physics state since the last drive
         self._last: tuple[str, str, bytes] | None = None  # request id, key, encoded reply
+        self.commits = 0
+        self.commit_s = 0.0  # wall time spent committing [s]
 
     def restore(self, sim: Simulation) -> dict[str, Any] | None:
         """Put ``sim`` (freshly built from the seed) into the committed state; the state, or
@@ -56,6 +59,7 @@ class SimCheckpoint:
     ) -> None:
         """The state after a request (``moved``: it stepped the physics), its reply, and the
         position of the publication log (`PublicationLog.position`) it goes with."""
+        t0 = time.perf_counter()
         if moved or self._physics is None:
             self._physics = sim.physics_state()
         self._last = (request_id, key, encode(reply)) if request_id else None
@@ -70,6 +74,8 @@ class SimCheckpoint:
                 "published": published,
             }
         )
+        self.commits += 1
+        self.commit_s += time.perf_counter() - t0
 
     def answer(self, request_id: str | None, key: str) -> Message | None:
         """The committed reply to request ``request_id`` on ``key``, if it was the last one."""

@@ -154,6 +154,13 @@ class SimBridge(Service):
         self.spawn(self._heartbeat(), "clock heartbeat")
 
     async def shutdown(self) -> None:
+        ck = self.checkpoint
+        self.log.info(
+            "%d checkpoints in %.2f s wall (%.2f ms each)",
+            ck.commits,
+            ck.commit_s,
+            1e3 * ck.commit_s / max(1, ck.commits),
+        )
         self.history.close()
         self.sim.close()
 

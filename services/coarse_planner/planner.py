@@ -495,6 +495,37 @@ class CoarsePlanner:
         """Forget the previous plan (the next `replan` is cold)."""
         self._last = None
 
+    def warm_start(self) -> dict[str, Any] | None:
+        """What the next `replan` warm-starts from (the last feasible solve), as plain data
+        for a checkpoint: a planner restarted with it plans as this one would."""
+        s = self._last
+        if s is None:
+            return None
+        arrays = {k: getattr(s, k) for k in ("x", "u", "lam_x", "lam_g")}
+        out: dict[str, Any] = {
+            k: {"shape": list(a.shape), "data": np.ascontiguousarray(a, np.float64).tobytes()}
+            for k, a in arrays.items()
+        }
+        out.update(cost=s.cost, status=s.status, feasible=s.feasible, iterations=s.iterations)
+        return out
+
+    def restore_warm_start(self, state: dict[str, Any] | None) -> None:
+        """Take a `warm_start` of a planner of the same configuration (None: cold)."""
+        if state is None:
+            self._last = None
+            return
+        arrays = {
+            k: np.frombuffer(state[k]["data"], np.float64).reshape(state[k]["shape"]).copy()
+            for k in ("x", "u", "lam_x", "lam_g")
+        }
+        self._last = _Solution(
+            **arrays,
+            cost=float(state["cost"]),
+            status=state["status"],
+            feasible=bool(state["feasible"]),
+            iterations=int(state["iterations"]),
+        )
+
     # --- internals ---------------------------------------------------------------------------
 
     def _setup(

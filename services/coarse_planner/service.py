@@ -3,6 +3,10 @@
 The NLP is built once at start (`CoarsePlanner`); each `CoarsePlanRequest` is re-solved with
 the new Phi_c and start, warm-started from the previous plan shifted by the steps the rover
 executed since. Solves run in a worker thread so the service stays responsive.
+
+The warm start is the planner's only state, and it changes the plans: it is checkpointed
+after every solve, before the reply (``planner.checkpoint``, mission id), so a restarted
+planner plans as the one that died would have (issue #14).
 """
 
 from __future__ import annotations
@@ -12,6 +16,7 @@ import asyncio
 import numpy as np
 from pydantic import Field
 
+from common.durable import Checkpoint
 from common.messages import CoarsePlanReply, CoarsePlanRequest
 from common.service import Service, ServiceConfig
 from services.coarse_planner.planner import CoarsePlanner, CoarsePlannerConfig
@@ -31,6 +36,11 @@ class CoarsePlannerService(Service):
 
     async def start(self) -> None:
         self.planner = await asyncio.to_thread(CoarsePlanner, self.config.planner)
+        self.checkpoint = Checkpoint(self.state_path("planner.checkpoint"), self.config.mission_id)
+        saved = self.checkpoint.load()
+        if saved is not None:
+            self.planner.restore_warm_start(saved["warm_start"])
+            self.log.warning("restored the warm start of the last plan from the checkpoint")
         self.serve("coarse_plan", self._on_plan)
 
     async def _on_plan(self, req: CoarsePlanRequest) -> CoarsePlanReply:
@@ -53,6 +63,7 @@ class CoarsePlannerService(Service):
             plan.solve_ms,
             " (warm)" if plan.warm_started else "",
         )
+        await asyncio.to_thread(self.checkpoint.save, {"warm_start": self.planner.warm_start()})
         return CoarsePlanReply(
             states=plan.states,
             controls=plan.controls,

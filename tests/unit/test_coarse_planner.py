@@ -240,3 +240,25 @@ def test_memory_sends_the_plan_where_the_rover_has_not_been():
     np.testing.assert_allclose(again.states, plan.states, atol=1e-6)
     with pytest.raises(ValueError, match="visited"):
         memory.plan(flat, start, visited=np.ones((3, 3)))
+
+
+def test_a_restored_warm_start_plans_as_the_planner_that_made_it(planner, tmp_path):
+    """Issue #14: the warm start is the planner's only state; checkpointed and read back by a
+    fresh planner it gives the same replan, bit for bit, as the planner that kept it (and a
+    fresh planner without it plans otherwise: the state matters)."""
+    from common.durable import Checkpoint
+
+    phi = spiky_map(4)
+    first = planner.plan(phi, (40.0, 60.0, 0.3))
+    ck = Checkpoint(tmp_path / "planner.checkpoint", "m")
+    ck.save({"warm_start": planner.warm_start()})
+    kept = planner.replan(phi, first.states[2], steps_executed=2)
+    fresh = CoarsePlanner()
+    fresh.restore_warm_start(ck.load()["warm_start"])
+    again = fresh.replan(phi, first.states[2], steps_executed=2)
+    assert again.warm_started and kept.warm_started
+    assert np.array_equal(again.states, kept.states) and again.iterations == kept.iterations
+    cold = CoarsePlanner().replan(phi, first.states[2], steps_executed=2)
+    assert not cold.warm_started and not np.array_equal(cold.states, kept.states)
+    fresh.restore_warm_start(None)
+    assert not fresh.replan(phi, first.states[2], steps_executed=2).warm_started
