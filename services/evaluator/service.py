@@ -135,14 +135,16 @@ class EvaluatorConfig(ServiceConfig):
     )
 
 
-#: Where the evaluator's inputs are logged: history key -> the topics it reads there.
+#: Where the evaluator's inputs are logged: history key -> the inputs it reads there.
 HISTORIES: dict[str, tuple[str, ...]] = {
     "sim_history": ("odometry", "image_truth"),
     "perception_history": ("image_labels", "detections"),
     "map_history": ("map_events",),
     "executive_history": ("mission_status", "plan_events", "mission_done"),
-    "link_history": ("uplink_all",),
+    "link_history": ("uplink_prior",),
 }
+#: Inputs logged under another topic (the link logs all it delivers on board as one).
+LOGGED_AS = {"uplink_prior": "uplink_all"}
 
 
 @dataclass
@@ -224,7 +226,7 @@ class EvaluatorService(Service):
         restarted = marker.load() is not None
         if not restarted:
             marker.save({"started": True})
-        handlers = {
+        self.inputs = {
             "odometry": self._on_odometry,
             "detections": self._on_detection,
             "image_truth": self._on_image_truth,
@@ -236,13 +238,13 @@ class EvaluatorService(Service):
             "uplink_prior": self._on_prior,
         }
         # declared first: from here on nothing published is missed, it waits in the queue
-        subs = {attr: self.subscribe(attr) for attr in handlers}
+        subs = {attr: self.subscribe(attr) for attr in self.inputs}
         self.spawn(self._fetch_truth(), "ground truth")
         self.spawn(self._map_footprints(), "image footprints")
         if not restarted:  # after a restart the start is in the simulator's history
             await self._initial_pose()
         await self._catch_up(restarted)
-        for attr, handler in handlers.items():
+        for attr, handler in self.inputs.items():
             self.spawn(self._consume(subs[attr], handler), f"{attr} listener")
         self.spawn(self._figure_marks(restarted), "figure marks")
 
@@ -255,18 +257,8 @@ class EvaluatorService(Service):
         """Everything the mission published before the live messages are taken: each
         publisher's history (`HISTORIES`), in publication order. At a first start only the
         publishers already up can have published; after a restart each is waited for."""
-        handlers = {
-            "odometry": (RoverState, self._on_odometry),
-            "image_truth": (ImageTruth, self._on_image_truth),
-            "image_labels": (ImageLabel, self._on_image_label),
-            "detections": (Detection, self._on_detection),
-            "map_events": (MapEvent, self._on_map_event),
-            "mission_status": (MissionStatus, self._on_status),
-            "plan_events": (PlanEvent, self._on_plan),
-            "mission_done": (MissionDone, self._on_done),
-            "uplink_all": (PriorUpdate, self._on_prior),
-        }
-        for key_attr, topics in HISTORIES.items():
+        types = {p.key: p.msg for p in self.ports if p.kind == "sub"}
+        for key_attr, names in HISTORIES.items():
             owner = server_of(key_attr)
             token = self.keys.alive(owner)
             if not await self.bus.alive(token):
@@ -277,23 +269,21 @@ class EvaluatorService(Service):
                     self.history_missing.append(owner)
                     continue
             counts = []
-            for topic in topics:
-                msg_type, handler = handlers[topic]
+            for name in names:
 
                 async def page(req: HistoryRequest, key_attr: str = key_attr) -> Any:
                     return await self.call(key_attr, req, self.cfg.request_timeout_s)
 
                 try:
-                    entries = await read_history(page, topic)
+                    entries = await read_history(page, LOGGED_AS.get(name, name))
                 except BusError as exc:
-                    self.log.error("history of %s from %s: %s", topic, owner, exc)
-                    self.history_missing.append(f"{owner}:{topic}")
+                    self.log.error("history of %s from %s: %s", name, owner, exc)
+                    self.history_missing.append(f"{owner}:{name}")
                     continue
-                if topic == "uplink_all":
-                    entries = [e for e in entries if e.key == self.keys.uplink_prior]
+                entries = [e for e in entries if e.key == self.keys.key(name)]
                 for entry in entries:
-                    self._take(decode(entry.payload, msg_type), handler)
-                counts.append(f"{topic} {len(entries)}")
+                    self._take(decode(entry.payload, types[name]), self.inputs[name])
+                counts.append(f"{name} {len(entries)}")
             if restarted or any(not c.endswith(" 0") for c in counts):
                 self.log.info("history from %s: %s", owner, ", ".join(counts))
 

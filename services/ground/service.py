@@ -111,7 +111,7 @@ class GroundService(Service):
         sent = self.history.entries["ground_prior"]
         if sent:  # sent before a restart: again, at least once (the link takes it once)
             for entry in sent:
-                self.bus.publish_raw(entry.key, entry.payload)
+                self.publish("ground_prior", decode(entry.payload))
             self.log.info("restarted: the prior was uplinked before, sent again (taken once)")
         elif cfg.send_prior:
             self.spawn(self._uplink_prior(cfg), "prior uplink")
@@ -296,7 +296,10 @@ class LinkService(Service):
             taken = max(taken, r["n"] + 1)
             self.receipts.mark(r["heard"])
             if r["n"] not in delivered:
-                self.queue[r["dir"]].push(r["sent_s"], r["key"], (r["n"], decode(r["msg"])))
+                try:
+                    self.queue[r["dir"]].push(r["sent_s"], r["key"], (r["n"], decode(r["msg"])))
+                except LinkError as exc:  # it was dropped before the restart too
+                    self.log.error("%s: message %d not re-queued: %s", r["dir"], r["n"], exc)
         if records:
             self.log.warning(
                 "restored from the journal: %d messages taken, %d in flight",
