@@ -391,9 +391,15 @@ class Image(Message):
     """A captured camera image with the pose and intrinsics perception needs."""
 
     MAX_BYTES: ClassVar[int] = 4 * 1024 * 1024  # up to 1024 x 1024 x 3 uint8 (sim's bound)
+    VERSION: ClassVar[int] = 2  # v2: ready_s
 
     image_id: Name
-    time_s: MissionTime
+    time_s: MissionTime = Field(description="mission time of the capture [s]")
+    ready_s: MissionTime | None = Field(
+        None,
+        description="mission time once the capture and its classification are charged: the "
+        "simulator's clock after the capture [s] (None: not told)",
+    )
     rgb: array((None, None, 3), dtypes=("uint8",), max_size=MAX_IMAGE_SIDE**2 * 3) = Field(
         description="(H, W, 3) uint8"
     )
@@ -759,3 +765,39 @@ class LinkFrame(Message):
         description="mission time the ground/rover sent it [s]; may be < 0 (before the start)",
     )
     payload: bytes = Field(max_length=200 * 1024, description="encode(<message>)")
+
+
+# ---------------------------------------------------------------------------------------------
+# Durable history: what a service has published, read again (common/durable.py)
+
+#: Most entries one `HistoryReply` carries [count].
+MAX_HISTORY_PAGE = 1000
+
+
+class HistoryRequest(Message):
+    """A page of what a service has published on one of its keys since the mission began.
+
+    ``topic`` is the key's name in the wiring table (e.g. ``odometry``); entries are numbered
+    from 0 in publication order and the page starts at ``start``.
+    """
+
+    topic: Name
+    start: Count = 0
+    limit: Count = Field(MAX_HISTORY_PAGE, ge=1, le=MAX_HISTORY_PAGE)
+
+
+class HistoryEntry(Message):
+    """One publication: when (the publisher's mission time), where, and the message itself."""
+
+    t_s: MissionTime
+    key: str = Field(min_length=1, max_length=256, description="the key it was published on")
+    payload: bytes = Field(max_length=256 * 1024, description="encode(<message>)")
+
+
+class HistoryReply(Message):
+    MAX_BYTES: ClassVar[int] = 4 * 1024 * 1024  # a page is cut at ~2 MB of payloads
+
+    topic: Name
+    start: Count = Field(description="number of the first entry of this page")
+    entries: list[HistoryEntry] = Field(default_factory=list, max_length=MAX_HISTORY_PAGE)
+    total: Count = Field(description="entries logged on this topic so far")

@@ -120,6 +120,7 @@ class FakeRover:
         self.drives = 0
         self.plans: list[PlanEvent] = []
         self.statuses: list[MissionStatus] = []
+        self.steps_begun: list[tuple[str, float]] = []  # Rover.begin calls
 
     # bookkeeping -----------------------------------------------------------------------
     def _enter(self, op: str, *args: object) -> int:
@@ -175,6 +176,9 @@ class FakeRover:
     # rover.Rover --------------------------------------------------------------------
     def now(self) -> float:
         return self.t
+
+    def begin(self, step: str, time_s: float) -> None:
+        self.steps_begun.append((step, time_s))
 
     async def pose(self) -> RoverState:
         self._enter("pose")
@@ -233,10 +237,12 @@ class FakeRover:
 
     async def capture(self) -> Image:
         self._enter("capture")
+        t_capture = self.t
         self._spend(self.time_model.capture_classify_s)
         image = Image(
             image_id=f"img{self.images}",
-            time_s=self.t,
+            time_s=t_capture,
+            ready_s=self.t,
             rgb=np.zeros((2, 2, 3), np.uint8),
             pose=camera_pose(),
             intrinsics=Intrinsics(width=2, height=2, fx=1, fy=1, cx=1, cy=1),
