@@ -67,6 +67,12 @@ def _text(value: Any) -> str:
     return value
 
 
+def _bytes(value: Any) -> bytes:
+    if not isinstance(value, bytes):
+        raise ValueError(f"expected bytes, got {type(value).__name__}")
+    return value
+
+
 Finite = Annotated[float, BeforeValidator(_number), Field(allow_inf_nan=False)]
 """A finite real number (NaN, inf, strings and booleans are refused at decode time)."""
 Count = Annotated[int, BeforeValidator(_integer), Field(ge=0, le=1_000_000_000)]
@@ -139,8 +145,10 @@ def array(
     schema = {
         "type": "object",
         "description": "ndarray: msgpack extension 1 holding [dtype, shape] and raw bytes",
+        # the whole spec, so tools (docs, the fuzzer) can build values from the schema alone
         "x-ndarray": {"dtypes": list(dtypes), "shape": list(shape) if shape else None,
-                      "max_size": max_size},
+                      "max_size": max_size, "finite": finite, "bound": bound,
+                      "nonnegative": nonnegative, "rotation": rotation},
     }
     return Annotated[
         np.ndarray,
@@ -360,8 +368,11 @@ class Intrinsics(Message):
 
     width: Count = Field(ge=1, le=MAX_IMAGE_SIDE, description="[px]; the simulator's bound")
     height: Count = Field(ge=1, le=MAX_IMAGE_SIDE, description="[px]; the simulator's bound")
-    fx: Finite = Field(gt=0.0, le=1.0e5, description="focal length [px]")
-    fy: Finite = Field(gt=0.0, le=1.0e5, description="focal length [px]")
+    fx: Finite = Field(
+        ge=1.0, le=1.0e5, description="focal length [px]; at least 1 px (below it the rays "
+        "through the frame overflow: found by the fuzzer)"
+    )
+    fy: Finite = Field(ge=1.0, le=1.0e5, description="focal length [px]; at least 1 px")
     cx: Pixel
     cy: Pixel
 
@@ -748,4 +759,6 @@ class LinkFrame(Message):
         le=1.0e10,
         description="mission time the ground/rover sent it [s]; may be < 0 (before the start)",
     )
-    payload: bytes = Field(max_length=200 * 1024, description="encode(<message>)")
+    payload: Annotated[bytes, BeforeValidator(_bytes)] = Field(
+        max_length=200 * 1024, description="encode(<message>)"
+    )

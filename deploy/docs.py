@@ -66,6 +66,12 @@ def _bounds(prop: dict) -> str:
             "n" if d is None else str(d) for d in shape
         ) + ")"
         parts.append(f"{shape_text}, {'/'.join(spec['dtypes'])}, <= {spec['max_size']} values")
+        if spec.get("bound") is not None:
+            parts.append(f"abs <= {_num(spec['bound'])}")
+        if spec.get("nonnegative"):
+            parts.append(">= 0")
+        if spec.get("rotation"):
+            parts.append("a rotation")
     return ", ".join(parts)
 
 
