@@ -11,7 +11,7 @@ them as each port's rightful caller or publisher, and writes ``<out>/fuzz.json``
 ``<out>/fuzz.md`` (``--report-dir`` copies them as ``report.json`` / ``report.md``). Exit code
 0 when there were no findings: no crash, no unanswered request, no state change from input
 that was not answered ok, no answer the contract does not allow, no repeated request id
-answered differently.
+answered differently, no traceback in a service's log.
 """
 
 from __future__ import annotations
@@ -65,6 +65,20 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                         metavar="SECTION.KEY=VALUE", help="configuration override of the own "
                         "deployment (as deploy/up.py --set)")
     return parser.parse_args(argv)
+
+
+def _tracebacks(logs: Path | None) -> dict[str, list[str]]:
+    """``{service: [the line before each traceback]}``: an exception that escaped a handler
+    or killed a background task (e.g. a subscriber's listener), as the services logged it."""
+    out: dict[str, list[str]] = {}
+    if logs is None or not logs.is_dir():
+        return out
+    for path in sorted(logs.glob("*.log")):
+        lines = path.read_text(errors="replace").splitlines()
+        for i, line in enumerate(lines):
+            if line.startswith("Traceback (most recent call last)"):
+                out.setdefault(path.stem, []).append(lines[i - 1][:200] if i else "")
+    return out
 
 
 def _drops(logs: Path | None) -> dict[str, dict[str, int]]:
@@ -146,6 +160,7 @@ async def amain(args: argparse.Namespace) -> int:
         "deployment": "own" if not args.connect else f"joined {args.connect}",
         "totals": totals(ports, fuzzer.crashes),
         "crashes": fuzzer.crashes,
+        "tracebacks": _tracebacks(conn.logs),
         "restarts": dep.restarts(conn),
         "notes": notes(),
         "ports": ports,
@@ -163,7 +178,8 @@ async def amain(args: argparse.Namespace) -> int:
              t["ports"], t["crashes"], t["unanswered"], t["state_changes_from_invalid_input"],
              t["unexpected_answers"], t["replay_mismatches"], out / "fuzz.json")
     findings = (t["crashes"] + t["unanswered"] + t["state_changes_from_invalid_input"]
-                + t["unexpected_answers"] + t["replay_mismatches"])
+                + t["unexpected_answers"] + t["replay_mismatches"]
+                + sum(len(v) for v in report["tracebacks"].values()))
     return 0 if findings == 0 else 1
 
 

@@ -183,22 +183,29 @@ class Verdict:
     message: Message | None = None
 
 
+_UNREAD: Any = object()
+
+
 def verdict(
     payload: bytes,
     attachment: bytes | None,
     types: tuple[type[Message], ...],
     limit: int,
     relay: bool = False,
+    message: Message | None = _UNREAD,
 ) -> Verdict:
-    """The answer the intake must give, checked cheapest first as the bus does."""
+    """The answer the intake must give, checked cheapest first as the bus does.
+
+    ``message``: the payload as `contract_message` read it, when the caller already has it.
+    """
     if len(payload) > limit:
         return Verdict(frozenset({"too_large"}), f"{len(payload)} > {limit} bytes", False)
+    if message is _UNREAD:
+        message = contract_message(payload, types, relay)
     try:
         meta = RequestMeta.unpack(attachment)
     except DecodeError as exc:
-        return Verdict(frozenset({"decode"}), f"attachment: {exc}", _decodes(payload, types,
-                                                                             relay) is not None)
-    message = _decodes(payload, types, relay)
+        return Verdict(frozenset({"decode"}), f"attachment: {exc}", message is not None)
     if meta.expired():
         return Verdict(frozenset({"expired"}), "deadline passed", message is not None, message)
     if message is None:
@@ -206,7 +213,11 @@ def verdict(
     return Verdict(HANDLER_CODES, "contract-valid", True, message)
 
 
-def _decodes(payload: bytes, types: tuple[type[Message], ...], relay: bool) -> Message | None:
+def contract_message(
+    payload: bytes, types: tuple[type[Message], ...], relay: bool = False
+) -> Message | None:
+    """The message ``payload`` is by the contract, if it is one of ``types`` (any registered
+    message when ``relay``), else None."""
     try:
         msg = decode(payload)
     except DecodeError:

@@ -10,6 +10,7 @@ different answer, and observations about the contracts themselves (a wrong value
 from __future__ import annotations
 
 import collections
+import re
 import statistics
 from dataclasses import dataclass, field
 from typing import Any
@@ -83,6 +84,7 @@ class PortStats:
     state_changes_invalid: list[dict[str, Any]] = field(default_factory=list)
     state_changes_invalid_count: int = 0
     accepted_wrong: collections.Counter = field(default_factory=collections.Counter)
+    invalid_reasons: collections.Counter = field(default_factory=collections.Counter)
     crashes: list[dict[str, Any]] = field(default_factory=list)
     drops_logged: dict[str, int] = field(default_factory=dict)
     observed: list[str] = field(default_factory=list)
@@ -116,6 +118,8 @@ class PortStats:
             return
         if code == "sent":
             return
+        if code == "invalid":
+            self.invalid_reasons[_shape_of(result.reason)] += 1
         allowed = result.verdict.codes
         if replay_of is not None:
             self.replay["tried"] += 1
@@ -193,10 +197,17 @@ class PortStats:
                 "examples": self.state_changes_invalid,
             },
             "contract_accepts": dict(self.accepted_wrong.most_common(20)),
+            "invalid_reasons": dict(self.invalid_reasons.most_common(12)),
             "drops_logged": self.drops_logged,
             "wall_s": round(self.wall_s, 1),
             "findings": self.findings,
         }
+
+
+def _shape_of(reason: str) -> str:
+    """A handler's refusal with its numbers masked, so refusals of one kind count together
+    (the report lists them: a refusal that is really an accident reads differently)."""
+    return re.sub(r"[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?", "#", reason)[:140]
 
 
 def totals(ports: list[dict[str, Any]], crashes: list[dict[str, Any]]) -> dict[str, Any]:
@@ -257,6 +268,15 @@ def markdown(report: dict[str, Any]) -> str:
     notes = report.get("notes") or []
     if notes:
         lines += ["", "Notes:", "", *[f"- {n}" for n in notes]]
+    lines += ["", "Refusals of contract-valid requests by the handlers (``invalid``), most "
+              "common first (numbers as #):", ""]
+    for p in report["ports"]:
+        reasons = list(p.get("invalid_reasons", {}).items())[:3]
+        if reasons:
+            lines.append(f"- {p['port']}: " + "; ".join(f"{r} ({n}x)" for r, n in reasons))
+    if report.get("tracebacks"):
+        lines += ["", "Tracebacks in the services' logs: " + ", ".join(
+            f"{k} {len(v)}" for k, v in report["tracebacks"].items())]
     accepted = {
         k: v for p in report["ports"] for k, v in p["contract_accepts"].items()
     }

@@ -30,12 +30,12 @@ from typing import Any
 from common.bus import Bus, BusError
 from common.codec import DecodeError
 from common.keys import RoverKeys
-from common.messages import ErrorReply, PriorUpdate, Region, decode, encode
+from common.messages import ErrorReply, Message, PriorUpdate, Region, decode, encode
 from deploy.fuzz.deployment import Connection
-from deploy.fuzz.payloads import Case, request_id, verdict
+from deploy.fuzz.payloads import Case, contract_message, request_id, verdict
 from deploy.fuzz.probes import Probes, Publications, Snapshot, appended_records, file_digest
 from deploy.fuzz.report import CACHED_CODES, REPLY_BROKE, PortStats, Result
-from deploy.fuzz.strategies import case_strategy, draw_cases
+from deploy.fuzz.strategies import draw_cases
 from deploy.fuzz.tame import WITHHELD, tame
 from deploy.fuzz.targets import Target
 
@@ -90,9 +90,10 @@ class Fuzzer:
         order = [t for row in itertools.zip_longest(*by_domain.values()) for t in row if t]
         for t in order:
             n = self.cfg.per_port * (2 if t.key_name in WITHHELD else 1)
-            strategy = case_strategy(t.types, t.limit, t.kind == "serve")
             seed = self.cfg.seed * 100_003 + zlib.crc32(t.name.encode())  # per port, stable
-            self._ready[t.name] = self._gen.submit(draw_cases, strategy, n, seed)
+            self._ready[t.name] = self._gen.submit(
+                draw_cases, t.types, t.limit, n, seed, t.kind == "serve"
+            )
 
     async def run(self) -> None:
         self.generate()
@@ -203,24 +204,29 @@ class Fuzzer:
 
     async def _request(
         self, t: Target, case: Case, index: int, rid: str | None = None,
-        payload: bytes | None = None,
+        payload: bytes | None = None, message: Any = None,
     ) -> Result:
         payload = case.payload() if payload is None else payload
         rid = rid or request_id()
         attachment = case.attachment.build(rid, self.cfg.timeout_s)
-        v = verdict(payload, attachment, t.types, t.limit)
+        if message is None or len(payload) > t.limit:
+            v = verdict(payload, attachment, t.types, t.limit)
+        else:
+            v = verdict(payload, attachment, t.types, t.limit, message=message[0])
         code, reason, reply, ms = await self._query(t.role, t.key, payload, attachment)
         if code == "invalid" and _reply_broke_contract(reason, t):
             reason = REPLY_BROKE + reason  # the handler built a message its contract refuses
         return Result(case, len(payload), v, code, reason, reply, ms, index=index)
 
     async def _send(
-        self, t: Target, case: Case, between: Any = None, payload: bytes | None = None
+        self, t: Target, case: Case, between: Any = None, payload: bytes | None = None,
+        message: Any = None,
     ) -> Result:
-        """A case (and its replay); ``between`` runs after the first request of a replay."""
+        """A case (and its replay); ``between`` runs after the first request of a replay.
+        ``message``: ``(decoded payload or None,)`` when the caller already read it."""
         index = self._next()
         rid = request_id()
-        first = await self._request(t, case, index, rid, payload)
+        first = await self._request(t, case, index, rid, payload, message)
         if first.code in ("timeout", "no_reply"):
             await self._wait_up(t.services)
         if case.then is not None:
@@ -230,16 +236,14 @@ class Fuzzer:
         return first
 
     @staticmethod
-    def _maybe_valid(t: Target, case: Case, payload: bytes) -> bool:
+    def _maybe_valid(t: Target, case: Case, payload: bytes, message: Message | None) -> bool:
         """Whether the contract may accept the case (or its replay): then it may change state."""
-        for c, data in ((case, payload), (case.then, None)):
-            if c is None:
-                continue
-            data = c.payload() if data is None else data
-            meta_ok = c.attachment.kind in ("normal", "none")
-            if meta_ok and verdict(data, None, t.types, t.limit).contract_valid:
-                return True
-        return False
+        if message is not None and len(payload) <= t.limit and case.attachment.kind in (
+                "normal", "none"):
+            return True
+        then = case.then
+        return then is not None and then.attachment.kind in ("normal", "none") and verdict(
+            then.payload(), None, t.types, t.limit).contract_valid
 
     async def _serve(self, t: Target, cases: list[Case], stats: PortStats) -> None:
         snapshot = self._snapshotter(t.domain)
@@ -253,9 +257,10 @@ class Fuzzer:
             case = tame(t.key_name, raw_case, index, self.rover_xy)
             sent += 1
             payload = case.payload()
-            risky = bool(t.mutating) and self._maybe_valid(t, case, payload)
+            read = (None,) if len(payload) > t.limit else (contract_message(payload, t.types),)
+            risky = bool(t.mutating) and self._maybe_valid(t, case, payload, read[0])
             if not risky:
-                result = await self._send(t, case, payload=payload)
+                result = await self._send(t, case, payload=payload, message=read)
                 stats.record(result)
                 pending.append(result)
                 if len(pending) >= self.cfg.batch:
@@ -270,7 +275,7 @@ class Fuzzer:
             async def between(first: Result, keep: list = middle) -> None:
                 keep.append(await snapshot())
 
-            result = await self._send(t, case, between, payload)
+            result = await self._send(t, case, between, payload, read)
             del payload
             stats.record(result)
             after = await snapshot()
@@ -380,10 +385,13 @@ class Fuzzer:
             if sent >= self.cfg.per_port:
                 break
             payload = case.payload()
-            verdicts = {
-                s.service: verdict(payload, None, s.types, s.limit, relay=s.accepts_any)
-                for s in t.subscribers
-            }
+            judged: dict[tuple, Any] = {}  # subscribers of the same contract judge alike
+            verdicts = {}
+            for s in t.subscribers:
+                contract = (s.types, s.limit, s.accepts_any)
+                if contract not in judged:
+                    judged[contract] = verdict(payload, None, s.types, s.limit, s.accepts_any)
+                verdicts[s.service] = judged[contract]
             valid = any(v.contract_valid for v in verdicts.values())
             if valid and t.key_name in WITHHELD:
                 stats.withheld += 1

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import functools
 import math
+import random
 import re
 from collections.abc import Callable
 from typing import Any
@@ -37,8 +38,8 @@ from hypothesis import HealthCheck, Phase, Verbosity, given, settings
 from hypothesis import seed as hypothesis_seed
 from hypothesis import strategies as st
 
-from common.codec import NDARRAY_EXT, pack
-from common.messages import REGISTRY, Detection, Message, MissionStatus, PriorUpdate
+from common.codec import NDARRAY_EXT, DecodeError, pack
+from common.messages import REGISTRY, Detection, Message, MissionStatus, PriorUpdate, decode
 from deploy.fuzz.payloads import ArrayRecipe, Attachment, Case, envelope, materialize
 from deploy.fuzz.schema import Spec, spec_of_model
 
@@ -227,6 +228,12 @@ def valid_body(spec: Spec) -> st.SearchStrategy[dict[str, Any]]:
     required = {n: valid_value(f.spec, owner, n) for n, f in spec.fields.items() if f.required}
     optional = {n: valid_value(f.spec, owner, n) for n, f in spec.fields.items() if not f.required}
     body = st.fixed_dictionaries(required, optional=optional)
+    together = [n for n in spec.fields if (owner, n) in TYPICAL_RANGES
+                and spec.fields[n].spec.kind == "number"]
+    if len(together) > 1:  # all of them typical at once, else one would rarely be valid
+        near = {n: st.floats(*TYPICAL_RANGES[(owner, n)][0]) for n in together}
+        body = body | st.tuples(body, st.fixed_dictionaries(near)).map(lambda b: {**b[0],
+                                                                                  **b[1]})
     repair = REPAIRS.get(owner)
     return body.map(repair) if repair else body
 
@@ -777,7 +784,111 @@ def case_strategy(
     return bundle()
 
 
-def draw_cases(strategy: st.SearchStrategy[list[Case]], n: int, seed: int = 0) -> list[Case]:
+# ---------------------------------------------------------------------------------------------
+# anchors: cases every run sends, whatever hypothesis draws
+
+
+def _edges(spec: Spec) -> list[tuple[Any, str]]:
+    """A value's boundary cases: each bound just inside and just outside, 0, -0, huge, NaN,
+    +-inf for numbers; the length bounds and the pattern for strings."""
+    if spec.kind == "number":
+        inside = [(v, f"bound inside {v!r}") for v in _number_edges(spec)[:4]]
+        inside += [(v, f"{v!r}") for v in (0.0, -0.0)]
+        return inside + [(v, f"bound outside {v!r}") for v in _outside(spec)[::2]] + [
+            (math.nan, "NaN"), (math.inf, "inf"), (-math.inf, "-inf"), (1.0e308, "huge")]
+    if spec.kind == "integer":
+        lo = int(spec.lo) if spec.lo is not None else -(2**63)
+        hi = int(spec.hi) if spec.hi is not None else 2**64 - 1
+        out = [(lo, f"bound {lo}"), (hi, f"bound {hi}"), (0, "0"), (2.0, "a float"),
+               (True, "a bool")]
+        return out + [(v, f"bound outside {v}") for v in (lo - 1, hi + 1)
+                      if -(2**63) <= v < 2**64]
+    if spec.kind == "text":
+        hi = spec.max_len if spec.max_len is not None else 200
+        return [("a" * hi, "at its longest"), ("a" * (hi + 1), "one too long"), ("", "empty"),
+                ("a/b", "off pattern"), (1.0, "a number")]
+    if spec.kind in ("literal", "bool"):
+        return [(v, repr(v)) for v in spec.choices] + [("", "empty"), (None, "None")]
+    return []
+
+
+def anchors(types: tuple[type[Message], ...], limit: int, serve: bool,
+            bodies: dict[str, dict[str, Any]]) -> list[Case]:
+    """Deterministic cases: one of every kind, and every boundary of every scalar field of
+    ``bodies`` (a valid body per message type, as drawn)."""
+    out: list[Case] = []
+    for model in types:
+        body = bodies.get(model.SCHEMA)
+        if body is None:
+            continue
+        wire = envelope(model.SCHEMA, model.VERSION, body)
+        raw = pack(materialize(wire))
+        out += [
+            Case("valid", model.__name__, wire, schema=model.SCHEMA),
+            Case("oversized", "one byte over the limit, zero bytes", raw=b"\x00",
+                 pad_to=limit + 1),
+            Case("oversized", f"one byte over the limit, a padded {model.__name__}", wire,
+                 pad_to=limit + 1, schema=model.SCHEMA),
+            Case("oversized", "far over the limit, zero bytes", raw=b"\x00",
+                 pad_to=min(4 * limit, limit + 16 * 2**20)),
+            Case("oversized", "exactly at the limit (must be decoded)", raw=b"\x00",
+                 pad_to=limit),
+            Case("bytes", "empty payload", raw=b""),
+            Case("bytes", f"valid payload cut at {len(raw) // 2}/{len(raw)} bytes",
+                 raw=raw[: len(raw) // 2]),
+            Case("envelope", f"version {model.VERSION + 1}",
+                 envelope(model.SCHEMA, model.VERSION + 1, body), schema=model.SCHEMA),
+            Case("envelope", "unknown schema", envelope(model.SCHEMA + "X", model.VERSION, body),
+                 schema=model.SCHEMA),
+        ]
+        if serve:
+            out += [
+                Case("expired", "deadline 1 s ago", wire, attachment=Attachment(
+                    "late", late_s=1.0), schema=model.SCHEMA),
+                Case("attachment", "attachment not msgpack", wire,
+                     attachment=Attachment("raw", raw=b"\xc1"), schema=model.SCHEMA),
+                Case("replay", "valid then empty", wire, then=Case("bytes", "empty", raw=b""),
+                     schema=model.SCHEMA),
+            ]
+        spec = spec_of_model(model)
+        for path, leaf in _targets(body, spec):
+            for value, label in _edges(leaf):
+                out.append(Case("boundary", f"{model.__name__}.{_dotted(path)}: {label}",
+                                envelope(model.SCHEMA, model.VERSION, _set(body, path, value)),
+                                schema=model.SCHEMA))
+    return out
+
+
+def draw_cases(
+    types: tuple[type[Message], ...], limit: int, n: int, seed: int = 0, serve: bool = True,
+    anchor_share: float = 0.25,
+) -> list[Case]:
+    """``n`` cases for a port taking ``types``: the `anchors` (at most ``anchor_share`` of
+    ``n``, evenly chosen), then cases drawn by hypothesis (generation only, seeded, no
+    example database), shuffled together deterministically."""
+    drawn = _draw(case_strategy(types, limit, serve), n, seed)
+    bodies: dict[str, dict[str, Any]] = {}  # the first drawn body the contract accepts
+    for case in drawn:
+        if case.category == "valid" and case.schema not in bodies:
+            try:
+                decode(case.payload(), REGISTRY[case.schema])
+            except DecodeError:
+                continue
+            bodies[case.schema] = case.wire["body"]
+    fixed = anchors(types, limit, serve, bodies)
+    kinds = [c for c in fixed if c.category != "boundary"]  # one of each kind: always
+    edges = [c for c in fixed if c.category == "boundary"]
+    room = max(0, min(len(edges), int(anchor_share * n) - len(kinds)))
+    if room < len(edges):  # evenly over the fields
+        edges = [edges[i * len(edges) // room] for i in range(room)]
+    fixed = (kinds + edges)[:n]
+    out = fixed + drawn[: n - len(fixed)]
+    rng = random.Random(seed)
+    rng.shuffle(out)
+    return out
+
+
+def _draw(strategy: st.SearchStrategy[list[Case]], n: int, seed: int = 0) -> list[Case]:
     """``n`` cases drawn by hypothesis (generation only, seeded, no example database)."""
     out: list[Case] = []
     attempt = 0

@@ -473,7 +473,12 @@ def imaged_cells(
     """
     config = config or MapConfig()
     stride = config.miss_stride_px
-    v, u = np.mgrid[stride / 2 : intr.height : stride, stride / 2 : intr.width : stride]
+    # every stride along each axis; an image narrower than the stride is sampled at its middle
+    us = np.arange(stride / 2, intr.width, stride) if intr.width > stride / 2 else np.array(
+        [intr.width / 2])
+    vs = np.arange(stride / 2, intr.height, stride) if intr.height > stride / 2 else np.array(
+        [intr.height / 2])
+    v, u = np.meshgrid(vs, us, indexing="ij")
     dirs = pixel_rays(intr, R_world_cam, np.stack([u.ravel(), v.ravel()], -1))
     origin = np.asarray(cam_pos, dtype=float).reshape(1, 3)
     pts, hit = dem.ray_intersect(origin, dirs, config.miss_range_m, n_refine=2)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import collections
 import math
+from pathlib import Path
 
 import msgpack
 import numpy as np
@@ -24,10 +25,13 @@ from common.messages import (
     decode,
 )
 from common.wiring import NODES
+from deploy.fuzz.deployment import Connection
 from deploy.fuzz.payloads import ArrayRecipe, Attachment, Case, envelope, verdict
+from deploy.fuzz.probes import Snapshot
 from deploy.fuzz.report import PortStats, Result, markdown, totals
+from deploy.fuzz.runner import FuzzConfig, Fuzzer
 from deploy.fuzz.schema import spec_of_model
-from deploy.fuzz.strategies import case_strategy, draw_cases
+from deploy.fuzz.strategies import anchors, draw_cases
 from deploy.fuzz.tame import DRIVE_BUDGET_S, DRIVE_NEAR_M, image_id, tame
 from deploy.fuzz.targets import SERVICES, targets
 
@@ -66,7 +70,7 @@ def test_nested_tuples_optionals_literals_and_arrays_are_read() -> None:
 
 
 def _cases(types: tuple, n: int = 300, serve: bool = True, limit: int = 64 * 1024) -> list[Case]:
-    return draw_cases(case_strategy(types, limit, serve), n, seed=3)
+    return draw_cases(types, limit, n, seed=3, serve=serve)
 
 
 @pytest.mark.parametrize("model", [DriveRequest, PriorUpdate, CoarsePlanRequest, Empty])
@@ -97,7 +101,7 @@ def test_every_kind_of_case_is_drawn_and_each_request_kind_is_judged_as_the_bus_
     cases = _cases((DriveRequest,), n=600)
     seen = {c.category for c in cases}
     assert seen == {"valid", "field", "envelope", "bytes", "oversized", "attachment",
-                    "expired", "replay"}
+                    "expired", "replay", "boundary"}
     for case in cases:
         payload = case.payload()
         att = case.attachment.build("rid-1", 10.0)
@@ -108,7 +112,7 @@ def test_every_kind_of_case_is_drawn_and_each_request_kind_is_judged_as_the_bus_
             assert v.codes == {"decode"}, case.detail
         elif case.category == "expired":
             assert v.codes == {"expired"}
-        elif case.category in ("bytes", "field"):
+        elif case.category in ("bytes", "field", "boundary"):
             assert v.codes <= {"decode", "ok", "invalid", "unavailable"}
 
 
@@ -231,8 +235,46 @@ def test_answers_the_contract_does_not_allow_are_findings() -> None:
 
 def test_every_registered_message_can_be_drawn() -> None:
     for model in REGISTRY.values():
-        cases = draw_cases(case_strategy((model,), model.MAX_BYTES, False), 6, seed=1)
-        assert len(cases) == 6
+        cases = draw_cases((model,), model.MAX_BYTES, 12, seed=1, serve=False)
+        assert len(cases) == 12
         for case in cases:
             case.payload()  # packs
     assert msgpack.unpackb(pack(envelope("Empty", 1, {})))["schema"] == "Empty"
+
+
+def test_a_state_change_is_a_finding_unless_the_request_was_answered_ok() -> None:
+    fuzzer = Fuzzer(Connection("", Path()), FuzzConfig(), [])
+    stats = PortStats("p", "serve", "k", "executive", 100, ("s",), "moves things")
+    a, b, c = (Snapshot((("phi_c", digest),)) for digest in ("1", "2", "3"))
+    fuzzer._judge(stats, _result("ok", b"A"), a, None, b)
+    assert (stats.state_changes_valid, stats.state_changes_invalid_count) == (1, 0)
+    fuzzer._judge(stats, _result("invalid", b"E"), a, None, b)
+    fuzzer._judge(stats, _result("invalid", b"E"), a, None, a)  # refused, nothing changed
+    assert stats.state_changes_invalid_count == 1
+    replay = _result("ok", b"A")
+    replay.second = _result("ok", b"A")  # the remembered answer: it must not act again
+    fuzzer._judge(stats, replay, a, b, c)
+    assert stats.state_changes_invalid_count == 2
+    assert stats.state_changes_invalid[-1]["changed"] == ["phi_c", "(the repeated request id)"]
+    assert a.differs(b) == ["phi_c"] and a.differs(a) == []
+
+
+def test_anchors_try_every_bound_of_every_field_just_inside_and_just_outside() -> None:
+    body = {"x": 1.0, "y": 2.0, "timeout_s": 10.0}
+    fixed = anchors((DriveRequest,), 64 * 1024, True, {"DriveRequest": body})
+    details = {c.detail for c in fixed}
+    for name in ("x", "y"):
+        for label in ("bound inside -10000.0", "bound inside 10000.0",
+                      f"bound outside {math.nextafter(-1.0e4, -math.inf)!r}", "NaN", "inf",
+                      "-0.0"):
+            assert f"DriveRequest.{name}: {label}" in details
+    inside = [c for c in fixed if c.category == "boundary" and "inside" in c.detail]
+    outside = [c for c in fixed if "outside" in c.detail or c.detail.endswith(("NaN", "inf"))]
+    for case in inside:
+        assert verdict(case.payload(), None, (DriveRequest,), 64 * 1024).contract_valid
+    for case in outside:
+        assert not verdict(case.payload(), None, (DriveRequest,), 64 * 1024).contract_valid
+    assert "DriveRequest.timeout_s: bound inside 5e-324" in details  # timeout_s > 0
+    kinds = {c.category for c in fixed}
+    assert kinds == {"valid", "oversized", "bytes", "envelope", "expired", "attachment",
+                     "replay", "boundary"}

@@ -7,9 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from common.geometry import PinholeIntrinsics, pixel_rays
+from common.geometry import DEM, PinholeIntrinsics, camera_rotation, pixel_rays, rotation_z
 from common.messages import Intrinsics, LinkFrame
 from deploy.fuzz.schema import spec_of_model
+from services.map_server.maps import MapConfig, imaged_cells
 
 
 def _smallest(model: type, field: str) -> float:
@@ -36,3 +37,19 @@ def test_a_link_frame_carries_bytes_not_text() -> None:
     with pytest.raises(ValueError, match="bytes"):
         LinkFrame(sent_s=0.0, payload="not bytes")
     assert LinkFrame(sent_s=0.0, payload=b"\x81").payload == b"\x81"
+
+
+@pytest.mark.parametrize("size", [(1, 1), (3, 200), (200, 3)])
+def test_an_image_narrower_than_the_ray_stride_still_images_its_ground(size) -> None:
+    """Finding 3: a `GroundImaged` whose image was narrower than ``miss_stride_px`` (8 px)
+    cast no ray at all and the terrain intersection failed on the empty bundle (numpy's
+    "cannot broadcast origins (1, 3) with dirs (0, 3)", answered as if the request were
+    invalid). Such an image is sampled at its middle."""
+    width, height = size
+    dem = DEM(np.zeros((129, 129)), 100.0)
+    config = MapConfig(miss_stride_px=8)
+    R = camera_rotation(rotation_z(0.0), 0.0, -0.5)
+    narrow = PinholeIntrinsics(width, height, 100.0, 100.0, width / 2, height / 2)
+    cells = imaged_cells(dem, np.array([50.0, 50.0, 1.05]), R, narrow, config)
+    assert cells  # the ground 1.9 m ahead of the camera, within the 5 m range
+    assert all(49 <= i <= 53 and 47 <= j <= 53 for i, j in cells)
