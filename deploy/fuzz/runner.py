@@ -20,7 +20,6 @@ from __future__ import annotations
 import asyncio
 import concurrent.futures
 import contextlib
-import itertools
 import logging
 import time
 import zlib
@@ -40,6 +39,7 @@ from deploy.fuzz.tame import WITHHELD, tame
 from deploy.fuzz.targets import Target
 
 log = logging.getLogger("fuzz")
+_DONE: concurrent.futures.Future[list[Case]] = concurrent.futures.Future()  # taken already
 
 
 @dataclass
@@ -80,20 +80,28 @@ class Fuzzer:
 
     # set-up --------------------------------------------------------------------------------
     def generate(self) -> None:
-        """Start drawing every target's cases in the background, one target at a time, the
-        first target of every domain first (call it early: it overlaps the start-up)."""
+        """Start drawing the cases of every domain's first target in the background (call it
+        early: it overlaps the start-up); each domain asks for its next target's cases when
+        it starts one, so at most two targets' cases per domain are held at a time."""
         if self._ready:
             return
-        by_domain: dict[str, list[Target]] = {}
+        for targets in self._domains().values():
+            self._prefetch(targets[0])
+
+    def _domains(self) -> dict[str, list[Target]]:
+        out: dict[str, list[Target]] = {}
         for t in self.targets:
-            by_domain.setdefault(t.domain, []).append(t)
-        order = [t for row in itertools.zip_longest(*by_domain.values()) for t in row if t]
-        for t in order:
-            n = self.cfg.per_port * (2 if t.key_name in WITHHELD else 1)
-            seed = self.cfg.seed * 100_003 + zlib.crc32(t.name.encode())  # per port, stable
-            self._ready[t.name] = self._gen.submit(
-                draw_cases, t.types, t.limit, n, seed, t.kind == "serve"
-            )
+            out.setdefault(t.domain, []).append(t)
+        return out
+
+    def _prefetch(self, t: Target) -> None:
+        if t.name in self._ready:
+            return
+        n = self.cfg.per_port * (2 if t.key_name in WITHHELD else 1)
+        seed = self.cfg.seed * 100_003 + zlib.crc32(t.name.encode())  # per port, stable
+        self._ready[t.name] = self._gen.submit(
+            draw_cases, t.types, t.limit, n, seed, t.kind == "serve"
+        )
 
     async def run(self) -> None:
         self.generate()
@@ -110,9 +118,7 @@ class Fuzzer:
                 asyncio.ensure_future(self.publications.follow(observer, self.keys)),
             ]
             await asyncio.sleep(0.5)  # subscriptions reach the router
-            domains: dict[str, list[Target]] = {}
-            for t in self.targets:
-                domains.setdefault(t.domain, []).append(t)
+            domains = self._domains()
             try:
                 await asyncio.gather(*(self._domain(d, ts) for d, ts in domains.items()))
                 await asyncio.sleep(1.0)  # late publications and token changes land
@@ -124,11 +130,16 @@ class Fuzzer:
         self._io.shutdown()
 
     async def _cases(self, t: Target) -> list[Case]:
-        return await asyncio.wrap_future(self._ready[t.name])
+        self._prefetch(t)
+        cases = await asyncio.wrap_future(self._ready[t.name])
+        self._ready[t.name] = _DONE  # the list is the caller's now (freed after the target)
+        return cases
 
     async def _domain(self, domain: str, targets: list[Target]) -> None:
-        for t in targets:
+        for i, t in enumerate(targets):
             cases = await self._cases(t)
+            if i + 1 < len(targets):
+                self._prefetch(targets[i + 1])
             stats = self.stats[t.name]
             stats.observed = self.probes.observed.get(domain, []) if t.domain == domain else []
             if t.kind == "sub" and t.domain != "map_server":
