@@ -23,7 +23,7 @@ import contextlib
 import logging
 import time
 import zlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 from common.bus import Bus, BusError
@@ -48,7 +48,6 @@ class FuzzConfig:
     seed: int = 0
     timeout_s: float = 30.0
     batch: int = 50
-    only: list[str] = field(default_factory=list)  # substrings of target names
 
 
 class Fuzzer:

@@ -19,8 +19,11 @@ For a port taking message types ``types`` with payload limit ``limit``:
 - ``attachment`` (requests): malformed request metadata; ``expired``: a deadline already
   passed; ``replay``: the same request id twice with different payloads.
 
-`draw_cases` runs the strategy through `hypothesis.given` (generation phase only, seeded) and
-returns the cases; nothing is sent here.
+Beside what hypothesis draws, every port gets `anchors`: one case of every kind, and for
+every scalar field each bound just inside and just outside, 0, -0, huge, NaN and +-inf
+(``boundary``). `draw_cases` runs the strategy through `hypothesis.given` (generation phase
+only, seeded: the same code and seed draw the same cases) and mixes the anchors in; nothing
+is sent here.
 """
 
 from __future__ import annotations
