@@ -133,6 +133,29 @@ def camera_direction(heading: ArrayLike, yaw: ArrayLike, pitch: ArrayLike) -> Fl
     return np.stack([cp * np.cos(h + y), cp * np.sin(h + y), np.sin(p)], axis=-1)
 
 
+def quaternion_xyzw(R: ArrayLike) -> tuple[float, float, float, float]:
+    """The unit quaternion (x, y, z, w) of a rotation matrix, w >= 0 (Shepperd's method: the
+    largest of the four diagonal combinations is the divisor, so it never divides by ~0)."""
+    m = np.asarray(R, dtype=float)
+    t = float(np.trace(m))
+    if t > 0.0:
+        s = 2.0 * math.sqrt(1.0 + t)
+        q = ((m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, s / 4)
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
+        q = (s / 4, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s)
+    elif m[1, 1] > m[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
+        q = ((m[0, 1] + m[1, 0]) / s, s / 4, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s)
+    else:
+        s = 2.0 * math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
+        q = ((m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, s / 4, (m[1, 0] - m[0, 1]) / s)
+    sign = -1.0 if q[3] < 0.0 else 1.0  # q and -q are the same rotation: keep w >= 0
+    n = sign * math.sqrt(sum(v * v for v in q))
+    x, y, z, w = (float(v / n) for v in q)
+    return x, y, z, w
+
+
 def camera_rotation(R_world_body: ArrayLike, yaw: ArrayLike, pitch: ArrayLike) -> FloatArray:
     """Camera orientation R_world_cam for mast pan ``yaw`` then tilt ``pitch`` [rad].
 

@@ -718,6 +718,19 @@ class PlanEvent(Message):
     reason: Name = Field(description="initial, detection, exhausted, failed-fallback")
 
 
+class FinePlanEvent(Message):
+    """A camera plan the fine planner returned to the executive (for observers): every plan of
+    a sweep, replans after a detection included."""
+
+    time_s: MissionTime = Field(description="mission time the plan arrived [s]")
+    start: tuple[Angle, Angle] = Field(description="(yaw, pitch) the plan starts from [rad]")
+    states: array((None, 2), max_size=2 * 50, bound=50.0) = Field(
+        description="(steps, 2) yaw, pitch [rad] to image at"
+    )
+    ergodic_metric: Finite = Field(ge=0.0)
+    status: PlannerStatus
+
+
 # ---------------------------------------------------------------------------------------------
 # Evaluation and the Earth-Mars link
 

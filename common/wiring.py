@@ -4,9 +4,9 @@ Two declarations, each fact once:
 
 - `KEYS`: every key expression, by name, relative to ``rover/<id>/`` (or ``ground/<id>/``),
   with what travels on it and whether it is sealed (ground truth) or read-only;
-- `NODES`: every role (one per service, plus the ``observer`` of people and tools) and its
-  `Port`s: what it publishes, subscribes to, serves and calls, with message types and the
-  largest payload it accepts.
+- `NODES`: every service and its `Port`s: what it publishes, subscribes to, serves and
+  calls, with message types and the largest payload it accepts. `roles` adds the tool roles
+  (the ``observer`` of people and tools, the ``recorder``), whose ports follow from `NODES`.
 
 Generated from them: the key expressions services use (`common.keys.RoverKeys`), each
 service's ports (`Service.ports`), who answers a request (`server_of`), the key table of
@@ -33,6 +33,7 @@ from common.messages import (
     DriveReply,
     DriveRequest,
     Empty,
+    FinePlanEvent,
     FinePlanReply,
     FinePlanRequest,
     GroundImaged,
@@ -80,6 +81,7 @@ KEYS: dict[str, Key] = {
     "drive": Key("sim/drive", "drive the wheels to a waypoint"),
     "point_camera": Key("sim/camera/point", "slew the mast"),
     "capture": Key("sim/camera/capture", "render a camera image"),
+    "images": Key("sim/camera/images", "every captured image, as the capture returned it"),
     "pose": Key("sim/pose", "body and mast state", readonly=True),
     "dem": Key("sim/dem", "terrain elevation model (as from orbit)", readonly=True),
     "advance": Key("sim/advance", "let mission time pass, rover parked"),
@@ -91,11 +93,16 @@ KEYS: dict[str, Key] = {
     "classify": Key("perception/classify", "classify an image, project its rock"),
     "detections": Key("perception/detections", "rocks seen, projected onto the terrain"),
     "image_labels": Key("perception/labels", "perception's label for every image"),
+    "classifications": Key(
+        "perception/classifications", "perception's answer for every image it classified"
+    ),
     # map server
     "map_update": Key("map/update", "apply a prior, a detection or imaged ground"),
     "phi_c": Key("map/phi_c", "the coarse information map Phi_c", readonly=True),
     "phi_f": Key("map/phi_f", "build (or fetch) the frozen Phi_f of a camera sweep"),
     "map_events": Key("map/events", "every change of Phi_c"),
+    "phi_c_versions": Key("map/phi_c/versions", "Phi_c after every change (as the query answers)"),
+    "phi_f_sweeps": Key("map/phi_f/sweeps", "the frozen Phi_f of every camera sweep, once"),
     # planners
     "coarse_plan": Key("planner/coarse/plan", "body ergodic trajectory (unicycle, T=48)"),
     "fine_plan": Key("planner/fine/plan", "camera ergodic trajectory (T=5)"),
@@ -103,6 +110,7 @@ KEYS: dict[str, Key] = {
     "mission_status": Key("executive/status", "progress after every coarse step"),
     "mission_done": Key("executive/done", "the executive's last word"),
     "plan_events": Key("executive/plans", "every body plan adopted"),
+    "fine_plan_events": Key("executive/fine_plans", "every camera plan the fine planner returned"),
     # Earth-Mars link, rover side
     "uplink_all": Key("uplink/**", "what arrives on board from the ground"),
     "uplink_prior": Key("uplink/prior", "the science prior, on board"),
@@ -176,6 +184,7 @@ NODES: dict[str, tuple[Port, ...]] = {
         pub("clock", ClockTick),
         pub("odometry", RoverState),
         pub("image_truth", ImageTruth),
+        pub("images", Image),
         serve("drive", DriveRequest, DriveReply),
         serve("point_camera", PointCameraRequest, PointCameraReply),
         serve("capture", Empty, Image),
@@ -189,6 +198,7 @@ NODES: dict[str, tuple[Port, ...]] = {
         serve("classify", Image, Classification),
         pub("detections", Detection),
         pub("image_labels", ImageLabel),
+        pub("classifications", Classification),
         call("dem", Empty, DemReply),
     ),
     "map_server": (
@@ -197,6 +207,8 @@ NODES: dict[str, tuple[Port, ...]] = {
         serve("phi_c", PhiCRequest, PhiCReply),
         serve("phi_f", SweepRequest, PhiFReply),
         pub("map_events", MapEvent),
+        pub("phi_c_versions", PhiCReply),
+        pub("phi_f_sweeps", PhiFReply),
         sub("uplink_prior", PriorUpdate),
         call("dem", Empty, DemReply),
     ),
@@ -221,6 +233,7 @@ NODES: dict[str, tuple[Port, ...]] = {
         pub("downlink_detections", Detection),
         pub("mission_done", MissionDone),
         pub("plan_events", PlanEvent),
+        pub("fine_plan_events", FinePlanEvent),
     ),
     # The link relays any topic; the types name what is carried today (wiring check).
     "link": (
@@ -286,16 +299,31 @@ def observer_ports() -> tuple[Port, ...]:
     return (*subs, *calls, WATCH)
 
 
+#: A tool subscribes the whole namespace at once; what it receives is still filtered per key.
+WHOLE_NAMESPACE: tuple[tuple[Scope, str], ...] = (("rover", "**"), ("ground", "**"))
+
+#: The mission recorder (services/recorder): the observer's reading rights under its own
+#: certificate, plus its own liveliness token (``alive/recorder``), so the launcher can start
+#: the publishers after it and the recording is whole from t = 0. The observer holds no token:
+#: a tool connecting as observer cannot pass itself off as the recorder.
+RECORDER = "recorder"
+
+
 def roles() -> dict[str, Role]:
-    """Every role the router knows: the services and the observer."""
+    """Every role the router knows: the services, the observer and the recorder."""
     out = {name: Role(name, ports) for name, ports in NODES.items()}
     out["observer"] = Role(
         "observer",
         observer_ports(),
         token=False,
         doc="people and tools: read-only",
-        # a tool subscribes the whole namespace at once; what it receives is still per key
-        extra_subscriptions=(("rover", "**"), ("ground", "**")),
+        extra_subscriptions=WHOLE_NAMESPACE,
+    )
+    out[RECORDER] = Role(
+        RECORDER,
+        observer_ports(),
+        doc="the mission recorder: what the observer reads, and its own liveliness token",
+        extra_subscriptions=WHOLE_NAMESPACE,
     )
     return out
 

@@ -146,7 +146,8 @@ def render_keys() -> str:
             users = f"{who('call', exact)} -> {who('serve', exact)}"
         else:
             kind, msgs = "pub", _names(types)
-            users = f"{who('pub', near)} -> {who('sub', near)}"
+            readers = who("sub", near)  # the observer and recorder read every unsealed key
+            users = f"{who('pub', near)} -> {'observers' if readers == '—' else readers}"
         flags = " **sealed: evaluator only**" if spec.sealed else ""
         flags += " (read-only: observers may query)" if spec.readonly else ""
         lines.append(f"| `{here}` | {kind} | {msgs} | {users} | {spec.doc}{flags} |")

@@ -2,11 +2,14 @@
 
 Starts the Zenoh router and every service of the deployment file as its own OS process, waits
 until each has raised its liveliness token (naming any that did not, with its last log lines),
-streams their logs with a name prefix, shows mission progress, and stops everything cleanly on
-Ctrl-C or when the mission ends. A service that dies is restarted according to its restart
-policy; the exit code is non-zero if one failed for good. Outputs go to ``runs/<timestamp>/``
-(or ``--out``): ``config.json`` (the resolved configuration), ``run.json`` (what ran:
-`common.runinfo`), ``logs/``, and from the evaluator ``report.json`` and figures.
+shows mission progress (a live status view on a terminal, one line per mission minute
+elsewhere; `deploy.progress`), and stops everything cleanly on Ctrl-C or when the mission ends.
+A service that dies is restarted according to its restart policy; the exit code is non-zero
+if one failed for good. Outputs go to ``runs/<timestamp>/`` (or ``--out``): ``config.json``
+(the resolved configuration), ``run.json`` (what ran: `common.runinfo`), ``logs/`` (every
+service's log; ``--logs`` streams them too), ``mission.mcap`` from the recorder
+(``--no-record`` to skip it, ``--foxglove`` to watch live), and from the evaluator
+``report.json`` and figures.
 """
 
 from __future__ import annotations
@@ -22,13 +25,17 @@ import time
 import tomllib
 from pathlib import Path
 
+from rich.console import Console
+from rich.logging import RichHandler
+
 from common import runinfo
 from common.bus import Bus, BusConfig, BusSecurity
 from common.keys import RoverKeys
-from common.messages import MissionStatus
 from common.security import SecurityError, ensure_pki, zenoh_client_file
 from common.service import apply_overrides, read_config_file
 from deploy.launcher import REPO, Deployment, ServiceSpec, Supervisor, python_argv
+from deploy.progress import follow as follow_progress
+from deploy.progress import terminal
 
 log = logging.getLogger("up")
 
@@ -97,8 +104,42 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         action="store_true",
         help="no authentication and no access control (plain tcp): an explicit opt-out",
     )
-    parser.add_argument("--quiet", action="store_true", help="do not stream service logs")
+    parser.add_argument(
+        "--logs",
+        action="store_true",
+        help="stream the services' logs as well (they are always in <out>/logs/)",
+    )
+    parser.add_argument(
+        "--quiet",
+        action="store_true",
+        help="no live view (plain progress lines) and no service logs, even with --logs",
+    )
+    parser.add_argument(
+        "--no-record",
+        action="store_true",
+        help="do not record the mission (default: <out>/mission.mcap, services/recorder)",
+    )
+    parser.add_argument(
+        "--foxglove",
+        action="store_true",
+        help="serve the recorded channels live to the Foxglove app (WebSocket, --foxglove-port)",
+    )
+    parser.add_argument(
+        "--foxglove-port",
+        type=int,
+        default=8765,
+        help="port of the live view's WebSocket server on 127.0.0.1 (default: %(default)s)",
+    )
     return parser.parse_args(argv)
+
+
+def without(specs: list[ServiceSpec], name: str) -> list[ServiceSpec]:
+    """The deployment without service ``name``: nobody waits for it (``--no-record``)."""
+    return [
+        s.model_copy(update={"start_after": [a for a in s.start_after if a != name]})
+        for s in specs
+        if s.name != name
+    ]
 
 
 def resolve_config(
@@ -140,20 +181,7 @@ def expand(spec: ServiceSpec, subs: dict[str, str]) -> list[str]:
         raise SystemExit(f"deployment: {spec.name}: unknown substitution {exc}") from exc
 
 
-async def follow_progress(bus: Bus, keys: RoverKeys, minutes: float) -> None:
-    """Print mission progress (mission minutes) from the executive's status messages."""
-    last_minute = -1
-    async for _key, status in bus.subscribe(keys.mission_status, MissionStatus):
-        minute = int(status.time_s // 60)
-        if minute != last_minute:
-            last_minute = minute
-            print(
-                f"[mission] {status.time_s / 60:5.1f}/{minutes:.0f} min  {status.summary()}",
-                flush=True,
-            )
-
-
-async def run(args: argparse.Namespace) -> int:
+async def run(args: argparse.Namespace, console: Console | None = None) -> int:
     deployment = Deployment.load(args.deployment)
     out = args.out or REPO / "runs" / time.strftime("%Y%m%d-%H%M%S")
     out.mkdir(parents=True, exist_ok=True)
@@ -164,9 +192,16 @@ async def run(args: argparse.Namespace) -> int:
         f"common.bus.security.mode={json.dumps('insecure' if args.insecure else 'mtls')}",
         f"common.bus.security.pki_dir={json.dumps(str(pki))}",
     ]
+    live = [  # the recorder also serves its channels to the Foxglove app
+        "recorder.foxglove.enabled=true", f"recorder.foxglove.port={args.foxglove_port}"
+    ] if args.foxglove and not args.no_record else []
     try:
         config = resolve_config(
-            args.config, args.overrides, {s.name for s in deployment.services}, out, security
+            args.config,
+            args.overrides,
+            {s.name for s in deployment.services},
+            out,
+            [*security, *live],
         )
         if args.insecure:
             log.warning("insecure: no authentication, no access control (--insecure)")
@@ -182,12 +217,14 @@ async def run(args: argparse.Namespace) -> int:
     runinfo.write(out, runinfo.collect(doc, args.seed, args.method, args.minutes))
     subs = substitutions(args, out, endpoint, config)
     specs = [s for s in deployment.services if not args.only or s.name in args.only]
+    if args.no_record:
+        specs = without(specs, "recorder")
     unknown = set(args.only or []) - {s.name for s in deployment.services}
     if unknown:
         log.error("unknown service(s) in --only: %s", ", ".join(sorted(unknown)))
         return 2
 
-    sup = Supervisor(out, echo=not args.quiet)
+    sup = Supervisor(out, echo=args.logs and not args.quiet)
     if deployment.router.start:
         secured = ["--insecure"] if args.insecure else [
             "--pki", str(pki), "--rover-id", args.rover_id
@@ -265,7 +302,10 @@ async def run(args: argparse.Namespace) -> int:
             if not any(s.mission_end for s in specs):
                 log.info("this deployment has no mission process: everything is up, stopping")
                 return 0
-            progress = asyncio.ensure_future(follow_progress(bus, keys, args.minutes))
+            services = [s.name for s in specs if s.liveliness]
+            progress = asyncio.ensure_future(
+                follow_progress(bus, keys, args.minutes, services, console)
+            )
             waits = {asyncio.ensure_future(e.wait()) for e in (stop, sup.mission_over, sup.failure)}
             await asyncio.wait(waits, return_when=asyncio.FIRST_COMPLETED)
             progress.cancel()
@@ -290,14 +330,19 @@ async def run(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
+    console = None if args.quiet else terminal()  # the live view needs a terminal
+    # on a terminal the launcher's own lines print above the live view
+    where = {"handlers": [RichHandler(console=console, show_path=False)]} if console else {
+        "stream": sys.stderr
+    }
     logging.basicConfig(
         level=logging.INFO,
-        stream=sys.stderr,
         format="%(asctime)s %(levelname)-7s %(name)s: %(message)s",
         datefmt="%H:%M:%S",
+        **where,
     )
     with contextlib.suppress(KeyboardInterrupt):
-        return asyncio.run(run(args))
+        return asyncio.run(run(args, console))
     return 130
 
 

@@ -5,7 +5,8 @@ advance requests one at a time, in a worker thread so the event loop stays respo
 time is the simulation's own (`Simulation.time_s`): it advances with physics while driving and
 with the charges of the time model (slews, captures, explicit `advance`), and is published on
 the clock key after every request (plus a wall-time heartbeat of the same value for late
-joiners). Odometry is published during drives and after every request.
+joiners). Odometry is published during drives and after every request, every captured `Image`
+on ``images`` (for observers: tap, recorder).
 
 Ground truth is served only on the truth keys (`truth`, `image_truth`) for the evaluator.
 """
@@ -29,19 +30,16 @@ from common.messages import (
     Empty,
     GroundTruth,
     Image,
-    ImageTruth,
     Intrinsics,
     OrbitalData,
     PointCameraReply,
     PointCameraRequest,
-    Region,
-    RockTruth,
     RoverState,
 )
 from common.service import Service, ServiceConfig
 from sim_bridge import simulation as sim_mod
-from sim_bridge.labels import label_from_segmentation
 from sim_bridge.simulation import SimConfig, Simulation
+from sim_bridge.truth import ground_truth, image_truth, regions
 from sim_bridge.world import World, WorldConfig
 
 
@@ -56,6 +54,17 @@ class SimBridgeConfig(ServiceConfig):
     odometry_period_s: float = Field(
         1.0, gt=0.0, description="mission-time period of odometry during drives [s]"
     )
+
+    def sim_config(self) -> SimConfig:
+        """The simulator's parameters with speed, slew rate and capture cost of the time model."""
+        tm = self.time_model
+        return self.sim.model_copy(
+            update={
+                "drive_speed_m_s": tm.drive_speed_m_s,
+                "slew_rate_deg_s": tm.charged_slew_rate_deg_s(),
+                "capture_cost_s": tm.capture_classify_s,
+            }
+        )
 
 
 def state_message(s: sim_mod.RoverState, camera_offset: np.ndarray) -> RoverState:
@@ -85,16 +94,8 @@ class SimBridge(Service):
     config: SimBridgeConfig
 
     async def start(self) -> None:
-        tm = self.config.time_model
-        sim_config = self.config.sim.model_copy(
-            update={
-                "drive_speed_m_s": tm.drive_speed_m_s,
-                "slew_rate_deg_s": tm.charged_slew_rate_deg_s(),
-                "capture_cost_s": tm.capture_classify_s,
-            }
-        )
         self.world = await asyncio.to_thread(World.generate, self.config.world)
-        self.sim = await asyncio.to_thread(Simulation, self.world, sim_config)
+        self.sim = await asyncio.to_thread(Simulation, self.world, self.config.sim_config())
         self.lock = asyncio.Lock()
         self.images = 0
         self.loop = asyncio.get_running_loop()
@@ -187,7 +188,6 @@ class SimBridge(Service):
         cap = await self._run(self.sim.capture)
         self.images += 1
         image_id = f"{self.config.rover_id}-img{self.images:05d}"
-        label, rock_id, visible = label_from_segmentation(cap.segmentation, self.world.rock_kinds())
         intr = cap.intrinsics
         pose = CameraPose(
             position=np.asarray(cap.camera_position, dtype=float),
@@ -202,20 +202,14 @@ class SimBridge(Service):
         )
         self.publish(
             "image_truth",
-            ImageTruth(
-                image_id=image_id,
-                label=label,
-                rock_id=rock_id,
-                visible_pixels=int(visible),
-                time_s=cap.time_s,
-                pose=pose,
-                intrinsics=intrinsics,
-            ),
+            image_truth(self.world, image_id, cap.time_s, cap.segmentation, pose, intrinsics),
         )
         self._publish_time()
-        return Image(
+        image = Image(
             image_id=image_id, time_s=cap.time_s, rgb=cap.rgb, pose=pose, intrinsics=intrinsics
         )
+        self.publish("images", image)  # for observers: the capture as the executive gets it
+        return image
 
     async def _pose(self, _: Empty) -> RoverState:
         return self._state(await self._run(self.sim.pose))
@@ -230,18 +224,8 @@ class SimBridge(Service):
         self._publish_time()
         return AdvanceReply(time_s=self.sim.time_s)
 
-    def _regions(self) -> list[Region]:
-        return [
-            Region(name=r.name, x_min=r.x_min, x_max=r.x_max, y_min=r.y_min, y_max=r.y_max)
-            for r in self.world.regions
-        ]
-
     async def _orbital(self, _: Empty) -> OrbitalData:
-        return OrbitalData(regions=self._regions(), size_m=self.world.size_m)
+        return OrbitalData(regions=regions(self.world), size_m=self.world.size_m)
 
     async def _truth(self, _: Empty) -> GroundTruth:
-        rocks = [
-            RockTruth(id=r.id, x=r.x, y=r.y, z=r.z, kind=r.kind, size_m=r.size_m)
-            for r in self.world.rocks
-        ]
-        return GroundTruth(rocks=rocks, regions=self._regions(), size_m=self.world.size_m)
+        return ground_truth(self.world)

@@ -44,7 +44,7 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from common.geometry import DEM, PinholeIntrinsics, camera_rotation
+from common.geometry import DEM, PinholeIntrinsics, camera_rotation, quaternion_xyzw
 from common.mast import PITCH_LIMIT, YAW_LIMIT  # the mast range; the rest of the yaw is the body
 from sim_bridge.drive_control import (
     PursuitParams,
@@ -1008,6 +1008,34 @@ class Simulation:
         ids = np.where((seg_ids >= 0) & (seg_ids < len(self._seg_lut) - 1), seg_ids, -1)
         seg = self._seg_lut[ids]
         return rgb, seg.astype(np.int32)
+
+    def segment_view(
+        self,
+        R_world_body: NDArray[np.float64],
+        yaw: float,
+        pitch: float,
+        camera_position: NDArray[np.float64],
+        R_world_cam: NDArray[np.float64],
+    ) -> NDArray[np.int32]:
+        """The segmentation (rock id per pixel, -1 elsewhere) of a view taken before, from its
+        recorded camera pose, with the rover's body and mast put back where they stood (the
+        body from the camera centre and ``R_world_body``, the mast at ``yaw``, ``pitch``
+        [rad]), so the body hides what it hid. Kinematic: wheels and suspension stay as they
+        are here. For ground truth of a recorded mission (`deploy.replay`); does not move
+        mission time.
+        """
+        self._check_open()
+        R = np.asarray(R_world_body, dtype=float)
+        cam = np.asarray(camera_position, dtype=float)
+        body = cam - R @ self.spec.camera_offset
+        quat = list(quaternion_xyzw(R))
+        pb.resetBasePositionAndOrientation(
+            self._rover, body.tolist(), quat, physicsClientId=self._cid
+        )
+        self._mount_head()
+        self._set_mast_joints(float(yaw), float(pitch))
+        _, seg = self._render(cam, np.asarray(R_world_cam, dtype=float))
+        return seg
 
     # ------------------------------------------------------------------------------------
     # Time and placement

@@ -32,6 +32,7 @@ from common.messages import (
     DriveReply,
     DriveRequest,
     Empty,
+    FinePlanEvent,
     FinePlanReply,
     FinePlanRequest,
     GroundImaged,
@@ -203,7 +204,18 @@ class BusRover:
         self, phi: np.ndarray, start: tuple[float, float], steps: int, visited: np.ndarray | None
     ) -> FinePlanReply:
         req = FinePlanRequest(phi=phi, start=start, steps=steps, visited=visited)
-        return await self._call("fine_plan", req)
+        reply: FinePlanReply = await self._call("fine_plan", req)
+        self.svc.publish(  # for observers: the camera plan as it came back
+            "fine_plan_events",
+            FinePlanEvent(
+                time_s=self.now(),
+                start=start,
+                states=reply.states,
+                ergodic_metric=reply.ergodic_metric,
+                status=reply.status,
+            ),
+        )
+        return reply
 
     async def point(self, yaw: float, pitch: float) -> PointCameraReply:
         reply: PointCameraReply = await self._call(

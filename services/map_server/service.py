@@ -8,6 +8,9 @@ refused. A request whose deadline passed before the commit is dropped (``expired
 applied once per ``prior_id``, and a request that needs the terrain model before it arrived is
 answered ``unavailable`` at once. Phi_f lives for one sweep (paper Sec. III-C: the camera's
 information is frozen during a sweep) and is rebuilt when a new sweep id arrives.
+
+For observers (tap, recorder) every version of Phi_c is published on ``phi_c_versions`` and
+every sweep's Phi_f, once, on ``phi_f_sweeps``, as the queries answer them.
 """
 
 from __future__ import annotations
@@ -100,6 +103,7 @@ class MapServer(Service):
                     version=self.state.version, kind="recovered", detail=f"{len(records)} records"
                 ),
             )
+            self.publish("phi_c_versions", self._phi_c_reply())
         self.serve("map_update", self._on_update)
         self.serve("phi_c", self._on_phi_c)
         self.serve("phi_f", self._on_phi_f)
@@ -132,6 +136,8 @@ class MapServer(Service):
                 version=self.state.version, kind=event_kind, detail=detail, time_s=self.clock.now
             ),
         )
+        if applied:  # for observers: every version of Phi_c, as the query answers it
+            self.publish("phi_c_versions", self._phi_c_reply())
         return MapUpdateReply(version=self.state.version, applied=applied, detail=detail)
 
     async def _on_update(
@@ -187,9 +193,12 @@ class MapServer(Service):
                 self.log.error("uplinked prior rejected: %s", exc)
 
     # queries -------------------------------------------------------------------------------
-    async def _on_phi_c(self, req: PhiCRequest) -> PhiCReply:
+    def _phi_c_reply(self) -> PhiCReply:
         dets = [(d.x, d.y, d.label) for d in self.state.detections if d.applied]
         return PhiCReply(version=self.state.version, phi=self.state.phi_c.copy(), detections=dets)
+
+    async def _on_phi_c(self, req: PhiCRequest) -> PhiCReply:
+        return self._phi_c_reply()
 
     async def _fetch_dem(self) -> None:
         """The terrain model from the simulator bridge, retried in the background until it
@@ -219,6 +228,12 @@ class MapServer(Service):
                 FineSweep.build, phi_c, dem, req.camera_position, req.R_world_body, self.config.maps
             )
             self.sweep_id = req.sweep_id
-        return PhiFReply(
+            built = True
+        else:
+            built = False
+        reply = PhiFReply(
             sweep_id=self.sweep_id, phi=self.sweep.phi_f.copy(), phi_c_version=self.state.version
         )
+        if built:  # for observers: each sweep's Phi_f once, as frozen for the sweep
+            self.publish("phi_f_sweeps", reply)
+        return reply

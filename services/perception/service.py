@@ -1,12 +1,13 @@
 """Perception service: classify camera images (gamma) and publish detections (gamma^-1).
 
 Serves ``classify`` (Image -> Classification) and publishes every image's label on
-``image_labels`` (for the evaluator). For a rock classified with confidence at or above
-``confidence_threshold`` the reply carries a `Detection` (pixel, terrain point, mast-space
-bearing, camera pose), which is also published on ``detections``. The terrain DEM is fetched
-once from the simulator bridge at start (``dem``), retried until it answers; the service only
-declares itself alive once it has the DEM or ``dem_wait_s`` passed (then it logs a warning,
-keeps retrying in the background and publishes detections with position None meanwhile).
+``image_labels`` (for the evaluator) and every reply on ``classifications`` (for observers).
+For a rock classified with confidence at or above ``confidence_threshold`` the reply carries a
+`Detection` (pixel, terrain point, mast-space bearing, camera pose), which is also published on
+``detections``. The terrain DEM is fetched once from the simulator bridge at start (``dem``),
+retried until it answers; the service only declares itself alive once it has the DEM or
+``dem_wait_s`` passed (then it logs a warning, keeps retrying in the background and publishes
+detections with position None meanwhile).
 
 Bad input (wrong shape or dtype, empty image, invalid pose) raises ValueError naming the
 problem, which the bus turns into an "invalid" error reply; the service keeps running. Weights
@@ -151,6 +152,7 @@ class PerceptionService(Service):
                 time_s=msg.time_s,
             ),
         )
+        self.publish("classifications", reply)  # for observers: the answer as the caller gets it
         if reply.detection is not None:
             self.detections += 1
             self.publish("detections", reply.detection)

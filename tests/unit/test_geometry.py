@@ -15,6 +15,8 @@ from common.geometry import (
     pixel_centres,
     pixel_rays,
     project_points,
+    quaternion_xyzw,
+    rotation_y,
     rotation_z,
 )
 
@@ -250,3 +252,35 @@ def test_ray_intersect_hilly_terrain_matches_dense_march():
     t_got = np.einsum("ij,ij->i", pts - o, d)
     assert np.all(np.abs(t_got[hit] - t_ref[hit]) <= dt)
     np.testing.assert_allclose(pts[hit, 2], dem.height_at(pts[hit, 0], pts[hit, 1]), atol=1e-8)
+
+
+def _rotation_of(q: np.ndarray) -> np.ndarray:
+    """The rotation matrix of a unit quaternion (x, y, z, w), written out."""
+    x, y, z, w = q
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def test_quaternion_by_hand():
+    assert quaternion_xyzw(np.eye(3)) == pytest.approx((0.0, 0.0, 0.0, 1.0))
+    s = math.sqrt(0.5)  # 90 deg about z: (0, 0, sin 45, cos 45)
+    assert quaternion_xyzw(rotation_z(math.pi / 2)) == pytest.approx((0.0, 0.0, s, s))
+    # 180 deg about x: trace -1, the branch that divides by the x term
+    assert quaternion_xyzw(np.diag([1.0, -1.0, -1.0])) == pytest.approx((1.0, 0.0, 0.0, 0.0))
+    assert quaternion_xyzw(np.diag([-1.0, 1.0, -1.0])) == pytest.approx((0.0, 1.0, 0.0, 0.0))
+    assert quaternion_xyzw(np.diag([-1.0, -1.0, 1.0])) == pytest.approx((0.0, 0.0, 1.0, 0.0))
+
+
+def test_quaternion_round_trips_random_rotations():
+    rng = np.random.default_rng(RNG_SEED)
+    for heading, yaw, pitch in _random_poses(rng, 200):
+        R = camera_rotation(rotation_z(heading) @ rotation_y(0.3 * pitch), yaw, pitch)
+        q = np.array(quaternion_xyzw(R))
+        assert np.linalg.norm(q) == pytest.approx(1.0)
+        assert q[3] >= 0.0
+        np.testing.assert_allclose(_rotation_of(q), R, atol=1e-12)

@@ -14,6 +14,16 @@ import pytest
 
 import services
 from common.keys import RoverKeys
+from common.messages import (
+    Classification,
+    Detection,
+    FinePlanEvent,
+    Image,
+    PhiCReply,
+    PhiFReply,
+    PlanEvent,
+    RoverState,
+)
 from common.service import Service
 from common.wiring import KEYS, NODES, Port, chunks_intersect, roles, server_of
 
@@ -50,10 +60,13 @@ ALL = [(name, port) for name, ports in NODES.items() for port in ports]
 
 
 def test_every_service_takes_its_row_of_the_table() -> None:
+    """Each service's ports are its role's: a row of `NODES`, or the recorder's (a tool role
+    run as a service, with the observer's ports)."""
     classes = {cls.name: cls for cls in _service_classes()}
-    assert set(classes) == set(NODES)
+    assert set(classes) == set(NODES) | {"recorder"}
+    table = roles()
     for name, cls in classes.items():
-        assert cls.ports == NODES[name], name
+        assert cls.ports == table[name].ports, name
 
 
 def test_every_port_names_a_key() -> None:
@@ -96,8 +109,9 @@ def test_only_the_evaluator_reads_ground_truth(name: str, port: Port) -> None:
         assert name == "evaluator", f"{name} reads sealed {port.key}"
 
 
-def test_the_observer_reads_no_truth_and_commands_nothing() -> None:
-    observer = roles()["observer"]
+@pytest.mark.parametrize("name", ["observer", "recorder"])
+def test_the_observer_reads_no_truth_and_commands_nothing(name: str) -> None:
+    observer = roles()[name]
     assert observer.ports, "the observer must see something"
     for port in observer.ports:
         assert port.kind in ("sub", "call", "watch")
@@ -108,6 +122,24 @@ def test_the_observer_reads_no_truth_and_commands_nothing() -> None:
     seen = {p.key for p in observer.ports if p.kind == "sub"}
     assert {"clock", "odometry", "detections", "mission_status", "map_events"} <= seen
     assert not {"truth", "image_truth"} & seen
+
+
+def test_the_recorder_reads_what_the_observer_reads_and_holds_its_token() -> None:
+    observer, recorder = roles()["observer"], roles()["recorder"]
+    assert recorder.ports == observer.ports
+    assert recorder.extra_subscriptions == observer.extra_subscriptions
+    assert recorder.token and not observer.token  # a tool cannot pass itself off as it
+
+
+def test_everything_that_matters_is_published_for_observers() -> None:
+    """Issue #15: captures, both maps, both plans, pose, classifications and detections
+    travel as publications, not only as query replies."""
+    seen = {p.key: p.types for p in roles()["observer"].ports if p.kind == "sub"}
+    assert seen["images"] == (Image,)
+    assert seen["phi_c_versions"] == (PhiCReply,) and seen["phi_f_sweeps"] == (PhiFReply,)
+    assert seen["plan_events"] == (PlanEvent,) and seen["fine_plan_events"] == (FinePlanEvent,)
+    assert seen["odometry"] == (RoverState,)
+    assert seen["classifications"] == (Classification,) and seen["detections"] == (Detection,)
 
 
 def test_no_key_is_published_by_two_roles() -> None:

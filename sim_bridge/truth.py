@@ -1,0 +1,75 @@
+"""Ground truth as the contracts carry it, from the world and the simulator's views.
+
+The simulator bridge serves it on the sealed truth keys during a mission; the replay tool
+(`deploy.replay`) rebuilds it from the recorded mission's seed (the same seed gives the same
+world) and the recorded camera poses, since a recording holds no truth (its recorder cannot
+read any). Both build it here, so it is the same truth.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from common.messages import (
+    CameraPose,
+    GroundTruth,
+    Image,
+    ImageTruth,
+    Intrinsics,
+    Region,
+    RockTruth,
+)
+from sim_bridge.labels import label_from_segmentation
+from sim_bridge.simulation import Simulation
+from sim_bridge.world import World
+
+
+def regions(world: World) -> list[Region]:
+    """The world's regions of interest (known from orbit)."""
+    return [
+        Region(name=r.name, x_min=r.x_min, x_max=r.x_max, y_min=r.y_min, y_max=r.y_max)
+        for r in world.regions
+    ]
+
+
+def ground_truth(world: World) -> GroundTruth:
+    """Every rock's position, class and size, and the regions of interest."""
+    rocks = [
+        RockTruth(id=r.id, x=r.x, y=r.y, z=r.z, kind=r.kind, size_m=r.size_m)
+        for r in world.rocks
+    ]
+    return GroundTruth(rocks=rocks, regions=regions(world), size_m=world.size_m)
+
+
+def image_truth(
+    world: World,
+    image_id: str,
+    time_s: float,
+    segmentation: np.ndarray,
+    pose: CameraPose,
+    intrinsics: Intrinsics,
+) -> ImageTruth:
+    """An image's true label by the labelling rule (`sim_bridge.labels`) from its
+    segmentation, with the capture's time, pose and intrinsics."""
+    label, rock_id, visible = label_from_segmentation(segmentation, world.rock_kinds())
+    return ImageTruth(
+        image_id=image_id,
+        label=label,
+        rock_id=rock_id,
+        visible_pixels=int(visible),
+        time_s=time_s,
+        pose=pose,
+        intrinsics=intrinsics,
+    )
+
+
+def recorded_image_truth(sim: Simulation, image: Image) -> ImageTruth:
+    """The truth of a recorded image: its view rendered again in ``sim`` (a simulation of the
+    same world) from the image's own camera pose, the rover's body put back where it stood."""
+    pose = image.pose
+    segmentation = sim.segment_view(
+        pose.R_world_body, pose.yaw, pose.pitch, pose.position, pose.R_world_cam
+    )
+    return image_truth(
+        sim.world, image.image_id, image.time_s, segmentation, pose, image.intrinsics
+    )

@@ -1,0 +1,371 @@
+"""The recorder's logic (services.recorder): Foxglove views, the MCAP recording, log files.
+
+Values by hand: the frames chain back to the camera pose, grid cells land where
+docs/conventions.md puts them, the raw channels give back every byte with its schema, log
+time is the mission clock, the live view offers the viewer channels and no raw one.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import math
+import os
+import socket
+from pathlib import Path
+
+import cv2
+import jsonschema
+import numpy as np
+import pytest
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+from mcap.reader import make_reader
+
+from common.codec import unpack_envelope
+from common.geometry import camera_rotation, rotation_y, rotation_z
+from common.keys import RoverKeys
+from common.messages import (
+    CameraPose,
+    ClockTick,
+    Detection,
+    FinePlanEvent,
+    Image,
+    Intrinsics,
+    Message,
+    MissionStatus,
+    PhiCReply,
+    PhiFReply,
+    PlanEvent,
+    PriorUpdate,
+    Region,
+    RoverState,
+    encode,
+)
+from common.wiring import RECORDER, roles
+from services.recorder import views
+from services.recorder.logs import LogTail, parse_line
+from services.recorder.recording import (
+    TOPICS,
+    LiveView,
+    Recording,
+    envelope_schema,
+    key_types,
+    run_metadata,
+)
+
+KEYS = RoverKeys("u1")
+PORTS = roles()[RECORDER].ports
+
+
+def _pb(msg):
+    """A Foxglove message read back through its own protobuf schema (attribute access)."""
+    schema = type(msg).get_schema()
+    pool = descriptor_pool.DescriptorPool()
+    for file in descriptor_pb2.FileDescriptorSet.FromString(schema.data).file:
+        pool.Add(file)
+    cls = message_factory.GetMessageClass(pool.FindMessageTypeByName(schema.name))
+    return cls.FromString(msg.encode())
+
+
+def _quat_matrix(q) -> np.ndarray:
+    x, y, z, w = q.x, q.y, q.z, q.w
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def _state(t: float = 3.0, yaw: float = 0.4, pitch: float = -0.5) -> RoverState:
+    R = rotation_z(0.7) @ rotation_y(0.05)
+    body = np.array([40.0, 55.0, 1.2])
+    return RoverState(
+        time_s=t, x=body[0], y=body[1], z=body[2], heading=0.7, mast_yaw=yaw, mast_pitch=pitch,
+        R_world_body=R, camera_position=body + R @ np.array([0.3, 0.0, 1.0]),
+    )
+
+
+def _image(t: float = 4.0) -> Image:
+    rgb = np.zeros((128, 128, 3), dtype=np.uint8)
+    rgb[:64, :, 0] = 200  # red top half, blue bottom half
+    rgb[64:, :, 2] = 180
+    pose = CameraPose(position=np.array([1.0, 2.0, 1.1]), R_world_cam=np.eye(3), yaw=0.1,
+                      pitch=-0.2, body_heading=0.0)
+    intr = Intrinsics(width=128, height=128, fx=154.5, fy=154.5, cx=64.0, cy=64.0)
+    return Image(image_id="u1-img00001", time_s=t, rgb=rgb, pose=pose, intrinsics=intr)
+
+
+def _detection(x: float, y: float, label: str = "igneous") -> Detection:
+    pose = CameraPose(position=np.zeros(3), R_world_cam=np.eye(3), yaw=0.0, pitch=0.0,
+                      body_heading=0.0)
+    return Detection(image_id="u1-img00001", time_s=4.0, label=label, confidence=0.9,
+                     pixel=(60.0, 70.0), position=(x, y, 0.5), bearing_yaw=0.0,
+                     bearing_pitch=-0.3, pose=pose)
+
+
+# -- views -------------------------------------------------------------------------------------
+
+
+def test_frames_chain_back_to_the_camera_pose() -> None:
+    s = _state()
+    tf = {t.child_frame_id: t for t in _pb(views.transforms(s)).transforms}
+    assert [tf[c].parent_frame_id for c in ("base_link", "mast", "camera")] == [
+        "world", "base_link", "mast"
+    ]
+    R, p = np.eye(3), np.zeros(3)
+    for child in ("base_link", "mast", "camera"):  # world <- base <- mast <- camera
+        t = tf[child]
+        p = p + R @ np.array([t.translation.x, t.translation.y, t.translation.z])
+        R = R @ _quat_matrix(t.rotation)
+    np.testing.assert_allclose(p, s.camera_position, atol=1e-12)
+    np.testing.assert_allclose(R, camera_rotation(s.R_world_body, s.mast_yaw, s.mast_pitch),
+                               atol=1e-12)
+    assert (tf["camera"].timestamp.seconds, tf["camera"].timestamp.nanos) == (3, 0)
+
+
+def test_timestamp_is_mission_time() -> None:
+    t = views.timestamp(61.25)
+    assert (t.sec, t.nsec) == (61, 250_000_000)
+
+
+def test_phi_c_grid_cells_where_the_conventions_put_them() -> None:
+    ix, iy = np.meshgrid(np.arange(4), np.arange(3), indexing="ij")
+    phi = (1.0 + 10.0 * ix + iy).astype(float)  # phi[ix, iy], (4, 3): 4 columns along x
+    grid = _pb(views.phi_c_grid(PhiCReply(version=2, phi=phi), size_m=8.0, t_s=1.0))
+    assert grid.column_count == 4 and grid.row_stride == 16 and grid.cell_stride == 4
+    assert (grid.cell_size.x, grid.cell_size.y) == (2.0, 8.0 / 3.0)
+    cells = np.frombuffer(grid.data, dtype="<f4").reshape(3, 4)  # rows along y
+    assert cells[2, 1] == 1.0 + 10.0 * 1 + 2  # row iy=2, column ix=1 is phi[1, 2]
+    assert cells[0, 3] == 31.0
+
+
+def test_phi_f_image_up_at_the_top_left_at_the_left() -> None:
+    phi = np.ones((270, 180))
+    phi[-1, -1] = 2000.0  # yaw +135, pitch +90: the rover's left, straight up
+    phi[0, 0] = 0.5  # yaw -135, pitch -90
+    img = _pb(views.phi_f_image(PhiFReply(sweep_id="s1", phi=phi, phi_c_version=3), 2.0))
+    pixels = np.frombuffer(img.data, dtype=np.uint8).reshape(img.height, img.width)
+    assert (img.width, img.height, img.encoding) == (270, 180, "mono8")
+    assert pixels[0, 0] == 255 and pixels[-1, -1] == 0  # log scale, min..max
+    # the ones: log(1/0.5) / log(2000/0.5) of the way up
+    assert pixels[90, 135] == round(255 * math.log(2.0) / math.log(4000.0))
+
+
+def test_camera_image_is_the_capture_as_jpeg() -> None:
+    image = _image()
+    jpeg = _pb(views.camera_image(image))
+    assert jpeg.format == "jpeg" and jpeg.frame_id == "camera"
+    back = cv2.imdecode(np.frombuffer(jpeg.data, np.uint8), cv2.IMREAD_COLOR)[..., ::-1]
+    assert np.abs(back.astype(int) - image.rgb.astype(int)).mean() < 3.0
+    cal = _pb(views.calibration(image))
+    assert list(cal.K) == [154.5, 0.0, 64.0, 0.0, 154.5, 64.0, 0.0, 0.0, 1.0]
+    assert list(cal.P)[:3] == [154.5, 0.0, 64.0] and cal.frame_id == "camera"
+
+
+def test_fine_plan_arrows_point_where_the_camera_will() -> None:
+    s = _state()
+    event = FinePlanEvent(time_s=5.0, start=(0.0, 0.0), states=np.array([[0.3, -0.4]]),
+                          ergodic_metric=0.1, status="solved")
+    (arrow,) = _pb(views.fine_plan_update(event, s)).entities[0].arrows
+    d = _quat_matrix(arrow.pose.orientation) @ np.array([1.0, 0.0, 0.0])  # arrows along +x
+    optical_axis = camera_rotation(s.R_world_body, 0.3, -0.4)[:, 2]
+    np.testing.assert_allclose(d, optical_axis, atol=1e-12)
+    assert arrow.shaft_length + arrow.head_length == pytest.approx(views.RAY_M)
+
+
+def test_detections_skip_the_unlocalised() -> None:
+    unlocalised = _detection(1.0, 1.0).model_copy(update={"position": None})
+    update = _pb(views.detections_update([_detection(10.0, 20.0), unlocalised], 5.0))
+    (entity,) = update.entities
+    assert len(entity.spheres) == 1 and entity.spheres[0].pose.position.x == 10.0
+    assert entity.texts[0].text == "igneous 0.90"
+
+
+# -- the recording -----------------------------------------------------------------------------
+
+
+def test_key_types_of_keys_and_families() -> None:
+    assert key_types(KEYS.images, KEYS, PORTS) == ("images", (Image,))
+    assert key_types(KEYS.uplink_prior, KEYS, PORTS)[1] == (PriorUpdate,)
+    name, types = key_types("ground/u1/received/status", KEYS, PORTS)  # a relayed family
+    assert name == "ground_received_all" and MissionStatus in types
+    with pytest.raises(LookupError):
+        key_types(KEYS.image_truth, KEYS, PORTS)  # sealed: not the recorder's
+
+
+def test_run_metadata_strings_and_the_whole_file() -> None:
+    run = {"seed": 4, "method": "fixed", "minutes": 2.0, "config": {"a": {"b": 1}},
+           "git": {"revision": "abc", "dirty": False},
+           "perception_weights": {"file": "w.pt", "sha256": "00ff"}, "packages": {}}
+    meta = run_metadata(run)
+    assert all(isinstance(v, str) for v in meta.values())
+    assert (meta["seed"], meta["method"], meta["git_revision"], meta["weights_sha256"]) == (
+        "4", "fixed", "abc", "00ff"
+    )
+    assert json.loads(meta["config"]) == {"a": {"b": 1}}
+    assert json.loads(meta["run_json"]) == run
+
+
+def _jsonable(obj):
+    """Decoded msgpack as JSON Schema sees it: an ndarray is an object."""
+    if isinstance(obj, np.ndarray):
+        return {}
+    if isinstance(obj, dict):
+        return {k: _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_jsonable(v) for v in obj]
+    return obj
+
+
+def _feed() -> list[tuple[str, Message]]:
+    prior = PriorUpdate(prior_id="p1", regions=[Region(name="roi-a", x_min=10, x_max=20,
+                                                       y_min=30, y_max=45)], scale=50.0)
+    status = MissionStatus(time_s=6.0, method="bl-eto", phase="exploring", coarse_step=1,
+                           images=1, detections=1)
+    return [
+        (KEYS.odometry, _state(t=0.0)),  # before any tick: log time 0
+        (KEYS.clock, ClockTick(mission_time_s=1.5)),
+        (KEYS.uplink_prior, prior),
+        (KEYS.phi_c_versions, PhiCReply(version=1, phi=np.ones((100, 100)))),
+        (KEYS.clock, ClockTick(mission_time_s=4.0)),
+        (KEYS.images, _image(t=4.0)),
+        (KEYS.detections, _detection(12.0, 34.0)),
+        (KEYS.plan_events, PlanEvent(time_s=4.0, states=np.zeros((3, 3)), ergodic_metric=0.2,
+                                     reason="initial")),
+        (KEYS.clock, ClockTick(mission_time_s=6.0)),
+        (KEYS.mission_status, status),
+        ("ground/u1/received/status", status),
+    ]
+
+
+def test_recording_gives_back_every_message_with_its_schema_on_mission_time(
+    tmp_path: Path,
+) -> None:
+    path = tmp_path / "m.mcap"
+    run = {"seed": 9, "method": "bl-eto", "minutes": 1.0, "config": {}}
+    rec = Recording(path, KEYS, PORTS, run, size_m=100.0)
+    fed = _feed()
+    for key, msg in fed:
+        rec.add(key, encode(msg))
+    rec.add(KEYS.image_truth, b"not for the recorder")  # a key it does not subscribe
+    rec.log_line("WARNING", "map_server", "something to say")
+    rec.close()
+    assert rec.dropped == {KEYS.image_truth: 1}
+
+    with open(path, "rb") as fh:
+        reader = make_reader(fh)
+        summary = reader.get_summary()
+        raw = [(c.topic, m.log_time, m.data, s) for s, c, m in reader.iter_messages(
+            log_time_order=False) if c.message_encoding == "msgpack"]
+        viewer = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()
+                  if c.message_encoding != "msgpack"}
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+        logs = [m for _s, c, m in reader.iter_messages(topics=[TOPICS["logs"]])]
+    # every message, byte for byte, in order, at the latest tick's time
+    ticks = [0.0, 1.5, 1.5, 1.5, 4.0, 4.0, 4.0, 4.0, 6.0, 6.0, 6.0]
+    assert [(k, t, d) for k, t, d, _ in raw] == [
+        (k, round(tick * 1e9), encode(m)) for (k, m), tick in zip(fed, ticks, strict=True)
+    ]
+    for _key, _t, data, schema in raw:  # each raw channel's schema describes its payloads
+        assert schema.encoding == "jsonschema"
+        schema_name, version, body = unpack_envelope(data)
+        assert schema_name in schema.name.split("|")
+        jsonschema.validate({"schema": schema_name, "v": version, "body": _jsonable(body)},
+                            json.loads(schema.data))
+    by_topic = {k: s for k, _t, _d, s in raw}
+    assert json.loads(by_topic[KEYS.images].data) | {"description": None} == envelope_schema(
+        Image) | {"description": None}
+    assert by_topic["ground/u1/received/status"].name == "MissionStatus|Detection"
+    assert viewer == {  # the viewer channels that had a message (no sweep, no fine plan)
+        TOPICS["tf"]: "foxglove.FrameTransforms",
+        TOPICS["image"]: "foxglove.CompressedImage",
+        TOPICS["calibration"]: "foxglove.CameraCalibration",
+        TOPICS["phi_c"]: "foxglove.Grid",
+        TOPICS["path"]: "foxglove.SceneUpdate",
+        TOPICS["coarse_plan"]: "foxglove.SceneUpdate",
+        TOPICS["detections"]: "foxglove.SceneUpdate",
+        TOPICS["regions"]: "foxglove.SceneUpdate",
+        TOPICS["status"]: "MissionStatus",
+        TOPICS["logs"]: "foxglove.Log",
+    }
+    counts = summary.statistics.channel_message_counts
+    per_topic = {c.topic: counts.get(i, 0) for i, c in summary.channels.items()}
+    assert per_topic[TOPICS["image"]] == 1 and per_topic[TOPICS["tf"]] == 1
+    assert [m.log_time for m in logs] == [6_000_000_000]
+    assert json.loads(meta["run"]["run_json"]) == run and meta["recording"]["rover_id"] == "u1"
+
+
+def _ws_frames(sock: socket.socket, buf: bytes):
+    """Server frames (unmasked) of a websocket: (opcode, payload)."""
+    while True:
+        while len(buf) < 2:
+            buf += sock.recv(65536)
+        n, i = buf[1] & 0x7F, 2
+        if n in (126, 127):
+            width = 2 if n == 126 else 8
+            while len(buf) < 2 + width:
+                buf += sock.recv(65536)
+            n, i = int.from_bytes(buf[2 : 2 + width], "big"), 2 + width
+        while len(buf) < i + n:
+            buf += sock.recv(65536)
+        yield buf[0] & 0x0F, buf[i : i + n]
+        buf = buf[i + n :]
+
+
+def test_live_view_offers_the_viewer_channels_and_no_raw_one(tmp_path: Path) -> None:
+    rec = Recording(tmp_path / "live.mcap", KEYS, PORTS, None, live=LiveView(port=0))
+    try:
+        rec.add(KEYS.clock, encode(ClockTick(mission_time_s=1.0)))  # a raw channel exists
+        sock = socket.create_connection(("127.0.0.1", rec.port), timeout=10)
+        key = base64.b64encode(os.urandom(16)).decode()
+        sock.sendall(
+            f"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+            f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n"
+            "Sec-WebSocket-Protocol: foxglove.sdk.v1\r\n\r\n".encode()
+        )
+        buf = b""
+        while b"\r\n\r\n" not in buf:
+            buf += sock.recv(4096)
+        head, rest = buf.split(b"\r\n\r\n", 1)
+        assert head.startswith(b"HTTP/1.1 101")
+        advertised: set[str] = set()
+        for opcode, payload in _ws_frames(sock, rest):
+            if opcode != 1:
+                continue
+            msg = json.loads(payload)
+            if msg["op"] == "advertise":
+                advertised |= {c["topic"] for c in msg["channels"]}
+            if set(TOPICS.values()) <= advertised:
+                break
+        sock.close()
+    finally:
+        rec.close()
+    assert advertised == set(TOPICS.values())  # the msgpack channel is not offered
+
+
+# -- log files ---------------------------------------------------------------------------------
+
+
+def test_log_lines_parsed_or_kept_whole() -> None:
+    assert parse_line("map_server", "05:09:27.272 WARNING map_server: no DEM yet") == (
+        parse_line("x", "05:09:27.272 WARNING map_server: no DEM yet")
+    )
+    line = parse_line("map_server", "05:09:27.272 WARNING map_server: no DEM: yet")
+    assert (line.level, line.name, line.message) == ("WARNING", "map_server", "no DEM: yet")
+    other = parse_line("sim_bridge", "Traceback (most recent call last):")
+    assert (other.level, other.name) == ("INFO", "sim_bridge")
+
+
+def test_log_tail_reads_whole_lines_once(tmp_path: Path) -> None:
+    tail = LogTail(tmp_path, skip=frozenset({"recorder"}))
+    assert tail.read() == []
+    (tmp_path / "recorder.log").write_text("00:00:00.000 INFO    recorder: me\n")
+    log = tmp_path / "executive.log"
+    log.write_text("00:00:01.000 INFO    executive: one\n00:00:02.000 INFO    executive: tw")
+    assert [x.message for x in tail.read()] == ["one"]
+    with open(log, "a") as fh:
+        fh.write("o\n")
+    assert [x.message for x in tail.read()] == ["two"]
+    assert tail.read() == []
