@@ -38,8 +38,8 @@ class Progress:
     mission_s: float = 0.0
     status: MissionStatus | None = None
     alive: set[str] = field(default_factory=set)
-    started_wall: float | None = None  # wall time of the first tick past t = 0
-    started_mission_s: float = 0.0
+    started_wall: float | None = None  # wall time of the first tick past t = 0 ...
+    started_mission_s: float = 0.0  # ... and its mission time: the pace is measured from there
 
     @property
     def end_s(self) -> float:
@@ -48,7 +48,7 @@ class Progress:
     def tick(self, mission_s: float, wall: float) -> None:
         """A clock tick: mission time ``mission_s`` heard at wall time ``wall``."""
         if self.started_wall is None and mission_s > 0.0:
-            self.started_wall, self.started_mission_s = wall, self.mission_s
+            self.started_wall, self.started_mission_s = wall, mission_s
         self.mission_s = max(self.mission_s, mission_s)
 
     def on_status(self, status: MissionStatus, wall: float) -> None:
@@ -60,7 +60,7 @@ class Progress:
 
     def eta_s(self, wall: float) -> float | None:
         """Wall seconds until the mission's end at the pace so far (mission seconds per wall
-        second since the first tick); None before there is a pace."""
+        second since the first tick past t = 0); None before there is a pace."""
         if self.started_wall is None or wall <= self.started_wall:
             return None
         rate = (self.mission_s - self.started_mission_s) / (wall - self.started_wall)

@@ -55,10 +55,17 @@ ready_timeout_s = 30
 
 
 def test_up_brings_services_up_and_exits_cleanly(tmp_path: Path) -> None:
-    result = _up(tmp_path, ECHO)
+    result = _up(tmp_path, ECHO, "--logs")
     assert result.returncode == 0, result.stderr + result.stdout
     assert "all 1 services up" in result.stderr
-    assert "[          echo]" in result.stdout  # prefixed log streaming
+    assert "[          echo]" in result.stdout  # --logs: prefixed log streaming
+    assert (tmp_path / "out" / "logs" / "echo.log").read_text().count("active") == 1
+
+
+def test_up_keeps_service_logs_in_files_unless_asked(tmp_path: Path) -> None:
+    result = _up(tmp_path, ECHO)
+    assert result.returncode == 0, result.stderr + result.stdout
+    assert "[          echo]" not in result.stdout + result.stderr
     assert (tmp_path / "out" / "logs" / "echo.log").read_text().count("active") == 1
 
 

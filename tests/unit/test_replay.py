@@ -1,0 +1,37 @@
+"""The replay tool's pure parts (deploy.replay): pacing and the role it plays."""
+
+from __future__ import annotations
+
+import pytest
+
+from common.security import acl_config
+from common.wiring import KEYS, NODES, roles
+from deploy.replay import SERVED, replay_role, wall_delay
+
+
+def test_pacing_on_the_mission_clock() -> None:
+    # first message at t0 = 5 s of mission time went out at wall 100 s; at rate 10 a message
+    # recorded at 65 s goes out 6 wall seconds later
+    assert wall_delay(65_000_000_000, 5_000_000_000, 100.0, 10.0, 101.0) == pytest.approx(5.0)
+    assert wall_delay(65_000_000_000, 5_000_000_000, 100.0, 10.0, 107.0) == 0.0  # late: now
+    assert wall_delay(65_000_000_000, 5_000_000_000, 100.0, None, 100.0) == 0.0  # --fast
+
+
+def test_the_replay_role_publishes_what_the_services_publish_and_serves_their_queries() -> None:
+    role = replay_role()
+    published = {p.key for ports in NODES.values() for p in ports if p.kind == "pub"}
+    assert {p.key for p in role.ports if p.kind == "pub"} == published
+    assert "image_truth" in published  # in the simulator's place, for the evaluator
+    assert {p.key for p in role.ports if p.kind == "serve"} == set(SERVED)
+    assert not [p for p in role.ports if p.kind in ("sub", "call")]  # it commands nothing
+    assert not role.token
+    assert all(not KEYS[k].sealed or k == "truth" for k in SERVED)
+
+
+def test_the_replay_role_is_known_only_to_a_replay_router() -> None:
+    names = {s["id"] for s in acl_config(["r1"])["subjects"]}
+    assert "replay" not in names and "replay" not in roles()
+    config = acl_config(["r1"], extra={"replay": replay_role()})
+    rules = {r["id"]: r for r in config["rules"]}
+    assert "rover/r1/truth/images" in rules["replay:ingress:put"]["key_exprs"]
+    assert "rover/r1/truth/rocks" in rules["replay:ingress:reply"]["key_exprs"]
