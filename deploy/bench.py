@@ -1,4 +1,4 @@
-"""Benchmarks: ``python -m deploy.bench {bus,sim,planners,perception,mission,study}``.
+"""Benchmarks: ``python -m deploy.bench {bus,sim,planners,perception,mission,study,record}``.
 
 Each prints ONE JSON object on stdout (progress goes to stderr). Targets are stated in the
 output next to the figures; the benchmarks measure, they do not assert.
@@ -19,6 +19,7 @@ BENCHES = {
     "perception": "deploy.benchmarks.perception",
     "mission": "deploy.benchmarks.mission",
     "study": "deploy.benchmarks.study",
+    "record": "deploy.benchmarks.record",
 }
 
 

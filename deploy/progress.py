@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 
 from rich.console import Console, Group
 from rich.live import Live
+from rich.progress_bar import ProgressBar
 from rich.table import Table
 from rich.text import Text
 
@@ -81,11 +82,13 @@ class Progress:
         table.add_column(style="bold")
         table.add_column()
         done = min(1.0, self.mission_s / self.end_s) if self.end_s > 0 else 1.0
-        bar = "#" * round(30 * done) + "." * (30 - round(30 * done))
-        table.add_row(
-            "mission time",
-            f"{self.mission_s / 60:6.1f} / {self.minutes:.0f} min  [{bar}] {100 * done:3.0f} %",
+        clock = Table.grid(padding=(0, 1))
+        clock.add_row(
+            Text(f"{self.mission_s / 60:6.1f} / {self.minutes:.0f} min"),
+            ProgressBar(total=1.0, completed=done, width=30),
+            Text(f"{100 * done:3.0f} %"),
         )
+        table.add_row("mission time", clock)
         table.add_row("ETA", "—" if eta is None else f"{eta:5.0f} s wall")
         if s is not None:
             table.add_row("phase", f"{s.phase}, coarse step {s.coarse_step}")

@@ -322,8 +322,9 @@ async def run(args: argparse.Namespace, console: Console | None = None) -> int:
             code = code or 1
     report = out / "report.json"
     if code == 0 and report.exists():
-        summary = json.loads(report.read_text())
-        print(json.dumps(summary, indent=1))
+        summary = json.loads(report.read_text())  # the scores; lists and tables stay in the file
+        print(json.dumps({k: v for k, v in summary.items() if not isinstance(v, list | dict)},
+                         indent=1))
     log.info("outputs in %s (%.1f s wall)", out, time.monotonic() - t0)
     return code
 
@@ -337,7 +338,8 @@ def main(argv: list[str] | None = None) -> int:
     }
     logging.basicConfig(
         level=logging.INFO,
-        format="%(asctime)s %(levelname)-7s %(name)s: %(message)s",
+        format="%(name)s: %(message)s" if console else
+        "%(asctime)s %(levelname)-7s %(name)s: %(message)s",
         datefmt="%H:%M:%S",
         **where,
     )
