@@ -369,3 +369,49 @@ def test_log_tail_reads_whole_lines_once(tmp_path: Path) -> None:
         fh.write("o\n")
     assert [x.message for x in tail.read()] == ["two"]
     assert tail.read() == []
+
+
+# -- the layout and the preview ----------------------------------------------------------------
+
+
+def test_the_committed_layout_is_current_and_names_recorded_topics() -> None:
+    from services.recorder import layout
+
+    assert layout.OUT.read_text() == layout.render(), "run python -m services.recorder.layout"
+    named = set()
+
+    def walk(node: object) -> None:
+        if isinstance(node, dict):
+            for k, v in node.items():
+                if k in ("topics",) and isinstance(v, dict):
+                    named.update(v)
+                elif k in ("imageTopic", "calibrationTopic", "topicToRender", "cameraInfoTopic"):
+                    named.add(v)
+                elif k == "value" and isinstance(v, str):
+                    named.add(v.split(".")[0])
+                walk(v)
+        elif isinstance(node, list):
+            for v in node:
+                walk(v)
+
+    walk(json.loads(layout.OUT.read_text()))
+    assert named and named <= set(TOPICS.values())
+
+
+def test_preview_reads_the_viewer_channels_at_a_mission_time(tmp_path: Path) -> None:
+    from services.recorder.preview import draw, read_still
+
+    path = tmp_path / "m.mcap"
+    rec = Recording(path, KEYS, PORTS, None)
+    for key, msg in _feed():
+        rec.add(key, encode(msg))
+    rec.log_line("INFO", "executive", "step 1")
+    rec.close()
+    early = read_still(path, 2.0)  # before the image (4 s) and the status (6 s)
+    assert TOPICS["phi_c"] in early.latest and TOPICS["image"] not in early.latest
+    assert early.status == [] and early.logs == []
+    late = read_still(path, 6.0)
+    assert TOPICS["image"] in late.latest and TOPICS["detections"] in late.latest
+    assert [s["images"] for s in late.status] == [1] and len(late.logs) == 1
+    out = draw(late, tmp_path / "p.png", "m.mcap")
+    assert out.stat().st_size > 20_000
