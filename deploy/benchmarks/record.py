@@ -5,10 +5,12 @@ process, run ``PAIRS`` times each way in the order without, with, with, without 
 drift of the machine's load falls on both alike), after one untimed 2-minute mission that
 warms the file caches. Reports each run's wall time (up.py start to end) and the evaluator's
 (``wall_s``: from its start to report.json), the mean slowdown of recording on both, the
-recorder's CPU seconds, the recording's size and message count, each service's CPU seconds,
-and whether the reports are the same (they must be: the recorder only listens; the publishers
-wait for it at start, nothing else). Goal: recording costs at most 10 % of the mission's wall
-time.
+recorder's CPU seconds and all processes' CPU with and without it (less at the mercy of other
+jobs on the machine than wall time), the recording's size and message count, each service's
+CPU seconds, and whether the reports are the same (they must be: the recorder only listens;
+the publishers wait for it at start, nothing else). Goal: recording costs at most 10 % of the
+mission's wall time. Run it on a checkout that does not change meanwhile: run.json records
+the git revision and dirty flag, and the report embeds it.
 """
 
 from __future__ import annotations
@@ -95,6 +97,13 @@ def run(minutes: float = MINUTES, pairs: int = PAIRS) -> dict:
             result[f"slowdown_{key.removesuffix('_s')}"] = (
                 statistics.mean(with_rec) / statistics.mean(without) - 1.0
             )
+    cpu_with = [sum(r["cpu_s_by_service"].values()) for r in ok if r["record"]]
+    cpu_without = [sum(r["cpu_s_by_service"].values()) for r in ok if not r["record"]]
+    result["cpu_s_total"] = {"record": cpu_with, "no_record": cpu_without}
+    if cpu_with and cpu_without:  # CPU is less at the mercy of other jobs than wall time
+        result["cpu_added_by_recording"] = (
+            statistics.mean(cpu_with) / statistics.mean(cpu_without) - 1.0
+        )
     recorded = [r for r in ok if r["record"]]
     if recorded:
         result["recorder_cpu_s"] = [r["cpu_s_by_service"].get("recorder") for r in recorded]

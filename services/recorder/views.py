@@ -15,6 +15,7 @@ since the mission's t = 0 (shown as 1970-01-01 by viewers).
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Iterable, Sequence
 
 import cv2
@@ -78,8 +79,7 @@ def timestamp(t_s: float) -> Timestamp:
 
 def quaternion(R: ArrayLike) -> Quaternion:
     """A rotation matrix as a Foxglove quaternion."""
-    x, y, z, w = quaternion_xyzw(R)
-    return Quaternion(x=x, y=y, z=z, w=w)
+    return _quat(quaternion_xyzw(R))
 
 
 def _vec(v: Sequence[float]) -> Vector3:
@@ -98,6 +98,19 @@ def mast_rotation(yaw: float, pitch: float) -> np.ndarray:
     """R_body_mast: pan ``yaw`` about body z, then tilt ``pitch`` [rad] (pitch > 0 raises the
     optical axis): `common.geometry.camera_rotation` without the optical frame."""
     return camera_rotation(np.eye(3), yaw, pitch) @ R_MAST_CAM.T
+
+
+@functools.lru_cache(maxsize=1024)
+def _mast_quaternion(yaw: float, pitch: float) -> tuple[float, float, float, float]:
+    """`mast_rotation` as a quaternion; cached: the mast holds still while the body drives."""
+    return quaternion_xyzw(mast_rotation(yaw, pitch))
+
+
+_CAMERA_IN_MAST = quaternion_xyzw(R_MAST_CAM)
+
+
+def _quat(q: tuple[float, float, float, float]) -> Quaternion:
+    return Quaternion(x=q[0], y=q[1], z=q[2], w=q[3])
 
 
 def transforms(state: RoverState) -> FrameTransforms:
@@ -120,14 +133,14 @@ def transforms(state: RoverState) -> FrameTransforms:
                 parent_frame_id=BODY,
                 child_frame_id=MAST,
                 translation=_vec(offset),
-                rotation=quaternion(mast_rotation(state.mast_yaw, state.mast_pitch)),
+                rotation=_quat(_mast_quaternion(state.mast_yaw, state.mast_pitch)),
             ),
             FrameTransform(
                 timestamp=stamp,
                 parent_frame_id=MAST,
                 child_frame_id=CAMERA,
                 translation=Vector3(x=0.0, y=0.0, z=0.0),
-                rotation=quaternion(R_MAST_CAM),
+                rotation=_quat(_CAMERA_IN_MAST),
             ),
         ]
     )

@@ -35,3 +35,24 @@ def test_the_replay_role_is_known_only_to_a_replay_router() -> None:
     rules = {r["id"]: r for r in config["rules"]}
     assert "rover/r1/truth/images" in rules["replay:ingress:put"]["key_exprs"]
     assert "rover/r1/truth/rocks" in rules["replay:ingress:reply"]["key_exprs"]
+
+
+def test_a_recording_read_back_for_replay(tmp_path) -> None:
+    from common.messages import encode
+    from common.wiring import RECORDER
+    from deploy.replay import raw_messages, read_recording
+    from services.recorder.recording import Recording
+    from tests.unit.test_recorder import KEYS, _feed
+
+    run = {"seed": 5, "method": "fixed", "minutes": 1.0, "config": {"x": 1}}
+    path = tmp_path / "m.mcap"
+    rec = Recording(path, KEYS, roles()[RECORDER].ports, run)
+    fed = _feed()
+    for key, msg in fed:
+        rec.add(key, encode(msg))
+    rec.log_line("INFO", "executive", "not a raw message")
+    rec.close()
+    recorded = read_recording(path)
+    assert (recorded.run, recorded.rover_id, recorded.messages) == (run, "u1", len(fed))
+    assert recorded.first_odometry == encode(fed[0][1])  # the pose served before playing
+    assert [(k, d) for k, _t, d in raw_messages(path)] == [(k, encode(m)) for k, m in fed]
