@@ -1,4 +1,4 @@
-"""Benchmarks: ``python -m deploy.bench {bus,sim,planners,perception,mission,study,intake}``.
+"""Benchmarks: ``python -m deploy.bench {bus,sim,planners,perception,mission,study,intake,record}``.
 
 Each prints ONE JSON object on stdout (progress goes to stderr). Targets are stated in the
 output next to the figures; the benchmarks measure, they do not assert.
@@ -21,6 +21,7 @@ BENCHES = {
     "mission": "deploy.benchmarks.mission",
     "study": "deploy.benchmarks.study",
     "intake": "deploy.benchmarks.intake",
+    "record": "deploy.benchmarks.record",
 }
 
 

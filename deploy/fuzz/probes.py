@@ -19,9 +19,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from common.journal import scan
-
 from common.bus import Bus
+from common.journal import scan
 from common.keys import RoverKeys
 from common.messages import Detection, Empty, ImageLabel, PhiCReply, PhiCRequest, RoverState, encode
 

@@ -9,6 +9,10 @@ applied once per ``prior_id``, and a request that needs the terrain model before
 answered ``unavailable`` at once. Phi_f lives for one sweep (paper Sec. III-C: the camera's
 information is frozen during a sweep) and is rebuilt when a new sweep id arrives. Every map
 event is logged before it is published (``map_history``), for a subscriber that was down.
+information is frozen during a sweep) and is rebuilt when a new sweep id arrives.
+
+For observers (tap, recorder) every version of Phi_c is published on ``phi_c_versions`` and
+every sweep's Phi_f, once, on ``phi_f_sweeps``, as the queries answer them.
 """
 
 from __future__ import annotations
@@ -99,6 +103,7 @@ class MapServer(Service):
                     time_s=self.clock.now,
                 )
             )
+            self.publish("phi_c_versions", self._phi_c_reply())
         self.serve("map_update", self._on_update)
         self.serve("map_history", self._history)
         self.serve("phi_c", self._on_phi_c)
@@ -139,6 +144,8 @@ class MapServer(Service):
                 version=self.state.version, kind=event_kind, detail=detail, time_s=self.clock.now
             )
         )
+        if applied:  # for observers: every version of Phi_c, as the query answers it
+            self.publish("phi_c_versions", self._phi_c_reply())
         return MapUpdateReply(version=self.state.version, applied=applied, detail=detail)
 
     async def _on_update(
@@ -194,9 +201,12 @@ class MapServer(Service):
                 self.log.error("uplinked prior rejected: %s", exc)
 
     # queries -------------------------------------------------------------------------------
-    async def _on_phi_c(self, req: PhiCRequest) -> PhiCReply:
+    def _phi_c_reply(self) -> PhiCReply:
         dets = [(d.x, d.y, d.label) for d in self.state.detections if d.applied]
         return PhiCReply(version=self.state.version, phi=self.state.phi_c.copy(), detections=dets)
+
+    async def _on_phi_c(self, req: PhiCRequest) -> PhiCReply:
+        return self._phi_c_reply()
 
     async def _fetch_dem(self) -> None:
         """The terrain model from the simulator bridge, retried in the background until it
@@ -226,6 +236,12 @@ class MapServer(Service):
                 FineSweep.build, phi_c, dem, req.camera_position, req.R_world_body, self.config.maps
             )
             self.sweep_id = req.sweep_id
-        return PhiFReply(
+            built = True
+        else:
+            built = False
+        reply = PhiFReply(
             sweep_id=self.sweep_id, phi=self.sweep.phi_f.copy(), phi_c_version=self.state.version
         )
+        if built:  # for observers: each sweep's Phi_f once, as frozen for the sweep
+            self.publish("phi_f_sweeps", reply)
+        return reply

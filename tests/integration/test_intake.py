@@ -19,11 +19,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from common.journal import Journal
 
 from common.bus import Bus, RemoteError, RequestTimeout
 from common.codec import pack
 from common.geometry import PinholeIntrinsics, camera_rotation, rotation_z
+from common.journal import Journal
 from common.keys import RoverKeys
 from common.messages import (
     CameraPose,
