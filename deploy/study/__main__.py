@@ -4,6 +4,7 @@
   python -m deploy.study run --methods bl-eto fixed --seeds 0-4 --minutes 30
   python -m deploy.study run STUDY.toml --resume                 # continue where it stopped
   python -m deploy.study run STUDY.toml --address HEAD:6379      # over a running Ray cluster
+  python -m deploy.study run LADDER.toml --reuse runs/paper      # take over the same missions
   python -m deploy.study table runs/table1                       # table.json, table.md again
   python -m deploy.study plot runs/table1                        # plots/ again
 
@@ -63,6 +64,14 @@ def _run_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--address", help="join this Ray cluster (default: Ray on this machine)")
     p.add_argument("--runtime-env", type=json.loads, help="Ray runtime_env, JSON")
     p.add_argument("--resume", action="store_true", help="continue a study directory")
+    p.add_argument(
+        "--reuse",
+        action="append",
+        type=Path,
+        metavar="DIR",
+        help="take over the finished missions of another study directory that are missions of "
+        "this one (same fingerprint) instead of running them (repeatable)",
+    )
     p.add_argument("--progress", choices=["auto", "live", "plain"], default="auto")
     p.add_argument("--no-plots", action="store_true", help="tables only")
 
@@ -142,6 +151,7 @@ def main(argv: list[str] | None = None) -> int:
             resume=args.resume,
             progress=args.progress,
             plots=not args.no_plots,
+            reuse=args.reuse,
         )
     except (StudyError, FileNotFoundError) as exc:
         print(f"study: {exc}", file=sys.stderr)

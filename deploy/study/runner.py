@@ -6,7 +6,10 @@ seed_<S>/attempt-<n>/`` (each attempt's up.py output, ``up.log`` its log), and a
 ``table.json``, ``table.md`` and ``plots/``. A directory with results is continued only with
 ``resume``: missions whose latest record is a success are skipped, failed ones run again, and a
 record of the same mission with another fingerprint (config, overrides, minutes changed) is an
-error, so one directory never mixes two definitions of a mission.
+error, so one directory never mixes two definitions of a mission. ``reuse`` names other study
+directories: a mission not finished here whose fingerprint matches a success there is taken
+over (its record copied under this study's key, with ``reused_from``) instead of run again,
+e.g. a ladder's first and last rungs from the studies of the two configurations they are.
 
 Ctrl-C (or SIGTERM) stops the running missions (each up.py stops its services) and keeps
 every finished result; a second Ctrl-C stops at once.
@@ -86,6 +89,38 @@ def study_definition(study: Study, missions: list[MissionSpec]) -> dict[str, Any
     }
 
 
+def reuse_results(
+    missions: list[MissionSpec],
+    records: list[dict[str, Any]],
+    sources: list[Path],
+    out: Path,
+) -> list[dict[str, Any]]:
+    """Copy into ``out``'s results the successes of other study directories that are missions
+    of this study (same fingerprint: same method, seed, minutes, configuration, overrides and
+    deployment) and have no success here yet; the records appended."""
+    have = {k for k, r in latest_by_key(records).items() if r["status"] == "ok"}
+    todo = {m.fingerprint(): m for m in missions if m.key not in have}
+    taken: list[dict[str, Any]] = []
+    for source in sources:
+        source = source.resolve()
+        for rec in latest_by_key(read_results(source / RESULTS)).values():
+            spec = todo.get(rec.get("fingerprint", ""))
+            if spec is None or rec["status"] != "ok":
+                continue
+            copy = rec | {
+                "key": spec.key,
+                "arm": spec.arm,
+                "reused_from": {"study": str(source), "key": rec["key"]},
+            }
+            append_result(out / RESULTS, copy)
+            taken.append(copy)
+            del todo[spec.fingerprint()]
+    if taken:
+        sources_text = ", ".join(map(str, sources))
+        log.info("took over %d finished mission(s) from %s", len(taken), sources_text)
+    return taken
+
+
 def finished_before(
     missions: list[MissionSpec], records: list[dict[str, Any]], study_dir: Path
 ) -> set[str]:
@@ -138,6 +173,7 @@ def run_study(
     progress: str = "auto",
     outputs: bool = True,
     plots: bool = True,
+    reuse: list[Path] | None = None,
 ) -> Outcome:
     """Run the study's missions not finished yet; write its tables (and plots) at the end.
 
@@ -145,6 +181,7 @@ def run_study(
     :param address: a Ray cluster to join (default: Ray embedded on this machine)
     :param resume: continue a study directory that already has results
     :param progress: ``auto``, ``live`` or ``plain`` (`deploy.study.progress`)
+    :param reuse: study directories whose successes of the same missions are taken over
     :raises StudyError: the directory holds results and ``resume`` is off, or results of
         another definition of a mission
     """
@@ -157,6 +194,8 @@ def run_study(
             f"{out} already holds {len(records)} result(s): --resume continues that study, "
             "or choose another --out"
         )
+    if reuse:
+        records += reuse_results(missions, records, list(reuse), out)
     done = finished_before(missions, records, out)
     definition = study_definition(study, missions)
     if resume and (out / STUDY).exists():

@@ -125,6 +125,12 @@ class ArmFile(BaseModel):
     overrides: list[str] = Field(
         default_factory=list, description="section.key=value, applied after the study's"
     )
+    methods: list[Method] | None = Field(  # type: ignore[valid-type]
+        None,
+        min_length=1,
+        description="the study's methods this arm runs (default all): e.g. a ladder rung that "
+        "changes what only one method reads",
+    )
 
 
 class StudyFile(BaseModel):
@@ -156,11 +162,27 @@ class StudyFile(BaseModel):
     ports: str | None = Field(
         None, description='router ports to pick from, "LO-HI" (default: any free port)'
     )
+    ladder: bool = Field(
+        False,
+        description="the arms are the rungs of an ablation ladder, in order: the table compares "
+        "each rung with the rung before that ran the same method (and the last with the first)",
+    )
+    baseline: str | None = Field(
+        None, description="an arm's name: the table compares every other arm with it only"
+    )
 
     @model_validator(mode="after")
     def _seeds_or_trials(self) -> StudyFile:
         if self.seeds is not None and self.trials is not None:
             raise ValueError("give seeds or trials, not both")
+        return self
+
+    @model_validator(mode="after")
+    def _baseline(self) -> StudyFile:
+        if self.baseline is not None and self.ladder:
+            raise ValueError("a ladder compares rung by rung: no baseline")
+        if self.baseline is not None and self.baseline not in self.arms:
+            raise ValueError(f"baseline {self.baseline!r} is not one of the named arms")
         return self
 
     @field_validator("seeds", mode="before")
@@ -331,6 +353,7 @@ class Arm:
     config: Path
     overrides: tuple[str, ...]
     sweep: tuple[tuple[str, Any], ...] = ()
+    methods: tuple[str, ...] | None = None  # None: every method of the study
 
 
 @dataclass(frozen=True)
@@ -348,6 +371,13 @@ class Study:
     jobs: int | None
     ports: tuple[int, int] | None
     configs: dict[str, dict[str, Any]]  # arm name -> resolved config document
+    ladder: bool = False
+    baseline: str | None = None
+
+    def arm_methods(self, arm: Arm) -> tuple[str, ...]:
+        """The study's methods this arm runs, in the study's order (none when ``--methods``
+        left out all of the arm's)."""
+        return tuple(m for m in self.methods if arm.methods is None or m in arm.methods)
 
     def missions(self) -> list[MissionSpec]:
         """Seed by seed (every arm and method of a seed before the next seed), so an
@@ -367,7 +397,7 @@ class Study:
             )
             for seed in self.seeds
             for arm in self.arms
-            for method in self.methods
+            for method in self.arm_methods(arm)
         ]
 
     def describe(self) -> dict[str, Any]:
@@ -383,6 +413,7 @@ class Study:
                     "config": _repo_relative(a.config),
                     "overrides": list(a.overrides),
                     "sweep": dict(a.sweep),
+                    "methods": list(self.arm_methods(a)),
                 }
                 for a in self.arms
             ],
@@ -390,7 +421,9 @@ class Study:
             "cpus": self.cpus,
             "retries": self.retries,
             "timeout_s": self.timeout_s,
-            "missions": len(self.methods) * len(self.seeds) * len(self.arms),
+            "missions": len(self.seeds) * sum(len(self.arm_methods(a)) for a in self.arms),
+            "ladder": self.ladder,
+            "baseline": self.baseline,
         }
 
 
@@ -412,8 +445,11 @@ def _label(value: Any) -> str:
     return re.sub(r"[^A-Za-z0-9._-]", "_", text)
 
 
-def expand_arms(study: StudyFile) -> list[tuple[str, str | None, list[str], list[tuple[str, Any]]]]:
-    """``(name, config or None, overrides, sweep point)`` of every arm: named arms x sweep."""
+def expand_arms(
+    study: StudyFile,
+) -> list[tuple[str, str | None, list[str], list[tuple[str, Any]], list[str] | None]]:
+    """``(name, config or None, overrides, sweep point, methods or None)`` of every arm: named
+    arms x sweep."""
     named = list(study.arms.items()) or [("base", ArmFile())]
     keys = list(study.sweep)
     short = _short_names(keys)
@@ -425,7 +461,7 @@ def expand_arms(study: StudyFile) -> list[tuple[str, str | None, list[str], list
         parts += [f"{short[k]}={_label(v)}" for k, v in sweep]
         overrides = [*study.overrides, *arm.overrides]
         overrides += [f"{k}={toml_literal(v)}" for k, v in sweep]
-        arms.append((",".join(parts) or "base", arm.config, overrides, sweep))
+        arms.append((",".join(parts) or "base", arm.config, overrides, sweep, arm.methods))
     return arms
 
 
@@ -446,7 +482,7 @@ def resolve(study: StudyFile, out: Path | None = None) -> Study:
     sections = {s.name for s in deployment.services} | {"common"}
     arms: list[Arm] = []
     configs: dict[str, dict[str, Any]] = {}
-    for name, config, overrides, sweep in expand_arms(study):
+    for name, config, overrides, sweep, methods in expand_arms(study):
         config_path = Path(config or study.config or DEFAULT_CONFIG)
         for item in overrides:
             key = item.partition("=")[0].strip()
@@ -462,7 +498,8 @@ def resolve(study: StudyFile, out: Path | None = None) -> Study:
             apply_overrides(doc, overrides)
         except (OSError, ValueError, tomllib.TOMLDecodeError) as exc:
             raise StudyError(f"arm {name}: config {config_path}: {exc}") from exc
-        arms.append(Arm(name, config_path.resolve(), tuple(overrides), tuple(sweep)))
+        arm_methods = None if methods is None else tuple(methods)
+        arms.append(Arm(name, config_path.resolve(), tuple(overrides), tuple(sweep), arm_methods))
         configs[name] = doc
     if out is None:
         if study.out:
@@ -485,4 +522,6 @@ def resolve(study: StudyFile, out: Path | None = None) -> Study:
         jobs=study.jobs,
         ports=parse_ports(study.ports) if study.ports else None,
         configs=configs,
+        ladder=study.ladder,
+        baseline=study.baseline,
     )

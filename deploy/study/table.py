@@ -1,16 +1,23 @@
 """A study's tables: ``table.json`` and ``table.md`` from its result records.
 
-For every (arm, method): trials, seeds, failed seeds, and for each field in `FIELDS` the
-per-seed values, mean, sample std (ddof = 1; the paper does not say which it used) and a 95 %
-bootstrap interval of the mean (`deploy.study.stats`). Then paired comparisons on the seeds both
-sides ran, for `COMPARED` fields: every pair of methods within an arm and every pair of arms
-within a method (later minus earlier, in the paper's row order for methods and the study's
-order for arms). Table I of the paper stays beside ours.
+For every (arm, method) the arm runs: trials, seeds, failed seeds, and for each field in
+`FIELDS` the per-seed values, mean, sample std (ddof = 1; the paper does not say which it used)
+and a 95 % bootstrap interval of the mean (`deploy.study.stats`). A field is a number of the
+mission's report, or one of `DERIVED`, computed from the report (e.g. the median time to the
+first detection of a rock). Then paired comparisons on the seeds both sides ran, for `COMPARED`
+fields: every pair of methods within an arm and every pair of arms within a method (later minus
+earlier, in the paper's row order for methods and the study's order for arms). In a ladder study
+(``ladder``: the arms are rungs in order) the arms are compared rung by rung instead: each rung
+with the last rung before it that ran the same method, and the last rung with the first, and
+``table["ladder"]`` has a row per rung; with a ``baseline`` arm, every other arm is compared
+with it alone. Table I of the paper stays beside ours.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+import itertools
+import statistics
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 from deploy.study import stats
@@ -32,8 +39,54 @@ FIELDS = (
     "fine_replans",
     "mission_time_s",
     "wall_s",
+    "median_first_found_s",
+    "ergodic_metric",
+    "imaged_area_m2",
+    "roi_coverage_mean",
 )
-COMPARED = ("fraction_found", "rocks_found", "path_length_m")
+COMPARED = (
+    "fraction_found",
+    "rocks_found",
+    "path_length_m",
+    "median_first_found_s",
+    "ergodic_metric",
+    "imaged_area_m2",
+)
+
+
+def median_first_found_s(report: Mapping[str, Any]) -> float | None:
+    """Median over the mission's found rocks of the mission time of each one's first found
+    detection (``rocks[].first_found_s``) [s]; None when it found none. A method that finds
+    more rocks late has a later median: read it with the rocks found and the curve over time."""
+    times = [
+        float(r["first_found_s"])
+        for r in report.get("rocks") or []
+        if stats.is_number(r.get("first_found_s"))
+    ]
+    return statistics.median(times) if times else None
+
+
+def roi_coverage_mean(report: Mapping[str, Any]) -> float | None:
+    """Mean over the regions of interest of the share of each imaged by mission end [-]."""
+    cover = report.get("roi_coverage")
+    if not isinstance(cover, Mapping):
+        return None
+    values = [float(v) for v in cover.values() if stats.is_number(v)]
+    return sum(values) / len(values) if values else None
+
+
+#: Fields computed from a report rather than read from it.
+DERIVED: dict[str, Callable[[Mapping[str, Any]], float | None]] = {
+    "median_first_found_s": median_first_found_s,
+    "roi_coverage_mean": roi_coverage_mean,
+}
+
+
+def report_value(report: Mapping[str, Any], field: str) -> float | None:
+    """A field of `FIELDS` for one mission: derived (`DERIVED`) or the report's own number."""
+    value = DERIVED[field](report) if field in DERIVED else report.get(field)
+    return float(value) if stats.is_number(value) else None
+
 
 #: Table I of the paper (5 trials of 90 min each).
 PAPER_TABLE: dict[str, dict[str, Any]] = {
@@ -91,21 +144,20 @@ def aggregate(
     latest = study_records(study, records)
     arms = [a["name"] for a in study["arms"]]
     methods = method_order(study["methods"])
+    runs = arm_methods(study)
     boot = {"confidence": confidence, "resamples": resamples, "seed": seed}
     rows: list[dict[str, Any]] = []
     per_seed: dict[tuple[str, str], dict[str, dict[int, float]]] = {}
     for arm in arms:
-        for method in methods:
+        for method in (m for m in methods if m in runs[arm]):
             recs = [r for r in latest.values() if r["arm"] == arm and r["method"] == method]
             ok = sorted((r for r in recs if r["status"] == "ok"), key=lambda r: r["seed"])
-            values = {
-                f: {
-                    r["seed"]: float(r["report"][f])
-                    for r in ok
-                    if stats.is_number(r["report"].get(f))
-                }
-                for f in FIELDS
-            }
+            values: dict[str, dict[int, float]] = {f: {} for f in FIELDS}
+            for r in ok:
+                for f in FIELDS:
+                    v = report_value(r["report"], f)
+                    if v is not None:
+                        values[f][r["seed"]] = v
             per_seed[arm, method] = values
             fields = {}
             for f in FIELDS:
@@ -127,13 +179,14 @@ def aggregate(
     pairs = [
         ("method", arm, (arm, b), (arm, a))
         for arm in arms
-        for i, a in enumerate(methods)
-        for b in methods[i + 1 :]
+        for i, a in enumerate(m for m in methods if m in runs[arm])
+        for b in [m for m in methods if m in runs[arm]][i + 1 :]
     ] + [
         ("arm", method, (b, method), (a, method))
         for method in methods
-        for i, a in enumerate(arms)
-        for b in arms[i + 1 :]
+        for a, b in arm_pairs(
+            [arm for arm in arms if method in runs[arm]], study.get("ladder"), study.get("baseline")
+        )
     ]
     for kind, within, left, right in pairs:
         for f in COMPARED:
@@ -148,13 +201,70 @@ def aggregate(
                 }
                 | paired.as_dict()
             )
-    return {
+    table = {
         "study": {k: v for k, v in study.items() if k != "fingerprints"},
         "bootstrap": boot,
         "rows": rows,
         "comparisons": comparisons,
         "paper": PAPER_TABLE,
     }
+    if study.get("ladder"):
+        table["ladder"] = ladder_rows(table)
+    return table
+
+
+def arm_methods(study: Mapping[str, Any]) -> dict[str, list[str]]:
+    """Arm name -> the methods it runs (study.json's ``arms[].methods``, default all)."""
+    return {a["name"]: list(a.get("methods") or study["methods"]) for a in study["arms"]}
+
+
+def arm_pairs(
+    arms: Sequence[str], ladder: bool | None = None, baseline: str | None = None
+) -> list[tuple[str, str]]:
+    """``(earlier, later)`` arms to compare: every pair; on a ladder each rung with the one
+    before and the last with the first; with a baseline arm every other arm with it."""
+    if baseline is not None:
+        return [(baseline, a) for a in arms if a != baseline] if baseline in arms else []
+    if not ladder:
+        return [(a, b) for i, a in enumerate(arms) for b in arms[i + 1 :]]
+    pairs = list(itertools.pairwise(arms))
+    if len(arms) > 2:
+        pairs.append((arms[0], arms[-1]))
+    return pairs
+
+
+def ladder_rows(table: Mapping[str, Any], field: str = "fraction_found") -> list[dict[str, Any]]:
+    """One row per rung: for each method, the rung's summary of ``field`` and its paired
+    difference from the last rung before that ran the method; a rung that does not run a
+    method (its departure changes nothing that method reads) names the rung whose missions
+    stand for it (``same_as``)."""
+    study = table["study"]
+    runs = arm_methods(study)
+    methods = method_order(study["methods"])
+    summary = {(r["arm"], r["method"]): r["fields"][field] for r in table["rows"]}
+    diffs = {
+        (c["within"], c["a"], c["b"]): c
+        for c in table["comparisons"]
+        if c["kind"] == "arm" and c["field"] == field
+    }
+    last: dict[str, str] = {}
+    out = []
+    for rung, arm in enumerate(a["name"] for a in study["arms"]):
+        cells: dict[str, Any] = {}
+        for method in methods:
+            if method in runs[arm]:
+                prev = last.get(method)
+                cells[method] = {
+                    "ran": True,
+                    "summary": summary.get((arm, method)),
+                    "vs": prev,
+                    "difference": diffs.get((method, arm, prev)),
+                }
+                last[method] = arm
+            else:
+                cells[method] = {"ran": False, "same_as": last.get(method)}
+        out.append({"rung": rung, "arm": arm, "methods": cells})
+    return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -275,6 +385,9 @@ def render_markdown(table: Mapping[str, Any]) -> str:
             f"{_num(f['wall_s']['mean'], '.0f', ' s')} | {_seed_list(r['seeds'])} | "
             f"{_seed_list(r['failed_seeds'])} |"
         )
+    lines += more_than_rocks_markdown(table, arm_head, arm_rule, arm_cell)
+    if table.get("ladder"):
+        lines += ["", *ladder_markdown(table)]
     lines += ["", *per_seed_markdown(table)]
     comparisons = [c for c in table["comparisons"] if c["field"] == "fraction_found"]
     paths = {
@@ -306,7 +419,152 @@ def render_markdown(table: Mapping[str, Any]) -> str:
             "pp: percentage points of the rocks. Wilcoxon p: two-sided signed-rank test, "
             "exact (zero differences dropped, tied magnitudes at their average rank).",
         ]
+    lines += more_than_rocks_comparisons(table)
     return "\n".join(lines) + "\n"
+
+
+#: The measures beyond rocks found: field, heading, scale, format, unit.
+MORE_THAN_ROCKS = (
+    ("median_first_found_s", "Median first detection", 1 / 60.0, ".1f", " min"),
+    ("ergodic_metric", "Ergodic metric E at the end", 1.0, ".3g", ""),
+    ("imaged_area_m2", "Ground imaged within 5 m", 1.0, ".0f", " m²"),
+    ("roi_coverage_mean", "Regions of interest imaged", 100.0, ".1f", " %"),
+)
+
+
+def _mean_ci(summary: Mapping[str, Any], scale: float, fmt: str, unit: str) -> str:
+    if summary["mean"] is None:
+        return "–"
+    return f"{scale * summary['mean']:{fmt}}{unit} {_ci(summary['ci'], scale, fmt)}"
+
+
+def more_than_rocks_markdown(
+    table: Mapping[str, Any], arm_head: str, arm_rule: str, arm_cell: Callable
+) -> list[str]:
+    """Time to the first detection of a rock, the ergodic metric against the science prior and
+    the ground imaged, by mission end: mean and bootstrap interval over seeds."""
+    rows = table["rows"]
+    if not any(r["fields"].get(f, {}).get("n") for r in rows for f, *_ in MORE_THAN_ROCKS):
+        return []
+    conf = round(100 * table["bootstrap"]["confidence"])
+    lines = [
+        "",
+        f"More than rocks found (mean over seeds, {conf} % bootstrap interval in brackets):",
+        "",
+        f"{arm_head}| Method | " + " | ".join(h for _, h, *_ in MORE_THAN_ROCKS) + " |",
+        f"{arm_rule}|" + "|".join(["---"] * (1 + len(MORE_THAN_ROCKS))) + "|",
+    ]
+    for r in rows:
+        cells = [
+            _mean_ci(r["fields"][f], scale, fmt, unit) if f in r["fields"] else "–"
+            for f, _, scale, fmt, unit in MORE_THAN_ROCKS
+        ]
+        lines.append(f"{arm_cell(r)}| `{r['method']}` | " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        "Median first detection: for each mission the median over its found rocks of the "
+        "mission time of each rock's first detection within the found radius (a method that "
+        "finds more rocks late has a later median: read it with rocks found and "
+        "`plots/rocks_found_over_time`). Ergodic metric: Eq. 3 of the path against the science "
+        "prior (lower is closer to ergodic). Ground imaged: area some image showed within 5 m "
+        "of the camera; regions of interest imaged: mean share of the two regions' area.",
+    ]
+    return lines
+
+
+def more_than_rocks_comparisons(table: Mapping[str, Any]) -> list[str]:
+    """Paired differences of the method pairs for the measures beyond rocks found."""
+    conf = round(100 * table["bootstrap"]["confidence"])
+    fields = {f: (h, scale, fmt, unit) for f, h, scale, fmt, unit in MORE_THAN_ROCKS}
+    comps = [
+        c for c in table["comparisons"] if c["field"] in fields and c["kind"] == "method" and c["n"]
+    ]
+    if not comps:
+        return []
+    lines = [
+        "",
+        "Paired comparisons of methods beyond rocks found (a − b seed by seed, on the seeds "
+        "where both have a value):",
+        "",
+        f"| Measure | a − b | Within | Seeds | Mean diff | {conf} % CI | a higher / ties / "
+        "b higher | Wilcoxon p |",
+        "|" + "|".join(["---"] * 8) + "|",
+    ]
+    for c in comps:
+        head, scale, fmt, unit = fields[c["field"]]
+        lines.append(
+            f"| {head} | `{c['a']}` − `{c['b']}` | {c['within']} | {c['n']} | "
+            f"{_signed(_mul(c['mean'], scale), fmt, unit)} | "
+            f"{_ci(c['ci'], scale, '+' + fmt, unit)} | "
+            f"{c['wins']} / {c['ties']} / {c['losses']} | {_p(c['wilcoxon_p'])} |"
+        )
+    return lines
+
+
+def ladder_markdown(table: Mapping[str, Any]) -> list[str]:
+    """The ladder: a row per rung, for each method rocks found (mean and interval) and the
+    paired difference from the last rung before that ran it (mean, interval, Wilcoxon p)."""
+    conf = round(100 * table["bootstrap"]["confidence"])
+    ladder = table["ladder"]
+    methods = method_order(table["study"]["methods"])
+    lines = [
+        "Ablation ladder: rocks found per rung (mean, "
+        f"{conf} % CI) and the paired difference from the rung before that ran the method "
+        f"(mean, {conf} % CI, Wilcoxon p), seed by seed:",
+        "",
+        "| Rung | Arm | "
+        + " | ".join(f"`{m}` found | `{m}` vs rung before" for m in methods)
+        + " |",
+        "|" + "|".join(["---"] * (2 + 2 * len(methods))) + "|",
+    ]
+    index = {row["arm"]: row["rung"] for row in ladder}
+    for row in ladder:
+        cells = []
+        for m in methods:
+            cell = row["methods"][m]
+            if not cell["ran"]:
+                same = cell.get("same_as")
+                text = f"= rung {index[same]}" if same is not None else "–"
+                cells += [text, "0 (not touched)" if same is not None else "–"]
+                continue
+            summ = cell["summary"]
+            cells.append(
+                "–"
+                if summ is None or summ["mean"] is None
+                else f"{_pct(summ['mean'])} {_ci(summ['ci'], 100.0, '.1f')}"
+            )
+            d = cell["difference"]
+            if d is None or d["mean"] is None:
+                cells.append("–")
+            else:
+                cells.append(
+                    f"{_signed(100.0 * d['mean'], '.1f', ' pp')} {_ci(d['ci'], 100.0, '+.1f')}, "
+                    f"p = {_p(d['wilcoxon_p'])} (vs {index[cell['vs']]})"
+                )
+        lines.append(f"| {row['rung']} | `{row['arm']}` | " + " | ".join(cells) + " |")
+    first, last = ladder[0]["arm"], ladder[-1]["arm"]
+    total = [
+        c
+        for c in table["comparisons"]
+        if c["kind"] == "arm"
+        and c["field"] == "fraction_found"
+        and c["a"] == last
+        and c["b"] == first
+    ]
+    lines += [
+        "",
+        "A rung that does not run a method changes nothing that method reads; its missions "
+        "would be those of the rung named (`= rung k`), so its difference is 0 by construction.",
+    ]
+    if total:
+        lines += ["", f"Whole ladder, `{last}` − `{first}`:"] + [
+            f"- `{c['within']}`: {_signed(100.0 * c['mean'], '.1f', ' pp')} "
+            f"{_ci(c['ci'], 100.0, '+.1f')}, p = {_p(c['wilcoxon_p'])}, "
+            f"{c['wins']} / {c['ties']} / {c['losses']} (seeds {c['n']})"
+            for c in total
+            if c["mean"] is not None
+        ]
+    return lines
 
 
 def _mul(v: float | None, k: float) -> float | None:

@@ -68,3 +68,39 @@ def test_design_doc_lists_the_rungs_in_order_with_their_overrides() -> None:
         row = ladder[at : ladder.index("\n", at)]
         for override in rung["set"]:
             assert f"`{override}`" in row, (rung["name"], override)
+
+
+#: Configuration keys that one method alone reads (docs/protocol.md, "The ladder"): only a
+#: BL-ETO sweep asks the map server for Phi_f (the only reader of the fine map settings) and
+#: the fine planner for a plan; only the random camera reads the executive's random_* keys.
+READ_BY_ONE = {
+    "bl-eto": (
+        "fine_planner.",
+        "map_server.maps.fine_",
+        "map_server.maps.pitch_bands",
+    ),
+    "random": ("executive.random_",),
+}
+
+
+def test_the_ladder_study_is_the_ladder() -> None:
+    from deploy.study.spec import load_study_file, resolve
+
+    study = resolve(load_study_file(DEPLOY / "studies" / "protocol-ladder.toml"))
+    assert study.ladder
+    arms, ladder = list(study.arms), rungs()
+    assert len(arms) == len(ladder) + 1
+    assert arms[0].config == DEPLOY / "paper.toml" and arms[0].overrides == ()
+    done: list[str] = []
+    for k, (arm, rung) in enumerate(zip(arms[1:], ladder, strict=True), 1):
+        assert arm.name == f"{k}-{rung['name']}"
+        done += rung["set"]
+        if k < len(ladder):
+            assert arm.config == DEPLOY / "paper.toml" and list(arm.overrides) == done
+        else:  # the last rung is mission.toml itself (the test above: the same configuration)
+            assert arm.config == DEPLOY / "mission.toml" and arm.overrides == ()
+        methods = study.arm_methods(arm)
+        if len(methods) < len(study.methods):
+            (only,) = methods
+            keys = [o.partition("=")[0] for o in rung["set"]]
+            assert all(k.startswith(READ_BY_ONE[only]) for k in keys), (rung["name"], keys)

@@ -246,3 +246,68 @@ def test_evaluate_wrapper_maps_its_flags() -> None:
         "90",
         "--trials",
     ]
+
+
+def test_an_arm_runs_only_its_methods(tmp_path: Path) -> None:
+    path = write(
+        tmp_path,
+        'name = "lad"\nseeds = "1-2"\nladder = true\n[arms.r0]\n'
+        '[arms.r1]\noverrides = ["fine_planner.planner.horizon=3"]\nmethods = ["bl-eto"]\n'
+        '[arms.r2]\nmethods = ["random", "bl-eto"]\n',
+    )
+    study = resolve(load_study_file(path), tmp_path / "out")
+    assert [study.arm_methods(a) for a in study.arms] == [
+        ("bl-eto", "fixed", "random"),
+        ("bl-eto",),
+        ("bl-eto", "random"),  # the study's order
+    ]
+    missions = study.missions()
+    assert [m.key for m in missions[:6]] == [
+        "r0/bl-eto/seed_1",
+        "r0/fixed/seed_1",
+        "r0/random/seed_1",
+        "r1/bl-eto/seed_1",
+        "r2/bl-eto/seed_1",
+        "r2/random/seed_1",
+    ]
+    described = study.describe()
+    assert described["missions"] == len(missions) == 12 and described["ladder"] is True
+    assert [a["methods"] for a in described["arms"]][1] == ["bl-eto"]
+    narrowed = resolve(with_flags(load_study_file(path), methods=["fixed"]), tmp_path / "o")
+    assert [len(narrowed.arm_methods(a)) for a in narrowed.arms] == [1, 0, 0]
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ('[arms.a]\nmethods = ["eto"]\n', "arms.a.methods"),
+        ('baseline = "b"\n[arms.a]\n', "baseline 'b' is not one of the named arms"),
+        ('ladder = true\nbaseline = "a"\n[arms.a]\n', "a ladder compares rung by rung"),
+    ],
+)
+def test_arm_methods_and_baseline_errors(tmp_path: Path, text: str, message: str) -> None:
+    with pytest.raises(StudyError, match=message):
+        load_study_file(write(tmp_path, text))
+
+
+def test_the_protocol_studies() -> None:
+    studies = REPO / "deploy" / "studies"
+    mission, paper, ladder = (
+        resolve(load_study_file(studies / f"protocol-{n}.toml"))
+        for n in ("mission", "paper", "ladder")
+    )
+    reporting = tuple(range(2000, 2030))
+    used = {*range(100), *range(900, 952), *range(1000, 1030)}  # docs/protocol.md
+    assert not used & set(reporting)
+    for s in (mission, paper):
+        assert s.seeds == reporting and s.minutes == 90.0
+        assert set(s.methods) == {"bl-eto", "fixed", "random"}
+    assert mission.arms[0].config == REPO / "deploy" / "mission.toml"
+    assert paper.arms[0].config == REPO / "deploy" / "paper.toml"
+    assert ladder.seeds == reporting[:10] and ladder.ladder
+    # the ladder's first and last rungs are the two protocol studies' missions on its seeds
+    prints = {m.fingerprint() for s in (mission, paper) for m in s.missions()}
+    ends = [m for m in ladder.missions() if m.arm in (ladder.arms[0].name, ladder.arms[-1].name)]
+    assert len(ends) == 2 * 3 * 10 and all(m.fingerprint() in prints for m in ends)
+    dev = resolve(load_study_file(studies / "dev-sensitivity.toml"))
+    assert set(dev.seeds) <= set(range(100))  # development seeds only

@@ -10,7 +10,14 @@ import pytest
 from deploy.study import stats
 from deploy.study.__main__ import main as study_main
 from deploy.study.results import RESULTS, STUDY, append_result, read_results
-from deploy.study.table import aggregate, per_seed_markdown, render_markdown
+from deploy.study.table import (
+    aggregate,
+    median_first_found_s,
+    per_seed_markdown,
+    render_markdown,
+    report_value,
+    roi_coverage_mean,
+)
 
 
 def record(
@@ -165,3 +172,122 @@ def test_table_command_reaggregates_a_study_directory(
     assert (tmp_path / "table.md").read_text() == render_markdown(table)
     assert json.loads((tmp_path / "table.json").read_text())["rows"] == table["rows"]
     assert "| bl-eto | 10 | 12 | 14 |" in capsys.readouterr().out
+
+
+def test_median_first_detection_and_region_coverage_from_the_report() -> None:
+    rocks = [{"first_found_s": t} for t in (600.0, None, 120.0, 300.0, 2400.0)]
+    assert median_first_found_s({"rocks": rocks}) == pytest.approx(450.0)  # of 4 found
+    assert median_first_found_s({"rocks": [{"first_found_s": None}]}) is None
+    assert median_first_found_s({}) is None
+    assert roi_coverage_mean({"roi_coverage": {"a": 0.5, "b": 0.25}}) == pytest.approx(0.375)
+    assert roi_coverage_mean({"roi_coverage": {"a": None}}) is None
+    assert roi_coverage_mean({}) is None
+    report = {"rocks": rocks, "imaged_area_m2": 1500.0, "ergodic_metric": None}
+    assert report_value(report, "median_first_found_s") == pytest.approx(450.0)
+    assert report_value(report, "imaged_area_m2") == 1500.0
+    assert report_value(report, "ergodic_metric") is None
+
+
+def test_measures_beyond_rocks_found_get_rows_and_paired_tests() -> None:
+    def with_times(rec: dict, times: list[float], area: float) -> dict:
+        rocks = [{"first_found_s": t} for t in times]
+        return rec | {"report": rec["report"] | {"rocks": rocks, "imaged_area_m2": area}}
+
+    records = [
+        with_times(record("base", "bl-eto", 1, 2), [60.0, 180.0], 900.0),
+        with_times(record("base", "bl-eto", 2, 1), [240.0], 1000.0),
+        with_times(record("base", "fixed", 1, 1), [600.0], 400.0),
+        with_times(record("base", "fixed", 2, 0), [], 500.0),
+    ]
+    table = aggregate(study(["bl-eto", "fixed"], [1, 2]), records)
+    rows = {r["method"]: r["fields"] for r in table["rows"]}
+    assert rows["bl-eto"]["median_first_found_s"]["per_seed"] == {"1": 120.0, "2": 240.0}
+    assert rows["fixed"]["median_first_found_s"]["per_seed"] == {"1": 600.0}  # seed 2: none
+    (c,) = [x for x in table["comparisons"] if x["field"] == "median_first_found_s"]
+    assert c["seeds"] == [1] and c["differences"] == [-480.0]
+    (a,) = [x for x in table["comparisons"] if x["field"] == "imaged_area_m2"]
+    assert a["differences"] == [500.0, 500.0] and a["wins"] == 2
+    md = render_markdown(table)
+    assert "| `bl-eto` | 3.0 min [2.0, 4.0] | – | 950 m² [900, 1000] | – |" in md
+    assert "| Ground imaged within 5 m | `bl-eto` − `fixed` | base | 2 | +500 m² |" in md
+
+
+def ladder_study(rungs: list[tuple[str, list[str] | None]], seeds: list[int]) -> dict:
+    methods = ["bl-eto", "fixed", "random"]
+    return {
+        "name": "ladder",
+        "methods": methods,
+        "seeds": seeds,
+        "minutes": 90.0,
+        "ladder": True,
+        "arms": [
+            {"name": a, "config": "c", "overrides": [], "sweep": {}, "methods": m or methods}
+            for a, m in rungs
+        ],
+        "fingerprints": {
+            f"{a}/{m}/seed_{s}": f"fp-{a}/{m}/seed_{s}"
+            for a, ms in rungs
+            for m in ms or methods
+            for s in seeds
+        },
+    }
+
+
+def test_a_ladder_compares_each_rung_with_the_last_that_ran_the_method() -> None:
+    rungs = [("r0", None), ("r1", ["bl-eto"]), ("r2", ["random"]), ("r3", None)]
+    found = {  # rung -> method -> rocks found on seeds 1, 2
+        "r0": {"bl-eto": (4, 6), "fixed": (5, 5), "random": (3, 3)},
+        "r1": {"bl-eto": (8, 9)},
+        "r2": {"random": (4, 2)},
+        "r3": {"bl-eto": (10, 10), "fixed": (6, 7), "random": (5, 5)},
+    }
+    records = [
+        record(arm, m, s, n)
+        for arm, by in found.items()
+        for m, ns in by.items()
+        for s, n in zip((1, 2), ns, strict=True)
+    ]
+    table = aggregate(ladder_study(rungs, [1, 2]), records)
+    arm_pairs = {
+        (c["within"], c["b"], c["a"])
+        for c in table["comparisons"]
+        if c["kind"] == "arm" and c["field"] == "rocks_found"
+    }
+    assert arm_pairs == {
+        ("bl-eto", "r0", "r1"),
+        ("bl-eto", "r1", "r3"),
+        ("bl-eto", "r0", "r3"),  # the whole ladder, last minus first
+        ("fixed", "r0", "r3"),  # fixed ran only rungs 0 and 3: one pair, counted once
+        ("random", "r0", "r2"),
+        ("random", "r2", "r3"),
+        ("random", "r0", "r3"),
+    }
+    assert {(r["arm"], r["method"]) for r in table["rows"]} == {
+        (a, m) for a, by in found.items() for m in by
+    }
+    ladder = table["ladder"]
+    assert [r["rung"] for r in ladder] == [0, 1, 2, 3]
+    r1 = ladder[1]["methods"]
+    assert r1["fixed"] == {"ran": False, "same_as": "r0"}
+    assert r1["bl-eto"]["vs"] == "r0"
+    assert r1["bl-eto"]["difference"]["differences"] == pytest.approx([0.2, 0.15])
+    r3 = ladder[3]["methods"]
+    assert r3["bl-eto"]["vs"] == "r1" and r3["random"]["vs"] == "r2"
+    assert r3["random"]["difference"]["differences"] == pytest.approx([0.05, 0.15])
+    assert ladder[0]["methods"]["bl-eto"]["difference"] is None
+    md = render_markdown(table)
+    assert (  # methods in the paper's order: fixed, random, bl-eto
+        "| 1 | `r1` | = rung 0 | 0 (not touched) | = rung 0 | 0 (not touched) | "
+        "42.50 % [40.0, 45.0] | +17.5 pp [+15.0, +20.0], p = 0.500 (vs 0) |" in md
+    )
+    assert "| 2 | `r2` | = rung 0 | 0 (not touched) | 15.00 % [10.0, 20.0] |" in md
+    assert "| = rung 1 | 0 (not touched) |\n| 3 | `r3` |" in md
+    assert "- `fixed`: +7.5 pp [+5.0, +10.0], p = 0.500, 2 / 0 / 0 (seeds 2)" in md
+
+
+def test_a_baseline_arm_is_compared_with_every_other_arm_alone() -> None:
+    records = [record(a, "bl-eto", s, n) for a, n in [("base", 8), ("x", 9), ("y", 7)] for s in [1]]
+    definition = study(["bl-eto"], [1], ["base", "x", "y"]) | {"baseline": "base"}
+    table = aggregate(definition, records)
+    pairs = [(c["a"], c["b"]) for c in table["comparisons"] if c["field"] == "rocks_found"]
+    assert pairs == [("x", "base"), ("y", "base")]
