@@ -274,7 +274,7 @@ def outcome(out: Path) -> dict[str, Any]:
 
 def journal_detections(out: Path) -> list[dict[str, Any]]:
     """The detection records of the map server's journal (every one it accepted)."""
-    from services.map_server.journal import Journal
+    from common.journal import Journal
 
     path = next((out / "state").rglob("map.journal"), None)
     if path is None:

@@ -148,7 +148,7 @@ def test_processes_killed_mid_mission_lose_nothing(
     kills = [(1.0, "sim_bridge"), (2.0, "executive"), (2.0, "evaluator"), (3.0, "link")]
     report, log = _mission_with_kills(out, kills)
     for _, name in kills:
-        assert f"{name} exited with code -9: restart 1/3" in log, name
+        assert re.search(rf"{name} exited with code -9 after [\d.]+ s: restart 1/3", log), name
     logs = {name: (out / "logs" / f"{name}.log").read_text() for _, name in kills}
     assert "restored from the checkpoint" in logs["sim_bridge"]
     assert "resuming at coarse step" in logs["executive"]

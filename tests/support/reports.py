@@ -6,8 +6,9 @@ from typing import Any
 
 
 def stable(report: dict[str, Any]) -> dict[str, Any]:
-    """``report`` without wall time and the mission id (each run has its own), so two runs of
-    the same seed compare equal."""
+    """``report`` without wall time, the mission id (each run has its own) and the processes'
+    health but for what was missing at the end, so two runs of the same seed compare equal
+    however their processes fared."""
     out = {k: v for k, v in report.items() if k != "wall_s"}
     run = dict(out.get("run", {}))
     run.pop("mission_id", None)
@@ -15,8 +16,6 @@ def stable(report: dict[str, Any]) -> dict[str, Any]:
     config["common"] = {k: v for k, v in config.get("common", {}).items() if k != "mission_id"}
     run["config"] = config
     out["run"] = run
-    health = dict(out.get("health", {}))
-    health.pop("events", None)  # wall-clock times of restarts
-    if health:
-        out["health"] = health
+    if "health" in out:  # restarts, kills and exit codes are how it went, not what it found
+        out["health"] = {"missing": out["health"].get("missing", [])}
     return out
