@@ -184,7 +184,9 @@ async def test_a_prior_the_ground_station_sends_again_is_applied_once(
     bus: Bus, start_service, tmp_path: Path
 ) -> None:
     """Ground station -> link (12 min light time, the prior counts as sent 12 min before the
-    mission) -> map server; a restarted ground station uplinks the same prior again."""
+    mission) -> map server. A restarted ground station sends its prior again and the link
+    takes it once; a copy that reaches the rover anyway (the same prior_id, as from a link
+    that lost its receipts) is skipped by the map server."""
     rid = "intake-uplink"
     keys = RoverKeys(rid)
 
@@ -197,19 +199,22 @@ async def test_a_prior_the_ground_station_sends_again_is_applied_once(
                          rover_id=rid)
     ground = start_service("services.ground", rover_id=rid)
 
-    async def delivered(n: int) -> bool:
-        return link.log().count("delivered PriorUpdate") >= n
+    async def logged(proc, text: str) -> bool:
+        return text in proc.log()
 
-    await _until(lambda: delivered(1), "the first uplink")
+    await _until(lambda: logged(link, "delivered PriorUpdate"), "the first uplink")
     await _until(lambda: _version_is(bus, keys, 1), "the prior on Phi_c")
     ground.signal(signal.SIGTERM)
     ground.wait(timeout=10)
-    start_service("services.ground", rover_id=rid)  # a restarted ground station
-    await _until(lambda: delivered(2), "the second uplink")
+    again = start_service("services.ground", rover_id=rid)  # a restarted ground station
+    await _until(lambda: logged(again, "sent again"), "the restarted ground station's resend")
+    (first,) = _priors(tmp_path, rid)
+    bus.publish(keys.uplink_prior, PriorUpdate(prior_id=first["prior_id"], regions=[REGION]))
     barrier = PriorUpdate(prior_id="barrier", regions=[REGION], scale=1.0)
-    bus.publish(keys.uplink_prior, barrier)  # heard after the second delivery
+    bus.publish(keys.uplink_prior, barrier)  # heard after the copy
     await _until(lambda: _version_is(bus, keys, 2), "the barrier prior")
-    assert [r["prior_id"] for r in _priors(tmp_path, rid)][1:] == ["barrier"]
+    assert [r["prior_id"] for r in _priors(tmp_path, rid)] == [first["prior_id"], "barrier"]
+    assert link.log().count("delivered PriorUpdate") == 1
 
 
 async def _version_is(bus: Bus, keys: RoverKeys, version: int) -> bool:

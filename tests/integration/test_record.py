@@ -139,6 +139,7 @@ def test_a_replay_scores_the_same(live: Path, tmp_path: Path) -> None:
     assert result.returncode == 0, result.stderr[-4000:]
     replayed = json.loads((out / "report.json").read_text())
     original = json.loads((live / "report.json").read_text())
+    original.pop("health")  # the launcher's record of its processes, added after scoring
     assert set(replayed) == set(original)
     assert {k: v for k, v in replayed.items() if k not in WALL_CLOCK_ONLY} == {
         k: v for k, v in original.items() if k not in WALL_CLOCK_ONLY

@@ -385,9 +385,11 @@ def test_paper_config_is_the_papers_random_camera_and_time_accounting() -> None:
     deploy = Path(__file__).resolve().parents[2] / "deploy"
     paper = load_config(ExecutiveConfig, "executive", deploy / "paper.toml")
     assert paper.random_camera == "sphere"
+    # the paper's non-occluded camera space: the sphere less the rover body's own occlusion,
+    # whose floor python -m deploy.occlusion measures at -64 deg (docs/design.md)
     assert (paper.random_yaw_limit_deg, paper.random_pitch_min_deg, paper.random_pitch_max_deg) == (
         135.0,
-        -90.0,
+        -64.0,
         90.0,
     )
     tm = paper.time_model
