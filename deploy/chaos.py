@@ -42,6 +42,7 @@ from deploy.launcher import REPO
 #: Every process of deploy/deployment.toml, and the router.
 PROCESSES = (
     "router",
+    "recorder",
     "sim_bridge",
     "map_server",
     "perception",

@@ -60,6 +60,17 @@ def map_size_m(run: dict[str, Any] | None) -> float:
     return float(section.get("size_m", MapConfig().size_m))
 
 
+def segment_path(first: Path) -> Path:
+    """Where this recorder process writes: ``first`` (``mission.mcap``), or after a restart the
+    next free ``mission.<n>.mcap`` (a killed recorder leaves its file without the MCAP summary;
+    readers still read its messages in order), so no restart overwrites what was recorded."""
+    path, n = first, 0
+    while path.exists():
+        n += 1
+        path = first.with_name(f"{first.stem}.{n}{first.suffix}")
+    return path
+
+
 class RecorderService(Service):
     name = RECORDER
     config_type = RecorderConfig
@@ -73,9 +84,13 @@ class RecorderService(Service):
         out.mkdir(parents=True, exist_ok=True)
         run = runinfo.read(out)
         live = LiveView(cfg.foxglove.host, cfg.foxglove.port) if cfg.foxglove.enabled else None
-        self.recording = Recording(
-            out / cfg.file_name, self.keys, self.ports, run, map_size_m(run), live
-        )
+        path = segment_path(out / cfg.file_name)
+        if path.name != cfg.file_name:
+            self.log.warning(
+                "restarted: recording goes on in %s; what was published since the previous "
+                "segment's last message is not recorded", path.name
+            )
+        self.recording = Recording(path, self.keys, self.ports, run, map_size_m(run), live)
         if live is not None:
             self.log.info("live view: ws://%s:%d (Foxglove)", live.host, self.recording.port)
         self.tail = LogTail(out / "logs", skip=frozenset({self.name}))

@@ -415,3 +415,14 @@ def test_preview_reads_the_viewer_channels_at_a_mission_time(tmp_path: Path) -> 
     assert [s["images"] for s in late.status] == [1] and len(late.logs) == 1
     out = draw(late, tmp_path / "p.png", "m.mcap")
     assert out.stat().st_size > 20_000
+
+
+def test_a_restarted_recorder_never_overwrites_a_segment(tmp_path: Path) -> None:
+    from services.recorder.service import segment_path
+
+    first = tmp_path / "mission.mcap"
+    assert segment_path(first) == first
+    first.write_bytes(b"x")
+    assert segment_path(first) == tmp_path / "mission.1.mcap"
+    (tmp_path / "mission.1.mcap").write_bytes(b"y")
+    assert segment_path(first) == tmp_path / "mission.2.mcap"
