@@ -255,8 +255,12 @@ async def test_a_prior_whose_deadline_passed_in_the_queue_is_not_applied(
         assert refused.value.code == "expired"
     replies = await asyncio.gather(*slow)
     assert all(r.version >= 1 for r in replies)
+
+    async def dropped() -> bool:  # its turn may come just after the last imaged reply
+        return "expired request on rover/intake-late/map/update" in proc.log()
+
+    await _until(dropped, "the late prior dropped", timeout=10.0)
     assert _priors(tmp_path, rid) == []
-    assert "expired request on rover/intake-late/map/update" in proc.log()
     phi = (await _phi_c(bus, keys)).phi
     assert phi[20, 20] == pytest.approx(phi[80, 80])  # the region was never scaled
 
