@@ -217,6 +217,18 @@ class Expired(HandlerError):
 _DEADLINE: contextvars.ContextVar[float | None] = contextvars.ContextVar("deadline", default=None)
 
 
+_REQUEST_ID: contextvars.ContextVar[str | None] = contextvars.ContextVar(
+    "request_id", default=None
+)
+
+
+def current_request_id() -> str | None:
+    """Inside a handler: the id the request carries (None outside a handler or without one).
+    A durable server keeps it with its committed answer, so a retry that reaches it after a
+    restart gets that answer instead of the work done twice (`common.durable`)."""
+    return _REQUEST_ID.get()
+
+
 def check_deadline(what: str) -> None:
     """Inside a handler: raise `Expired` if the request's deadline has passed (call it just
     before committing a state change, so late work is dropped instead of applied late)."""
@@ -567,6 +579,7 @@ class Bus:
                 query.reply_err(answer)
                 return
             token = _DEADLINE.set(meta.deadline)
+            id_token = _REQUEST_ID.set(meta.request_id)
             try:
                 reply = await handler(request)
             except HandlerError as exc:  # transient (expired, unavailable): not remembered
@@ -588,6 +601,7 @@ class Bus:
                 return
             finally:
                 _DEADLINE.reset(token)
+                _REQUEST_ID.reset(id_token)
             payload = encode(reply)
             cache.put(meta.request_id, True, payload)
             query.reply(qkey, payload)

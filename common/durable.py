@@ -46,20 +46,14 @@ PAGE_BYTES = 2 * 1024 * 1024
 
 
 def current_request_id() -> str | None:
-    """The id of the request being handled, inside a handler (None outside, or when the bus
-    does not say).
-
-    The bus keeps each request's id for its reply window but does not yet hand it to handlers;
-    `common.bus.current_request_id` (a context variable beside the deadline's) is asked of its
-    owner. Until it exists this is None, and a durable server cannot recognise the retry of a
-    request it committed and died before answering: that retry is done a second time (a request
-    it died in before committing is redone from the last checkpoint, which is the same as doing
-    it once).
-    """
+    """The id of the request being handled, inside a handler (None outside one): the bus's
+    `common.bus.current_request_id`. A durable server stores it with its committed answer, so
+    the retry of a request it committed and died before answering gets that answer again (a
+    request it died in before committing is redone from the last checkpoint, which is the same
+    as doing it once)."""
     from common import bus
 
-    getter = getattr(bus, "current_request_id", None)
-    return getter() if getter is not None else None
+    return bus.current_request_id()
 
 
 class ForeignState(RuntimeError):

@@ -195,3 +195,27 @@ async def test_killed_mid_drive_the_bridge_restores_and_redoes_it(
     other = start_service("sim_bridge", "--set", 'mission_id="sim-b"', rover_id="simkill")
     assert await asyncio.to_thread(other.wait, 60) != 0
     assert "holds mission ['sim-a'], this is mission 'sim-b'" in other.log()
+
+
+async def test_a_retry_after_a_restart_gets_the_committed_answer(
+    bus: Bus, start_service
+) -> None:
+    """A request the bridge committed before it died (here: answered, then killed -9), retried
+    under its name after the restart, gets the checkpoint's answer: the work is not done twice
+    (the bus hands the request's id to the handler: `common.bus.current_request_id`)."""
+    keys = RoverKeys("simretry")
+    mission = ("--set", 'mission_id="sim-retry"')
+    proc = start_service("sim_bridge", *mission, rover_id="simretry")
+    await _alive(bus, keys, proc)
+    step = AdvanceRequest(seconds=5.0)
+    first = await bus.request(keys.advance, step, AdvanceReply, request_id="m:3:0")
+    proc.signal(signal.SIGKILL)
+    await _gone(bus, keys)
+    again = start_service("sim_bridge", *mission, rover_id="simretry")
+    await _alive(bus, keys, again)
+    retried = await bus.request(keys.advance, step, AdvanceReply, request_id="m:3:0")
+    assert retried == first
+    assert "answered from the checkpoint" in again.log()
+    assert (await bus.request(keys.pose, Empty(), RoverState)).time_s == first.time_s
+    other = await bus.request(keys.advance, step, AdvanceReply, request_id="m:3:1")
+    assert other.time_s == pytest.approx(first.time_s + 5.0)  # a new name is new work
