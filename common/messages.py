@@ -97,6 +97,14 @@ Pixel = Annotated[float, BeforeValidator(_number), Field(ge=-1.0e5, le=1.0e5, al
 MAX_TEXT = 200
 Text = Annotated[str, BeforeValidator(_text), Field(max_length=MAX_TEXT)]
 """A sentence for people (a reason, a detail): at most 200 characters."""
+
+
+def brief(text: str, limit: int = MAX_TEXT) -> str:
+    """``text`` cut to ``limit`` characters (the last one an ellipsis): what a service writes
+    into a `Text` field from its input (names, ids) always fits the contract."""
+    return text if len(text) <= limit else text[: limit - 1] + "…"
+
+
 Name = Annotated[
     str, BeforeValidator(_text), Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.:+-]+$")
 ]

@@ -28,6 +28,7 @@ from common.geometry import DEM, PinholeIntrinsics
 from common.journal import Journal
 from common.mast import fine_cell_bearing
 from common.messages import (
+    MAX_TEXT,
     DetectionUpdate,
     Empty,
     GroundImaged,
@@ -41,6 +42,7 @@ from common.messages import (
     PhiFReply,
     PriorUpdate,
     SweepRequest,
+    brief,
 )
 from common.service import Service, ServiceConfig
 from services.map_server.maps import (
@@ -129,7 +131,10 @@ class MapServer(Service):
 
     # updates -------------------------------------------------------------------------------
     def _commit(self, update: AnyRecord, kind: MapEventKind, detail: str) -> MapUpdateReply:
-        """Check on a trial copy, journal, then adopt: the write-ahead rule."""
+        """Check on a trial copy, journal, then adopt: the write-ahead rule. ``detail`` (built
+        from the input's names) is cut to fit the event and the reply before anything is
+        journaled."""
+        detail = brief(detail, MAX_TEXT - 40)  # room for "; phi_f raised", ": already applied"
         prepared = self.state.prepare(update)  # MapUpdateError is a ValueError -> error reply
         if prepared.duplicate:
             return MapUpdateReply(

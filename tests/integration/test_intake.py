@@ -288,3 +288,23 @@ async def test_a_nan_sweep_request_is_answered_at_once_and_the_others_keep_their
     assert nan_reply == ("err", "decode")
     assert isinstance(valid_reply, RemoteError) and valid_reply.code == "unavailable"
     assert isinstance(phi_c, PhiCReply) and phi_c.version == 0
+
+
+async def test_a_prior_with_long_region_names_is_applied_and_described_within_bounds(
+    bus: Bus, start_service, tmp_path: Path
+) -> None:
+    """Found by the fuzzer (docs/fuzz/report.md): sixteen regions with 64-character names made
+    the map server's description of the prior longer than a `Text` field, so the update was
+    journaled and applied but answered `invalid`. The description is cut; the answer is ok."""
+    rid = "intake-names"
+    keys = RoverKeys(rid)
+    await _map_server(bus, start_service, rid, "--set", "dem_wait_s=0")
+    regions = [
+        Region(name=f"{i:02d}" + "r" * 62, x_min=10.0, x_max=30.0, y_min=10.0, y_max=30.0)
+        for i in range(16)
+    ]
+    prior = PriorUpdate(prior_id="long-names", regions=regions, scale=2.0)
+    reply = await bus.request(keys.map_update, prior, MapUpdateReply, timeout=10.0)
+    assert reply.applied and reply.version == 1
+    assert len(reply.detail) <= 200 and reply.detail.startswith("prior long-names x2 in 00r")
+    assert [r["prior_id"] for r in _priors(tmp_path, rid)] == ["long-names"]
