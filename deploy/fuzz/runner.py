@@ -452,10 +452,20 @@ class Fuzzer:
         )
         self.buses[t.role].publish_raw(t.key, encode(marker))
         deadline = time.monotonic() + 15.0
+
+        def marker_applied() -> bool:
+            # the marker itself, not just any +1: after a batch of valid priors the version
+            # passes version_before + 1 before the marker (last in order) is applied
+            if journal is not None and size_before >= 0:
+                records = appended_records(journal, size_before)
+                return any(r.get("prior_id") == marker_id for r in records)
+            return self.probes.map_version >= version_before + 1
+
         now = await snapshot()
-        while self.probes.map_version < version_before + 1 and time.monotonic() < deadline:
+        while not marker_applied() and time.monotonic() < deadline:
             await asyncio.sleep(0.02)
             now = await snapshot()
+        now = await snapshot()  # after the marker's record, its version is on Phi_c too
         if allow:
             if self.probes.map_version > version_before + 1:
                 stats.state_changes_valid += 1
