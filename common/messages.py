@@ -111,8 +111,9 @@ def array(
     bound: float | None = None,
     nonnegative: bool = False,
     rotation: bool = False,
-) -> Any:
-    """An ndarray field: travels as dtype + shape + raw bytes, checked on arrival.
+) -> tuple[Any, ...]:
+    """An ndarray field's metadata, for ``Annotated[np.ndarray, *array(...)]``: the field
+    travels as dtype + shape + raw bytes, checked on arrival.
 
     ``shape`` gives each dimension's length (None: any); ``max_size`` bounds the element
     count; float arrays must be finite; ``bound`` bounds every |value|; ``nonnegative``
@@ -150,13 +151,12 @@ def array(
                       "max_size": max_size, "finite": finite, "bound": bound,
                       "nonnegative": nonnegative, "rotation": rotation},
     }
-    return Annotated[
-        np.ndarray,
+    return (
         BeforeValidator(_as_ndarray),
         AfterValidator(check),
         PlainSerializer(lambda a: a, return_type=Any),
         WithJsonSchema(schema),
-    ]
+    )
 
 
 def _as_ndarray(value: Any) -> np.ndarray:
@@ -167,11 +167,13 @@ def _as_ndarray(value: Any) -> np.ndarray:
     raise ValueError(f"expected an ndarray, got {type(value).__name__}")
 
 
-NDArray = array(None, dtypes=("float64", "float32", "int64", "int32", "uint8", "bool"))
+NDArray = Annotated[
+    np.ndarray, *array(None, dtypes=("float64", "float32", "int64", "int32", "uint8", "bool"))
+]
 """An ndarray field of any shape (bounded size, finite when float)."""
-Vector3 = array((3,), bound=1.0e4)
+Vector3 = Annotated[np.ndarray, *array((3,), bound=1.0e4)]
 """A point in the world (3,) [m], within 10 km."""
-Rotation = array((3, 3), rotation=True)
+Rotation = Annotated[np.ndarray, *array((3, 3), rotation=True)]
 """A rotation matrix (3, 3)."""
 
 Label = Literal["igneous", "sedimentary", "background"]
@@ -411,9 +413,9 @@ class Image(Message):
         description="mission time once the capture and its classification are charged: the "
         "simulator's clock after the capture [s] (None: not told)",
     )
-    rgb: array((None, None, 3), dtypes=("uint8",), max_size=MAX_IMAGE_SIDE**2 * 3) = Field(
-        description="(H, W, 3) uint8"
-    )
+    rgb: Annotated[
+        np.ndarray, *array((None, None, 3), dtypes=("uint8",), max_size=MAX_IMAGE_SIDE**2 * 3)
+    ] = Field(description="(H, W, 3) uint8")
     pose: CameraPose
     intrinsics: Intrinsics
 
@@ -433,7 +435,7 @@ class DemReply(Message):
 
     MAX_BYTES: ClassVar[int] = 9 * 1024 * 1024  # up to 1025 x 1025 float64 (the world's bound)
 
-    heights: array((None, None), max_size=1025**2, bound=1.0e4) = Field(
+    heights: Annotated[np.ndarray, *array((None, None), max_size=1025**2, bound=1.0e4)] = Field(
         description="(n, n) [m], n <= 1025 (the world generator's bound)"
     )
     size_m: Finite = Field(gt=0.0, le=1.0e4, description="side of the square [m]")
@@ -586,9 +588,9 @@ class PhiCRequest(Message):
 
 
 #: Phi_c as it travels: (n, m) positive densities, n, m <= MAX_GRID.
-PhiC = array((None, None), max_size=MAX_GRID**2, nonnegative=True)
+PhiC = Annotated[np.ndarray, *array((None, None), max_size=MAX_GRID**2, nonnegative=True)]
 #: Phi_f as it travels: (yaw cells, pitch cells) of the mast range, at most 0.5 deg cells.
-PhiF = array((None, None), max_size=720 * 360, nonnegative=True)
+PhiF = Annotated[np.ndarray, *array((None, None), max_size=720 * 360, nonnegative=True)]
 
 
 class PhiCReply(Message):
@@ -645,7 +647,9 @@ class CoarsePlanRequest(Message):
     steps_executed: Count = Field(
         0, le=MAX_HORIZON, description="steps of the previous plan executed since (warm start)"
     )
-    visited: array((None, 2), max_size=2 * 100_000, bound=1.0e4) | None = Field(
+    visited: Annotated[
+        np.ndarray, *array((None, 2), max_size=2 * 100_000, bound=1.0e4)
+    ] | None = Field(
         None,
         description="(n, 2) body positions at the past coarse steps, oldest first [m]; the "
         "planner keeps its last memory_steps in c_k",
@@ -660,10 +664,14 @@ PlannerStatus = Literal["solved", "acceptable", "max_iter", "failed"]
 class CoarsePlanReply(Message):
     VERSION: ClassVar[int] = 2  # v2: status is a PlannerStatus
 
-    states: array((None, 3), max_size=3 * (MAX_HORIZON + 1), bound=1.0e4) = Field(
+    states: Annotated[
+        np.ndarray, *array((None, 3), max_size=3 * (MAX_HORIZON + 1), bound=1.0e4)
+    ] = Field(
         description="(T+1, 3) x, y, heading"
     )
-    controls: array((None, 2), max_size=2 * MAX_HORIZON, bound=1.0e4) = Field(
+    controls: Annotated[
+        np.ndarray, *array((None, 2), max_size=2 * MAX_HORIZON, bound=1.0e4)
+    ] = Field(
         description="(T, 2) speed [m/step], turn [rad/step]"
     )
     ergodic_metric: Finite = Field(ge=0.0)
@@ -678,7 +686,7 @@ class FinePlanRequest(Message):
     phi: PhiF = Field(description="(270, 180) Phi_f")
     start: tuple[Angle, Angle] = Field(description="(yaw, pitch) [rad]")
     steps: Count = Field(5, ge=1, le=50, description="camera steps left in the sweep")
-    visited: array((None, 2), max_size=2 * 1000, bound=50.0) | None = Field(
+    visited: Annotated[np.ndarray, *array((None, 2), max_size=2 * 1000, bound=50.0)] | None = Field(
         None, description="(k, 2) poses imaged so far this sweep [rad]"
     )
 
@@ -686,7 +694,7 @@ class FinePlanRequest(Message):
 class FinePlanReply(Message):
     VERSION: ClassVar[int] = 2  # v2: status is a PlannerStatus
 
-    states: array((None, 2), max_size=2 * 50, bound=50.0) = Field(
+    states: Annotated[np.ndarray, *array((None, 2), max_size=2 * 50, bound=50.0)] = Field(
         description="(steps, 2) yaw, pitch [rad] to image at"
     )
     ergodic_metric: Finite = Field(ge=0.0)
@@ -738,7 +746,9 @@ class PlanEvent(Message):
     """A coarse plan the executive adopted (for figures and operators)."""
 
     time_s: MissionTime
-    states: array((None, 3), max_size=3 * (MAX_HORIZON + 1), bound=1.0e4) = Field(
+    states: Annotated[
+        np.ndarray, *array((None, 3), max_size=3 * (MAX_HORIZON + 1), bound=1.0e4)
+    ] = Field(
         description="(T+1, 3) x, y, heading"
     )
     ergodic_metric: Finite = Field(ge=-1.0, description="-1 for a fallback plan")
@@ -751,7 +761,7 @@ class FinePlanEvent(Message):
 
     time_s: MissionTime = Field(description="mission time the plan arrived [s]")
     start: tuple[Angle, Angle] = Field(description="(yaw, pitch) the plan starts from [rad]")
-    states: array((None, 2), max_size=2 * 50, bound=50.0) = Field(
+    states: Annotated[np.ndarray, *array((None, 2), max_size=2 * 50, bound=50.0)] = Field(
         description="(steps, 2) yaw, pitch [rad] to image at"
     )
     ergodic_metric: Finite = Field(ge=0.0)

@@ -34,7 +34,8 @@ def _declared_type(cls: type, field: str) -> str:
         text = getattr(klass, "__annotations__", {}).get(field)
         if text is not None:
             text = text if isinstance(text, str) else getattr(text, "__name__", str(text))
-            text = re.sub(r"array\(.*\)", "ndarray", text)  # the spec is in the bounds column
+            # the spec is in the bounds column
+            text = re.sub(r"Annotated\[np\.ndarray, \*array\(.*\)\]", "ndarray", text)
             return text.replace(" | ", " or ")
     return "?"
 
