@@ -344,6 +344,7 @@ class Subscription(AsyncIterator[tuple[str, M]]):
     ) -> None:
         self.key = key
         self._type = msg_type
+        assert bus.loop is not None and bus.session is not None, "the bus is not open"
         self._inbox = _Inbox(bus.loop)
         self.max_bytes = max_bytes
         self.dropped_too_large = 0
@@ -440,6 +441,7 @@ class Bus:
         """Declare the publisher of ``key`` now (a service does so for its ports before it
         raises its token, so matching subscriptions are known before its first message)."""
         if key not in self._publishers:
+            assert self.session is not None, "the bus is not open"
             self._publishers[key] = self.session.declare_publisher(
                 key, congestion_control=zenoh.CongestionControl.BLOCK
             )
@@ -454,9 +456,14 @@ class Bus:
     async def wait_queryable(self, key: str, timeout: float = 5.0) -> bool:
         """Until a queryable of ``key`` is known to this session (a querier's matching
         status); False on timeout."""
+        assert self.session is not None, "the bus is not open"
         querier = self.session.declare_querier(key)
         try:
-            return await _poll(lambda: querier.matching_status.matching, timeout)
+            # zenoh's stub types matching_status as bool; it is a MatchingStatus
+            return await _poll(
+                lambda: querier.matching_status.matching,  # type: ignore[attr-defined]
+                timeout,
+            )
         finally:
             querier.undeclare()
 
@@ -486,6 +493,7 @@ class Bus:
         request id gets the first answer again, then the payload is decoded and validated
         (``decode``), and only then does the handler run.
         """
+        assert self.loop is not None and self.session is not None, "the bus is not open"
         inbox = _Inbox(self.loop)
         limit = max_bytes
 
@@ -632,6 +640,7 @@ class Bus:
             with contextlib.suppress(RuntimeError):
                 loop.call_soon_threadsafe(resolve)
 
+        assert self.session is not None, "the bus is not open"
         self.session.get(
             key,
             zenoh.handlers.Callback(on_reply, on_drop),
@@ -663,12 +672,13 @@ class Bus:
                 raise RequestTimeout(f"{key}: {err.reason}", meta.request_id)
             raise RemoteError(key, err.code, err.reason)
         try:
-            return decode(payload, reply_type)  # type: ignore[return-value]
+            return decode(payload, reply_type)
         except DecodeError as exc:
             raise RemoteError(key, "decode", f"bad reply: {exc}") from exc
 
     # liveliness ------------------------------------------------------------------------
     def declare_token(self, key: str) -> None:
+        assert self.session is not None, "the bus is not open"
         self._tokens.append(self.session.liveliness().declare_token(key))
 
     async def alive(self, pattern: str, timeout: float = 2.0) -> list[str]:
@@ -682,8 +692,13 @@ class Bus:
                 keys.append(str(reply.ok.key_expr))
 
         def on_drop() -> None:
-            loop.call_soon_threadsafe(lambda: fut.done() or fut.set_result(None))
+            def resolve() -> None:
+                if not fut.done():
+                    fut.set_result(None)
 
+            loop.call_soon_threadsafe(resolve)
+
+        assert self.session is not None, "the bus is not open"
         self.session.liveliness().get(
             pattern, zenoh.handlers.Callback(on_reply, on_drop), timeout=timeout
         )
@@ -729,6 +744,7 @@ class Bus:
     def admin_get(self, selector: str, timeout: float = 2.0) -> list[tuple[str, Any]]:
         """Blocking read of the zenoh admin space (``@/...``), JSON-decoded."""
         out = []
+        assert self.session is not None, "the bus is not open"
         for reply in self.session.get(selector, timeout=timeout):
             if reply.ok is not None:
                 out.append((str(reply.ok.key_expr), json.loads(reply.ok.payload.to_bytes())))
@@ -761,6 +777,7 @@ def _common_pattern(keys: list[str]) -> str:
 
 class LivelinessWatch(AsyncIterator[tuple[str, bool]]):
     def __init__(self, bus: Bus, pattern: str) -> None:
+        assert bus.loop is not None and bus.session is not None, "the bus is not open"
         self._inbox = _Inbox(bus.loop)
         self._sub = bus.session.liveliness().declare_subscriber(
             pattern,

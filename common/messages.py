@@ -15,7 +15,7 @@ the bus checks before decoding anything.
 
 from __future__ import annotations
 
-from typing import Annotated, Any, ClassVar, Literal, TypeVar
+from typing import Annotated, Any, ClassVar, Literal, TypeVar, overload
 
 import numpy as np
 from pydantic import (
@@ -214,6 +214,10 @@ def encode(msg: Message) -> bytes:
     return pack_envelope(msg.SCHEMA, msg.VERSION, msg.model_dump(mode="python"))
 
 
+@overload
+def decode(data: bytes, expected: type[M]) -> M: ...
+@overload
+def decode(data: bytes, expected: None = None) -> Message: ...
 def decode(data: bytes, expected: type[M] | None = None) -> M | Message:
     """Bytes -> validated model. With ``expected`` the schema must match it exactly."""
     schema, version, body = unpack_envelope(data)

@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import asyncio
 import math
+from collections.abc import Callable
+from typing import TypeVar, cast
 
 import numpy as np
 from pydantic import Field
@@ -54,6 +56,9 @@ from sim_bridge.checkpoint import SimCheckpoint
 from sim_bridge.simulation import SimConfig, Simulation
 from sim_bridge.truth import ground_truth, image_truth, regions
 from sim_bridge.world import World, WorldConfig
+
+T = TypeVar("T")
+R = TypeVar("R", bound=Message)
 
 
 class SimBridgeConfig(ServiceConfig):
@@ -175,7 +180,9 @@ class SimBridge(Service):
         async with self.lock:
             return await asyncio.to_thread(fn, *args)
 
-    async def _request(self, key: str, moved: bool, work, reply_of) -> Message:
+    async def _request(
+        self, key: str, moved: bool, work: Callable[[], T], reply_of: Callable[[T], R]
+    ) -> R:
         """One request that changes the world: ``work()`` in the worker thread, its messages
         published, then the checkpoint committed (fsynced), and only then the reply
         ``reply_of(result)`` returned. A request id the last checkpoint answered gets that
@@ -185,7 +192,7 @@ class SimBridge(Service):
             done = self.checkpoint.answer(request_id, key)
             if done is not None:
                 self.log.info("%s %s: answered from the checkpoint", key, request_id)
-                return done
+                return cast(R, done)  # the reply committed for this key: of its reply type
             result = await asyncio.to_thread(work)
             reply = reply_of(result)
             self._publish_time()

@@ -281,8 +281,10 @@ class EvaluatorService(Service):
                     self.history_missing.append(f"{owner}:{name}")
                     continue
                 entries = [e for e in entries if e.key == self.keys.key(name)]
+                expected = types[name]
+                assert isinstance(expected, type)  # a subscription takes one message type
                 for entry in entries:
-                    self._take(decode(entry.payload, types[name]), self.inputs[name])
+                    self._take(decode(entry.payload, expected), self.inputs[name])
                 counts.append(f"{name} {len(entries)}")
             if restarted or any(not c.endswith(" 0") for c in counts):
                 self.log.info("history from %s: %s", owner, ", ".join(counts))

@@ -52,6 +52,7 @@ applied twice; the counters come out as in a run without the restart.
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 from collections.abc import Awaitable, Callable
@@ -455,7 +456,7 @@ class Mission:
         while self.rover.now() < self.config.start_delay_s:
             seconds = min(MAX_ADVANCE_S, self.config.start_delay_s - self.rover.now())
             reply = await self._attempt(
-                "advance to start", lambda s=seconds: self.rover.advance(s, "start delay")
+                "advance to start", functools.partial(self.rover.advance, seconds, "start delay")
             )
             if reply is None:
                 raise MissionStopped("cannot advance mission time to the start delay")
@@ -540,6 +541,7 @@ class Mission:
 
             async def plan() -> CoarsePlanReply:
                 track = np.array(self.body_track, dtype=float).reshape(-1, 2)
+                assert self.phi_c is not None
                 r = await self.rover.coarse_plan(self.phi_c, start, steps, track)
                 await self._charge("coarse", r.solve_ms)
                 _check_coarse_plan(r.states)
@@ -570,6 +572,7 @@ class Mission:
                 reason,
                 self._steps_left(),
             )
+            assert self.plan is not None  # steps are left of it
             self._publish_plan(self.plan[self.next_index - 1 :], math.nan, "failed-fallback")
             return
         self.fallback(

@@ -133,7 +133,7 @@ class GroundService(Service):
         link is up already, after a restart waiting for it (bounded)."""
         cfg: GroundConfig = self.config  # type: ignore[assignment]
         token = self.keys.alive("link")
-        up = await self.bus.alive(token)
+        up: list[str] | bool = await self.bus.alive(token)
         if not up and restarted:
             up = not await self.bus.wait_alive([token], cfg.link_wait_s)
         if not up:
@@ -436,7 +436,7 @@ class LinkService(Service):
                     self._deliver(direction, d, now)
             pending = [self.queue[d].next_due() for d in directions]
             nxt = min((t for t in pending if t is not None), default=None)
-            waiters = [asyncio.ensure_future(self._wake.wait())]
+            waiters: list[asyncio.Future[Any]] = [asyncio.ensure_future(self._wake.wait())]
             if nxt is not None:
                 waiters.append(asyncio.ensure_future(self.clock.wait_until(nxt)))
             try:

@@ -138,6 +138,7 @@ def _image(ax: Any, msg: Any, title: str, cmap: str | None = None) -> None:
         ax.text(0.5, 0.5, "no message yet", ha="center", transform=ax.transAxes)
     elif hasattr(msg, "format"):  # CompressedImage
         bgr = cv2.imdecode(np.frombuffer(msg.data, np.uint8), cv2.IMREAD_COLOR)
+        assert bgr is not None, "not a JPEG or PNG"
         ax.imshow(bgr[..., ::-1])
     else:  # RawImage mono8
         ax.imshow(np.frombuffer(msg.data, np.uint8).reshape(msg.height, msg.width), cmap=cmap)
@@ -190,7 +191,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.at is None:
         with open(args.mcap, "rb") as fh:
-            end = make_reader(fh).get_summary().statistics.message_end_time
+            summary = make_reader(fh).get_summary()
+        assert summary is not None and summary.statistics is not None, "no summary section"
+        end = summary.statistics.message_end_time
         t_s = end / 1e9
     else:
         t_s = 60.0 * args.at

@@ -111,6 +111,7 @@ class RecorderService(Service):
 
         # raw subscriptions: the bytes are recorded as they came (the access rules still
         # deliver only the keys this role may read)
+        assert self.bus.session is not None
         self._subs = [
             self.bus.session.declare_subscriber(expr, on_sample)
             for expr in (self.keys.all, f"{self.keys.ground_root}/**")

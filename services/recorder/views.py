@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Iterable, Sequence
+from typing import Any
 
 import cv2
 import numpy as np
@@ -82,7 +83,7 @@ def quaternion(R: ArrayLike) -> Quaternion:
     return _quat(quaternion_xyzw(R))
 
 
-def _vec(v: Sequence[float]) -> Vector3:
+def _vec(v: Sequence[float] | np.ndarray) -> Vector3:
     return Vector3(x=float(v[0]), y=float(v[1]), z=float(v[2]))
 
 
@@ -230,7 +231,7 @@ def _line(points: Iterable[Sequence[float]], rgb: tuple[float, float, float], wi
     )
 
 
-def _entity(entity_id: str, t_s: float, **primitives: list) -> SceneEntity:
+def _entity(entity_id: str, t_s: float, **primitives: Any) -> SceneEntity:
     return SceneEntity(timestamp=timestamp(t_s), frame_id=WORLD, id=entity_id, **primitives)
 
 

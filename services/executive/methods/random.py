@@ -44,6 +44,8 @@ def random_targets(
     rng = np.random.default_rng([c.seed, step])
     n = c.images_per_sweep
     yaw_lim, p_lo, p_hi = c.random_yaw_limit_deg, c.random_pitch_min_deg, c.random_pitch_max_deg
+    yaw: np.ndarray | float  # a sweep's n yaws, or the walk's current one
+    pitch: np.ndarray | float
     if c.random_camera == "uniform":
         yaw = rng.uniform(-yaw_lim, yaw_lim, n)
         pitch = rng.uniform(p_lo, p_hi, n)
