@@ -35,7 +35,7 @@ trajectories), never with per-cell or per-mode loops.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypeVar
 
 import casadi as ca
 import numpy as np
@@ -344,6 +344,7 @@ def ergodic_metric_hessian(
     residual = c_offset + weight * (c_0.T @ c_1) / basis.h_k - phi_k
     n_k = basis.h_k.size
     scale = (weight * np.sqrt(2.0 * basis.lambda_k) / basis.h_k).ravel()
+    jac: np.ndarray
     jac = np.empty((n, 2, n_k))  # Khatri-Rao rows: (t, i) -> sqrt(2 Lambda_k) dc_k/dw_ti
     jac[:, 0] = (ds_0[:, :, None] * c_1[:, None, :]).reshape(n, n_k) * scale
     jac[:, 1] = (c_0[:, :, None] * ds_1[:, None, :]).reshape(n, n_k) * scale
@@ -363,14 +364,17 @@ def ergodic_metric_hessian(
 
 # --- CasADi (symbolic) versions, used to build the NLPs -------------------------------------
 
+#: A CasADi symbolic matrix: SX or MX, one kind throughout an expression (they do not mix).
+Sym = TypeVar("Sym", ca.SX, ca.MX)
+
 
 def trajectory_coefficients_casadi(
     basis: Basis,
-    w_0: ca.SX | ca.MX,
-    w_1: ca.SX | ca.MX,
-    weight: float | ca.SX | ca.MX | None = None,
-    c_offset: ca.SX | ca.MX | float = 0.0,
-) -> ca.SX | ca.MX:
+    w_0: Sym,
+    w_1: Sym,
+    weight: float | Sym | None = None,
+    c_offset: Sym | float = 0.0,
+) -> Sym:
     """Symbolic c_k (K_0 x K_1), separable: c_offset + weight * C_0^T C_1 / h_k.
 
     Args:
@@ -388,12 +392,12 @@ def trajectory_coefficients_casadi(
 
 def ergodic_metric_casadi(
     basis: Basis,
-    w_0: ca.SX | ca.MX,
-    w_1: ca.SX | ca.MX,
-    phi_k: ca.SX | ca.MX | np.ndarray,
-    weight: float | ca.SX | ca.MX | None = None,
-    c_offset: ca.SX | ca.MX | float = 0.0,
-) -> ca.SX | ca.MX:
+    w_0: Sym,
+    w_1: Sym,
+    phi_k: Sym | np.ndarray,
+    weight: float | Sym | None = None,
+    c_offset: Sym | float = 0.0,
+) -> Sym:
     """Symbolic E = sum_k Lambda_k (c_k - phi_k)^2 (Eq. 3); phi_k is K_0 x K_1."""
     c_k = trajectory_coefficients_casadi(basis, w_0, w_1, weight, c_offset)
     residual = c_k - phi_k
@@ -462,7 +466,7 @@ class ErgodicHessianCallback(ca.Callback):
     def has_eval_buffer(self) -> bool:
         return True
 
-    def eval_buffer(self, arg: list, res: list) -> int:
+    def eval_buffer(self, arg: tuple[memoryview, ...], res: tuple[memoryview, ...]) -> int:
         k_0, k_1 = self._basis.n_modes
         w_0 = np.frombuffer(arg[0], dtype=float)
         w_1 = np.frombuffer(arg[1], dtype=float)

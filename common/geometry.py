@@ -415,7 +415,8 @@ class DEM:
         while True:
             if not keep.all():
                 ray = tuple(c[keep] for c in ray)
-                lt1, lt, lf, inv_rate, lid = (c[keep] for c in (lt1, lt, lf, inv_rate, lid))
+                lt1, lt, lf, inv_rate = (c[keep] for c in (lt1, lt, lf, inv_rate))
+                lid = lid[keep]
             if lid.size == 0:
                 break
             t_next = np.minimum(lt + np.maximum(step, lf * inv_rate), lt1)

@@ -270,6 +270,7 @@ def smc_guess(
         cos_0 = np.cos(basis.kappa_0 * (nx - basis.lower[0]))
         cos_1 = np.cos(basis.kappa_1 * (ny - basis.lower[1]))
         s_k += np.outer(cos_0, cos_1) / basis.h_k - phi_k
+        omega: float | np.ndarray
         if t == 0 and first_turn is not None:
             omega = first_turn * omega_max
         else:
@@ -318,7 +319,7 @@ class CoarsePlanner:
         self._T = cfg.horizon
         # Positions inside the NLP are p * scale, so the workspace fits the unit box.
         self._scale = 1.0 / max(cfg.workspace_m)
-        box = tuple(length * self._scale for length in cfg.workspace_m)
+        box = (cfg.workspace_m[0] * self._scale, cfg.workspace_m[1] * self._scale)
         self.basis = Basis.for_box(box, cfg.n_modes)
         self._last: _Solution | None = None
         self._build()
@@ -385,13 +386,13 @@ class CoarsePlanner:
             "ipopt.hessian_approximation": "exact",
             "ipopt.obj_scaling_factor": cfg.objective_scale,
         }
-        cold = {
+        cold: dict[str, Any] = {
             **common,
             "ipopt.tol": cfg.tol,
             "ipopt.max_iter": cfg.max_iter,
             "ipopt.mu_init": cfg.mu_init,
         }
-        warm = {
+        warm: dict[str, Any] = {
             **common,
             "ipopt.tol": cfg.warm_tol,
             "ipopt.max_iter": cfg.warm_max_iter,
@@ -514,7 +515,7 @@ class CoarsePlanner:
         if state is None:
             self._last = None
             return
-        arrays = {
+        arrays: dict[str, Any] = {
             k: np.frombuffer(state[k]["data"], np.float64).reshape(state[k]["shape"]).copy()
             for k in ("x", "u", "lam_x", "lam_g")
         }

@@ -65,7 +65,7 @@ class Grid:
 
     def centres(self) -> FloatArray:
         """Cell-centre coordinates along either axis (n,) [m]."""
-        return (np.arange(self.n) + 0.5) * self.cell_m
+        return (np.arange(self.n, dtype=np.float64) + 0.5) * self.cell_m
 
     def region_mask(self, x_min: float, x_max: float, y_min: float, y_max: float) -> NDArray:
         """Cells whose centre lies in [x_min, x_max) x [y_min, y_max) [m] (the prior's rule,
@@ -113,6 +113,8 @@ def footprint_cells(
 
     i0, i1 = index(c[0] - range_m), index(c[0] + range_m)
     j0, j1 = index(c[1] - range_m), index(c[1] + range_m)
+    ii: IndexArray
+    jj: IndexArray
     ii, jj = np.meshgrid(np.arange(i0, i1 + 1), np.arange(j0, j1 + 1), indexing="ij")
     ii, jj = ii.ravel(), jj.ravel()
     x, y = (ii + 0.5) * cell, (jj + 0.5) * cell

@@ -34,7 +34,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, cast
 
 import cv2
 import numpy as np
@@ -68,10 +68,14 @@ class LocaliseParams:
 
 def upsample_cam(cam: NDArray[np.floating], width: int, height: int) -> NDArray[np.float32]:
     """(h, w) map on the feature grid -> (height, width) map aligned with the image pixels."""
-    return cv2.resize(np.asarray(cam, np.float32), (width, height), interpolation=cv2.INTER_LINEAR)
+    # cv2's stubs leave the dtype open: resizing keeps it
+    return cast(
+        NDArray[np.float32],
+        cv2.resize(np.asarray(cam, np.float32), (width, height), interpolation=cv2.INTER_LINEAR),
+    )
 
 
-def _blob(mask: NDArray[np.bool_], seed_rc: tuple[int, int]) -> NDArray[np.bool_]:
+def _blob(mask: NDArray[np.bool_], seed_rc: tuple[int | np.integer, ...]) -> NDArray[np.bool_]:
     """The 8-connected component of ``mask`` containing ``seed_rc`` (or the largest one)."""
     n, lab = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
     if n <= 1:

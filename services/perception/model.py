@@ -16,7 +16,7 @@ from __future__ import annotations
 import hashlib
 import json
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any, Protocol, cast
 
 import cv2
 import numpy as np
@@ -49,7 +49,8 @@ def resize_image(rgb: NDArray[np.uint8], size: int) -> NDArray[np.uint8]:
     """(H, W, 3) uint8 -> (size, size, 3) uint8 by area averaging (no-op if already that size)."""
     if rgb.shape[0] == size and rgb.shape[1] == size:
         return rgb
-    return cv2.resize(rgb, (size, size), interpolation=cv2.INTER_AREA)
+    # cv2's stubs leave the dtype open: resizing keeps it
+    return cast(NDArray[np.uint8], cv2.resize(rgb, (size, size), interpolation=cv2.INTER_AREA))
 
 
 def to_tensor(images: NDArray[np.uint8]) -> torch.Tensor:

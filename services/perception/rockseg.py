@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import copy
 import time
-from typing import Any
+from typing import Any, cast
 
 import cv2
 import numpy as np
@@ -111,6 +111,7 @@ class RockSeg(nn.Module):
         self.skip32 = nn.Conv2d(c32, d32, 1, bias=False)
         self.dec32 = _cbr(d32, d32, 3)
         self.up = nn.Conv2d(d32, 16, 1)
+        assert self.up.bias is not None
         nn.init.constant_(self.up.bias, -3.0)  # prior: ~5% of pixels are rock
         self.shuffle = nn.PixelShuffle(4)
         self.cls = nn.Linear(c8, len(ROCK_CLASSES))
@@ -174,7 +175,7 @@ def decide(
     probable class applies.
     """
     z = np.asarray(class_logits, np.float64)
-    t = threshold if np.isscalar(threshold) else threshold[int(np.argmax(z))]  # type: ignore[index]
+    t = threshold[int(np.argmax(z))] if isinstance(threshold, tuple) else threshold
     p_rock = 1.0 / (1.0 + np.exp(-(count - float(t)) / scale))
     q = np.exp(z - z.max())
     q /= q.sum()
@@ -201,7 +202,7 @@ def _fused(model: RockSeg) -> nn.Module:
         ):
             m[0] = fuse_conv_bn_eval(m[0], m[1])
             m[1] = nn.Identity()
-    return net.to(memory_format=torch.channels_last)
+    return net.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
 
 
 class SegClassifier:
@@ -213,8 +214,8 @@ class SegClassifier:
         self.input_size = int(metadata["input_size"])
         self.classes: tuple[str, ...] = tuple(metadata["classes"])
         t = metadata.get("count_threshold", 150.0)
-        self.threshold: float | tuple[float, float] = (
-            float(t) if np.isscalar(t) else (float(t[0]), float(t[1]))
+        self.threshold: float | tuple[float, float] = (  # numpy's isscalar admits str, complex:
+            float(t) if np.isscalar(t) else (float(t[0]), float(t[1]))  # type: ignore[arg-type]
         )
         self.scale = float(metadata.get("count_scale", 15.0))
         self.net = _fused(self.model)
@@ -229,7 +230,10 @@ class SegClassifier:
         """Classify one (128, 128, 3) uint8 capture."""
         t0 = time.perf_counter()
         if rgb.shape[:2] != (self.input_size, self.input_size):
-            rgb = cv2.resize(rgb, (self.input_size, self.input_size), interpolation=cv2.INTER_AREA)
+            rgb = cast(  # cv2's stubs leave the dtype open: resizing keeps it
+                NDArray[np.uint8],
+                cv2.resize(rgb, (self.input_size, self.input_size), interpolation=cv2.INTER_AREA),
+            )
         prob, cls = self._outputs(rgb)
         count, blob = blob_count(prob[0])
         probs = decide(count, cls[0], self.threshold, self.scale)

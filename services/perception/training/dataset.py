@@ -52,6 +52,7 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -194,7 +195,7 @@ def _fov_offset(
 ) -> tuple[float, float]:
     """(d_yaw, d_pitch) [rad] that put the rock's centre off the optical axis."""
     if not edge:
-        return tuple(rng.uniform(-1.0, 1.0, 2) * cfg.centre_offset * half_fov)  # type: ignore[return-value]
+        return tuple(rng.uniform(-1.0, 1.0, 2) * cfg.centre_offset * half_fov)
     lo, hi = cfg.edge_offset
     out = rng.uniform(lo, hi) * half_fov + rng.uniform(0.0, 1.0) * ang_r
     across = rng.uniform(-0.6, 0.6) * half_fov
@@ -329,7 +330,7 @@ def _shard_path(cache: Path, key: str, seed: int) -> Path:
 def _render_to_cache(seed: int, cfg: DatasetConfig, cache: str, key: str) -> str:
     path = _shard_path(Path(cache), key, seed)
     if not path.exists():
-        shard = render_world(seed, cfg)
+        shard: dict[str, Any] = render_world(seed, cfg)
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz.tmp")
         with os.fdopen(fd, "wb") as fh:

@@ -145,7 +145,7 @@ def train_seg_model(
         loss_weights: weights of the loss terms.
     """
     w = loss_weights
-    model = build_seg_model(cfg.seed).to(memory_format=torch.channels_last)
+    model = build_seg_model(cfg.seed).to(memory_format=torch.channels_last)  # type: ignore[call-overload]
     x_all = torch.from_numpy(np.ascontiguousarray(images))
     m_all = torch.from_numpy(np.ascontiguousarray(masks))
     y_all = torch.from_numpy(np.asarray(labels, np.int64))
