@@ -273,6 +273,13 @@ def outcome(out: Path) -> dict[str, Any]:
     return {k: report.get(k) for k in OUTCOME}
 
 
+def ran_its_length(outcome: dict[str, Any], minutes: float) -> bool:
+    """A complete report of a mission that ran its whole length (a mission the executive
+    stopped early, e.g. because a service never came back, also ends with a report)."""
+    t = outcome.get("mission_time_s") or 0.0
+    return bool(outcome.get("complete")) and t >= 0.99 * minutes * 60.0
+
+
 def journal_detections(out: Path) -> list[dict[str, Any]]:
     """The detection records of the map server's journal (every one it accepted)."""
     from common.journal import Journal
@@ -441,7 +448,7 @@ def main(argv: list[str] | None = None) -> int:
     hit = sorted({f["service"] for r in records for f in r["faults"]})
     summary = {
         "missions": len(records),
-        "completed": sum(1 for r in records if r["faulted"].get("complete")),
+        "completed": sum(1 for r in records if ran_its_length(r["faulted"], r["minutes"])),
         "identical_to_clean": sum(1 for r in records if r["identical"]),
         "detections_published": sum(r["detections_published"] for r in records),
         "detections_lost": sum(
