@@ -38,6 +38,7 @@ from common.codec import pack
 from common.messages import Ack, Message
 from common.security import ensure_pki
 from common.wiring import Role, roles
+from deploy.benchmarks.report import ratio, report
 
 PEER_ROLE, CLIENT_ROLE = "bench_peer", "bench_client"
 MESSAGES = (
@@ -203,7 +204,9 @@ async def _refusal_ms(bus: Bus, payload: bytes, n: int = 200) -> float:
     return statistics.median(lat)
 
 
-async def _measure(endpoint: str, pki: str | None) -> dict[str, Any]:
+async def _measure(endpoint: str, pki: str | None, quick: bool = False) -> dict[str, Any]:
+    requests = REQUESTS // 4 if quick else REQUESTS
+    floods = [(size, count // 5 if quick else count, name) for size, count, name in FLOODS]
     async with Bus(_config(endpoint, pki, CLIENT_ROLE)) as bus:
         if await bus.wait_alive(["bench/alive/peer"], timeout=30):
             raise RuntimeError("benchmark peer did not come up")
@@ -212,11 +215,11 @@ async def _measure(endpoint: str, pki: str | None) -> dict[str, Any]:
             await bus.request("bench/echo", blob, Blob)
             list(bus.session.get("bench/raw/echo", payload=b"y" * 1024, timeout=5.0))
         facade = []
-        for i in range(REQUESTS):
+        for i in range(requests):
             t0 = time.perf_counter()
             await bus.request("bench/echo", Blob(seq=i, data=blob.data), Blob)
             facade.append((time.perf_counter() - t0) * 1e3)
-        raw = await asyncio.to_thread(_raw_latency, bus.session, b"y" * 1040, REQUESTS)
+        raw = await asyncio.to_thread(_raw_latency, bus.session, b"y" * 1040, requests)
         out: dict[str, Any] = {
             "facade": {
                 "request_reply_ms_p50": statistics.median(facade),
@@ -227,7 +230,7 @@ async def _measure(endpoint: str, pki: str | None) -> dict[str, Any]:
                 "get_ms_p99": _percentile(raw, 0.99),
             },
         }
-        for size, count, name in FLOODS:
+        for size, count, name in floods:
             out["facade"][f"pubsub_{name}_msgs_per_s"] = await _facade_flood(bus, size, count)
 
             def start_raw_flood(size: int = size, count: int = count) -> None:
@@ -253,18 +256,10 @@ async def _measure(endpoint: str, pki: str | None) -> dict[str, Any]:
         except RemoteError as exc:
             out["facade"]["schema_rejection_code"] = exc.code
         await bus.request("bench/quit", Ack(), Ack)
-    f, r = out["facade"], out["raw"]
-    out["ratio_facade_over_raw"] = {
-        "request_reply_p50": f["request_reply_ms_p50"] / r["get_ms_p50"],
-        "pubsub_1kb": f["pubsub_1kb_msgs_per_s"] / r["pubsub_1kb_msgs_per_s"],
-        "pubsub_100kb": f["pubsub_100kb_msgs_per_s"] / r["pubsub_100kb_msgs_per_s"],
-        "too_large_over_p50": f["too_large_reply_ms_p50"] / f["request_reply_ms_p50"],
-        "schema_rejection_over_p50": f["schema_rejection_ms_p50"] / f["request_reply_ms_p50"],
-    }
     return out
 
 
-def _one_bus(secure: bool, pki: Path) -> dict[str, Any]:
+def _one_bus(secure: bool, pki: Path, quick: bool = False) -> dict[str, Any]:
     extra = {r: Role(r, (), token=False) for r in (PEER_ROLE, CLIENT_ROLE)}
     security = RouterSecurity(pki_dir=str(pki), rover_ids=["r1"]) if secure else None
     listen = ["tls/127.0.0.1:0"] if secure else ["tcp/127.0.0.1:0"]
@@ -275,7 +270,7 @@ def _one_bus(secure: bool, pki: Path) -> dict[str, Any]:
             [sys.executable, "-m", "deploy.benchmarks.bus", "--peer", endpoint, pki_arg]
         )
         try:
-            result = asyncio.run(_measure(endpoint, pki_arg or None))
+            result = asyncio.run(_measure(endpoint, pki_arg or None, quick))
         finally:
             try:
                 peer.wait(timeout=10)
@@ -285,32 +280,58 @@ def _one_bus(secure: bool, pki: Path) -> dict[str, Any]:
 
 
 def run(argv: list[str] | None = None) -> dict[str, Any]:
-    unknown = [a for a in argv or [] if a != "--secure"]  # --secure: both are always measured
+    """Both buses, in the common shape of `report` (the old nested figures under details)."""
+    flags = set(argv or [])
+    unknown = flags - {"--secure", "--quick"}  # --secure: both are always measured
     if unknown:
-        raise SystemExit(f"bench bus: unknown options {unknown} (it takes only --secure)")
+        raise SystemExit(f"bench bus: unknown options {sorted(unknown)} (--secure, --quick)")
+    quick = "--quick" in flags
     with tempfile.TemporaryDirectory() as tmp:
         pki = Path(tmp) / "pki"
         ensure_pki(pki, [*roles(), PEER_ROLE, CLIENT_ROLE])
         result: dict[str, Any] = {}
         for name, secure in (("insecure", False), ("secure", True)):
             print(f"bench bus: {name} bus ...", file=sys.stderr, flush=True)
-            result[name] = _one_bus(secure, pki)
-    ins, sec = result["insecure"]["facade"], result["secure"]["facade"]
-    result["ratio_secure_over_insecure"] = {
-        "request_reply_p50": sec["request_reply_ms_p50"] / ins["request_reply_ms_p50"],
-        "pubsub_1kb": sec["pubsub_1kb_msgs_per_s"] / ins["pubsub_1kb_msgs_per_s"],
-        "pubsub_100kb": sec["pubsub_100kb_msgs_per_s"] / ins["pubsub_100kb_msgs_per_s"],
+            result[name] = _one_bus(secure, pki, quick)
+    ins, sec = result["insecure"], result["secure"]
+    fs, rs, fi = sec["facade"], sec["raw"], ins["facade"]
+    figures = {f"secure_{k}": v for k, v in fs.items()} | {
+        f"insecure_{k}": v for k, v in fi.items()
     }
-    result["goals"] = {
-        "secure_p50_over_insecure": "<= 1.3",
-        "secure_1kb_throughput_over_insecure": ">= 0.7",
-        "facade_p50_over_raw_get": "<= 1.3",
-        "facade_pubsub_over_raw": ">= 0.6 (1 KB and 100 KB)",
-        "intake_checks": "too_large and schema rejections cost <= 10 % of the p50? see "
-        "ratio_facade_over_raw.*_over_p50 (a refusal is a whole round trip: ~1.0 means the "
-        "check itself is free)",
+    raw = {f"secure_{k}": v for k, v in rs.items()} | {
+        f"insecure_{k}": v for k, v in ins["raw"].items()
     }
-    return result
+    ratios = {
+        # the deployed (secured) façade against raw zenoh on the same secured router
+        "request_reply_p50_over_raw_get": ratio(
+            fs["request_reply_ms_p50"], rs["get_ms_p50"], "<= 1.3"
+        ),
+        "pubsub_1kb_over_raw": ratio(
+            fs["pubsub_1kb_msgs_per_s"], rs["pubsub_1kb_msgs_per_s"], ">= 0.6"
+        ),
+        "pubsub_100kb_over_raw": ratio(
+            fs["pubsub_100kb_msgs_per_s"], rs["pubsub_100kb_msgs_per_s"], ">= 0.6"
+        ),
+        "insecure_request_reply_p50_over_raw_get": ratio(
+            fi["request_reply_ms_p50"], ins["raw"]["get_ms_p50"], "<= 1.3"
+        ),
+        # issue 12: what the security costs
+        "secure_p50_over_insecure": ratio(
+            fs["request_reply_ms_p50"], fi["request_reply_ms_p50"], "<= 1.3"
+        ),
+        "secure_pubsub_1kb_over_insecure": ratio(
+            fs["pubsub_1kb_msgs_per_s"], fi["pubsub_1kb_msgs_per_s"], ">= 0.7"
+        ),
+        # a refusal is a whole round trip: ~1.0 means the intake check itself is free
+        "too_large_reply_over_p50": ratio(
+            fs["too_large_reply_ms_p50"], fs["request_reply_ms_p50"], "<= 1.1"
+        ),
+        "schema_rejection_over_p50": ratio(
+            fs["schema_rejection_ms_p50"], fs["request_reply_ms_p50"], "<= 1.1"
+        ),
+    }
+    details = {"requests": REQUESTS // 4 if quick else REQUESTS, "buses": result}
+    return report("bus", figures, raw, ratios, details)
 
 
 if __name__ == "__main__":

@@ -1,10 +1,19 @@
-"""Simulator benchmark through the service: capture latency and driving real-time factor.
+"""Simulator benchmark: capture through the service against the bare simulator and a raw render.
 
-A router runs in this process and the simulator bridge in its own (``python -m sim_bridge``);
-``capture_ms_p50`` is the wall time of a capture request over the bus (128x128 render, encode,
-transfer, decode), ``drive_realtime_factor`` the mission seconds per wall second of drive
-requests (physics only, no rendering). The bare-simulator figures of `sim_core` are included
-under ``core``.
+A secured router runs in this process and the simulator bridge in its own (``python -m
+sim_bridge``, mutual TLS, the deployment's access rules); this process asks as the executive.
+In the same run:
+
+- ``capture_ms_p50``: the wall time of a capture request over the bus (render, sky fill,
+  segmentation, the truth published, encode, transfer, decode) over the mast sweep
+  `sim_core.capture_angles` of the default world (seed 0);
+- ``core``: the bare simulator (`sim_core`, no bus) on the same world and angles, whose
+  ``capture_ms_p50`` is ``Simulation.capture()`` and ``raw_render_ms_p50`` the bare
+  ``pybullet.getCameraImage`` of the same scene;
+- ``drive_realtime_factor``: mission seconds per wall second of drive requests (physics only).
+
+Ratios (issue 18): capture through the service / bare capture <= 1.15, bare capture / raw
+render <= 1.1.
 """
 
 from __future__ import annotations
@@ -14,9 +23,11 @@ import math
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
+from pathlib import Path
 
-from common.bus import Bus, BusConfig, Router
+from common.bus import Bus, BusConfig, BusSecurity, Router, RouterSecurity
 from common.keys import RoverKeys
 from common.messages import (
     DriveReply,
@@ -27,20 +38,26 @@ from common.messages import (
     PointCameraRequest,
     RoverState,
 )
+from common.security import ensure_pki
+from common.wiring import roles
 from deploy.benchmarks import sim_core
+from deploy.benchmarks.report import ratio, report
 
-KEYS = RoverKeys("bench")
+REPO = Path(__file__).resolve().parents[2]
+ROVER = "bench"
+KEYS = RoverKeys(ROVER)
 
 
-async def _measure(endpoint: str) -> dict[str, float]:
-    async with Bus(BusConfig(connect=[endpoint])) as bus:
-        if await bus.wait_alive([KEYS.alive("sim_bridge")], timeout=120):
+async def _measure(endpoint: str, pki: str, n_captures: int) -> dict[str, float]:
+    security = BusSecurity(mode="mtls", pki_dir=pki, role="executive")
+    async with Bus(BusConfig(connect=[endpoint], security=security)) as bus:
+        if await bus.wait_alive([KEYS.alive("sim_bridge")], timeout=60):
             raise RuntimeError("sim_bridge did not come up")
         out: dict[str, float] = {}
+        angles = sim_core.capture_angles(n_captures + 2)
         ms = []
-        for k in range(42):
-            yaw = math.radians(-120 + 6 * k)
-            await bus.request(KEYS.point_camera, PointCameraRequest(yaw=yaw, pitch=-0.4),
+        for k, (yaw, pitch) in enumerate(angles):
+            await bus.request(KEYS.point_camera, PointCameraRequest(yaw=yaw, pitch=pitch),
                               PointCameraReply)
             t0 = time.perf_counter()
             await bus.request(KEYS.capture, Empty(), Image)
@@ -67,18 +84,47 @@ async def _measure(endpoint: str) -> dict[str, float]:
     return out
 
 
-def run() -> dict:
-    with Router(["tcp/127.0.0.1:0"]) as router:
-        endpoint = router.locators[0]
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "sim_bridge", "--connect", endpoint, "--rover-id", "bench",
-             "--log-level", "WARNING"],
-        )
-        try:
-            result = asyncio.run(_measure(endpoint))
-        finally:
-            proc.terminate()
-            proc.wait(timeout=10)
-    result["core"] = sim_core.run()
-    result["targets"] = {"capture_ms_p50": "<= 25", "drive_realtime_factor": ">= 10"}
-    return result
+def run(argv: list[str] | None = None) -> dict:
+    flags = set(argv or [])
+    if flags - {"--quick"}:
+        raise SystemExit(f"bench sim: unknown options {sorted(flags - {'--quick'})} (--quick)")
+    n_captures = 20 if "--quick" in flags else 40
+    with tempfile.TemporaryDirectory(prefix="bl_eto_bench_sim_") as tmp:
+        pki = str(Path(tmp) / "pki")
+        ensure_pki(pki, roles())
+        security = RouterSecurity(pki_dir=pki, rover_ids=[ROVER])
+        with Router(["tls/127.0.0.1:0"], security=security) as router:
+            endpoint = next(loc for loc in router.locators if "127.0.0.1" in loc)
+            proc = subprocess.Popen(
+                [sys.executable, "-m", "sim_bridge", "--connect", endpoint, "--rover-id", ROVER,
+                 "--pki", pki, "--log-level", "WARNING",
+                 "--set", f'state_dir="{Path(tmp) / "state"}"'],
+                cwd=REPO,
+            )
+            try:
+                service = asyncio.run(_measure(endpoint, pki, n_captures))
+            finally:
+                proc.terminate()
+                proc.wait(timeout=10)
+    print("bench sim: bare simulator ...", file=sys.stderr, flush=True)
+    core = sim_core.run(n_captures=n_captures)
+    figures = {
+        "service_capture_ms_p50": service["capture_ms_p50"],
+        "service_drive_realtime_factor": service["drive_realtime_factor"],
+        "bare_capture_ms_p50": core["capture_ms_p50"],
+        "bare_drive_realtime_factor": core["drive_realtime_factor"],
+        "bare_drive_m_per_wall_s": core["drive_m_per_wall_s"],
+    }
+    raw = {"raw_render_ms_p50": core["raw_render_ms_p50"]}
+    ratios = {
+        "service_capture_over_bare_capture": ratio(
+            service["capture_ms_p50"], core["capture_ms_p50"], "<= 1.15"
+        ),
+        "bare_capture_over_raw_render": ratio(
+            core["capture_ms_p50"], core["raw_render_ms_p50"], "<= 1.1"
+        ),
+        "service_capture_over_raw_render": ratio(
+            service["capture_ms_p50"], core["raw_render_ms_p50"], "<= 1.27"
+        ),
+    }
+    return report("sim", figures, raw, ratios, {"service": service, "core": core})
