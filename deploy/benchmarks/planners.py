@@ -17,7 +17,15 @@ detection spikes. Figures (wall clock, planners already built):
   from Opti's default (all-zero) initial guess. The ms include Opti building its solver, as a
   plain user would pay it on every solve;
 - ``fine_ms_p50`` / ``_p90``: `FinePlanner.plan` of a 5-image sweep, and
-  ``fine_replan_ms_p50`` for the remaining 3 images after 2.
+  ``fine_replan_ms_p50`` for the remaining 3 images after 2;
+- ``baseline_fine_opti_ms``: a plain `casadi.Opti` transcription of the SAME camera problem
+  (Eq. 4: single integrator, the same pose bounds and slew limits, scalar cosine products per
+  mode, IPOPT defaults), from the same initial guess as ours (`fine_opti_baseline`), build
+  included.
+
+In the common shape (`report`): ratios project / Opti (issue 18: coarse cold <= 1/40, warm <=
+1/100, fine <= 0.1; the ergodic metric of ours / Opti's <= 1, both recomputed from the states
+with `common.ergodic.ergodic_metric`). ``--quick``: one repetition, no default-guess baseline.
 
 Timings are wall-clock on a shared 2-core machine: run it on a quiet one and read the ranges,
 not the third digit. ``python -m deploy.benchmarks.planners`` prints the dict as JSON.
@@ -32,6 +40,7 @@ import casadi as ca
 import numpy as np
 
 from common.ergodic import Basis, ergodic_metric, map_coefficients, validate_map
+from deploy.benchmarks.report import ratio, report
 from services.coarse_planner.planner import CoarsePlanner, CoarsePlannerConfig
 from services.fine_planner.planner import FinePlanner, FinePlannerConfig
 
@@ -96,7 +105,7 @@ def opti_baseline(
     m = cfg.margin_m
     opti.subject_to(opti.bounded(m, x[0, 1:], length[0] - m))
     opti.subject_to(opti.bounded(m, x[1, 1:], length[1] - m))
-    opti.subject_to(opti.bounded(0, u[0, :], cfg.max_step_m))
+    opti.subject_to(opti.bounded(cfg.min_step_m, u[0, :], cfg.max_step_m))
     opti.subject_to(opti.bounded(-cfg.max_turn_rad, u[1, :], cfg.max_turn_rad))
     energy = 0
     for i in range(cfg.n_modes):
@@ -124,11 +133,56 @@ def opti_baseline(
     return ms, e, int(stats.get("iter_count", 0)), str(stats.get("return_status", ""))
 
 
+def fine_opti_baseline(
+    phi_f: np.ndarray, start: tuple[float, float], planner: FinePlanner, guess: np.ndarray | None
+) -> tuple[float, float, int, str]:
+    """Plain `casadi.Opti` transcription of the fine problem; returns (ms, E, iters, status).
+
+    Same Eq. 4 as `FinePlanner` (E of the T image poses + R |u|^2, y_t = y_{t-1} + u_t, the
+    same pose bounds and per-axis slew limits), written the obvious way: MX, one cosine
+    product per mode, IPOPT defaults, the build paid on every solve.
+    """
+    cfg, basis = planner.config, planner.basis
+    T = cfg.horizon
+    phi_k = map_coefficients(basis, validate_map(phi_f, cfg.map_shape))
+    start_a = np.asarray(start, dtype=float)
+    lower, upper = planner._bounds(start_a)
+    slew = np.radians(cfg.max_slew_deg)
+    opti = ca.Opti()
+    y = opti.variable(2, T)
+    u = y - ca.horzcat(ca.DM(start_a), y[:, :-1])
+    opti.subject_to(opti.bounded(lower[0], y[0, :], upper[0]))
+    opti.subject_to(opti.bounded(lower[1], y[1, :], upper[1]))
+    opti.subject_to(opti.bounded(-slew, ca.vec(u), slew))
+    energy = 0
+    for i in range(cfg.n_modes):
+        for j in range(cfg.n_modes):
+            f_k = ca.cos(basis.kappa_0[i] * (y[0, :] - basis.lower[0])) * ca.cos(
+                basis.kappa_1[j] * (y[1, :] - basis.lower[1])
+            )
+            c_k = ca.sum2(f_k) / (T * basis.h_k[i, j])
+            energy += basis.lambda_k[i, j] * (c_k - phi_k[i, j]) ** 2
+    opti.minimize(energy + cfg.control_weight * ca.sumsqr(u))
+    opti.solver("ipopt", {"print_time": False}, {"print_level": 0, "sb": "yes"})
+    if guess is not None:
+        opti.set_initial(y, guess.T)
+    t0 = time.perf_counter()
+    try:
+        sol = opti.solve()
+        states = sol.value(y)
+    except RuntimeError:
+        states = opti.debug.value(y)
+    ms = (time.perf_counter() - t0) * 1e3
+    stats = opti.stats()
+    e = ergodic_metric(basis, np.asarray(states).reshape(2, T).T, phi_k)
+    return ms, e, int(stats.get("iter_count", 0)), str(stats.get("return_status", ""))
+
+
 def _p(values: list[float], q: float) -> float:
     return float(np.percentile(values, q))
 
 
-def run(seed: int = 0, repeats: int = 2) -> dict:
+def measure(seed: int = 0, repeats: int = 2, quick: bool = False) -> dict:
     """Measure the planners; see the module docstring. Returns a flat dict of numbers."""
     rng = np.random.default_rng(seed)
     prior = coarse_prior()
@@ -179,23 +233,31 @@ def run(seed: int = 0, repeats: int = 2) -> dict:
 
     # Baseline: one start per map (it takes about a second each).
     cfg = coarse.config
-    b_ms, b_e, b_it, d_ms, d_e, ours = [], [], [], [], [], []
+    b_ms, b_e, b_it, d_ms, d_e, ours, ours_ms, ours_warm_ms = [], [], [], [], [], [], [], []
     for phi, start in zip(maps, starts, strict=True):
         guess = coarse.initial_guess(phi, start)
         ms, e, it, _ = opti_baseline(phi, start, cfg, guess)
         b_ms.append(ms)
         b_e.append(e)
         b_it.append(it)
-        ms, e, _, _ = opti_baseline(phi, start, cfg, None)
-        d_ms.append(ms)
-        d_e.append(e)
-        ours.append(coarse.plan(phi, start).ergodic_metric)
+        if not quick:
+            ms, e, _, _ = opti_baseline(phi, start, cfg, None)
+            d_ms.append(ms)
+            d_e.append(e)
+        plan = coarse.plan(phi, start)
+        ours.append(plan.ergodic_metric)
+        ours_ms.append(plan.solve_ms)
+        ours_warm_ms.append(coarse.replan(phi, plan.states[1], steps_executed=1).solve_ms)
+    out.update(
+        coarse_cold_ms_baseline_cases=float(np.median(ours_ms)),
+        coarse_warm_ms_baseline_cases=float(np.median(ours_warm_ms)),
+    )
     out.update(
         baseline_opti_ms=float(np.median(b_ms)),
         baseline_opti_ergodic_metric=float(np.mean(b_e)),
         baseline_opti_iterations=float(np.mean(b_it)),
-        baseline_opti_default_guess_ms=float(np.median(d_ms)),
-        baseline_opti_default_guess_ergodic_metric=float(np.mean(d_e)),
+        baseline_opti_default_guess_ms=float(np.median(d_ms)) if d_ms else None,
+        baseline_opti_default_guess_ergodic_metric=float(np.mean(d_e)) if d_e else None,
         coarse_ergodic_metric_baseline_cases=float(np.mean(ours)),
     )
 
@@ -221,9 +283,71 @@ def run(seed: int = 0, repeats: int = 2) -> dict:
         fine_ergodic_metric=float(np.mean(f_e)),
         fine_n_starts=FinePlannerConfig().n_starts,
     )
+    fb_ms, fb_e, fb_it, fo_ms, fo_e = [], [], [], [], []
+    horizon = fine.config.horizon
+    for phi in f_maps:
+        for yaw, pitch in f_starts[: 2 if quick else 4]:
+            plan = fine.plan(yaw, pitch, phi)
+            fo_ms.append(plan.solve_ms)
+            fo_e.append(plan.ergodic_metric)
+            p_k = map_coefficients(fine.basis, validate_map(phi, fine.config.map_shape))
+            start = np.array([yaw, pitch])
+            lower, upper = fine._bounds(start)
+            guess = fine._guesses(start, p_k, np.zeros_like(p_k), 1.0 / horizon, horizon,
+                                  lower, upper)[0]
+            ms, e, it, _ = fine_opti_baseline(phi, (yaw, pitch), fine, guess)
+            fb_ms.append(ms)
+            fb_e.append(e)
+            fb_it.append(it)
+    out.update(
+        fine_ms_baseline_cases=float(np.median(fo_ms)),
+        fine_ergodic_metric_baseline_cases=float(np.mean(fo_e)),
+        baseline_fine_opti_ms=float(np.median(fb_ms)),
+        baseline_fine_opti_ergodic_metric=float(np.mean(fb_e)),
+        baseline_fine_opti_iterations=float(np.mean(fb_it)),
+    )
     out["targets"] = TARGETS
     return out
 
 
+def run(argv: list[str] | None = None) -> dict:
+    """`measure` in the common shape of `report`."""
+    flags = set(argv or [])
+    if flags - {"--quick"}:
+        raise SystemExit(f"bench planners: unknown options {sorted(flags)} (--quick)")
+    quick = "--quick" in flags
+    m = measure(repeats=1 if quick else 2, quick=quick)
+    figures = {k: m[k] for k in (
+        "coarse_cold_ms_p50", "coarse_warm_ms_p50", "coarse_cold_ms_baseline_cases",
+        "coarse_warm_ms_baseline_cases", "coarse_ergodic_metric_baseline_cases",
+        "fine_ms_p50", "fine_ms_baseline_cases", "fine_ergodic_metric_baseline_cases",
+    )}
+    raw = {k: m[k] for k in (
+        "baseline_opti_ms", "baseline_opti_ergodic_metric", "baseline_opti_iterations",
+        "baseline_fine_opti_ms", "baseline_fine_opti_ergodic_metric",
+    )}
+    ratios = {
+        "coarse_cold_over_opti": ratio(
+            m["coarse_cold_ms_baseline_cases"], m["baseline_opti_ms"], "<= 0.025"
+        ),
+        "coarse_warm_over_opti": ratio(
+            m["coarse_warm_ms_baseline_cases"], m["baseline_opti_ms"], "<= 0.01"
+        ),
+        "coarse_metric_over_opti": ratio(
+            m["coarse_ergodic_metric_baseline_cases"], m["baseline_opti_ergodic_metric"], "<= 1.0"
+        ),
+        "fine_over_opti": ratio(
+            m["fine_ms_baseline_cases"], m["baseline_fine_opti_ms"], "<= 0.1"
+        ),
+        "fine_metric_over_opti": ratio(
+            m["fine_ergodic_metric_baseline_cases"], m["baseline_fine_opti_ergodic_metric"],
+            "<= 1.0",
+        ),
+    }
+    return report("planners", figures, raw, ratios, m)
+
+
 if __name__ == "__main__":
-    print(json.dumps(run(), default=float))
+    import sys
+
+    print(json.dumps(run(sys.argv[1:]), default=float))
