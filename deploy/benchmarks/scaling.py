@@ -109,6 +109,7 @@ def plot(result: dict[str, Any], path: Path) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     d = result["details"]
     fig, axes = plt.subplots(1, 3, figsize=(12, 3.6), constrained_layout=True)
@@ -126,6 +127,7 @@ def plot(result: dict[str, Any], path: Path) -> None:
         lin = np.asarray(xs, float) / xs[0] * pts[0]["cold_ms_p50"]
         ax.loglog(xs, lin, "k:", label="linear from the first")
         ax.set_xticks(xs, [str(x) for x in xs])
+        ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
         ax.set_xlabel(xlabel)
         ax.set_ylabel("p50 [ms]")
         ax.grid(True, which="both", alpha=0.3)
