@@ -13,9 +13,11 @@ rules plus two benchmark roles) a router runs in this process and a peer process
 - the intake's refusals: the reply time of a ``too_large`` payload and of a strict-schema
   rejection, against the façade's p50 of a good request.
 
-Reported: each figure, its raw baseline, the ratio (façade / raw; secured / insecure), and
-the goals (issue 18: p50 <= 1.3x raw get, pub/sub >= 0.6x raw; issue 12: secured p50 <= 1.3x
-insecure, 1 KB throughput >= 0.7x insecure).
+Reported in the common shape of `report`: the secured and insecure façade's figures, the raw
+zenoh figures on the same router, and the ratios (façade / raw; secured / insecure) with their
+goals (issue 18: p50 <= 1.3x raw get, pub/sub >= 0.6x raw; issue 12: secured p50 <= 1.3x
+insecure, 1 KB throughput >= 0.7x insecure; a refusal's round trip <= 1.1x a good one's).
+``--quick`` measures a quarter of the requests and a fifth of the floods.
 """
 
 from __future__ import annotations

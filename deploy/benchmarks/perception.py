@@ -21,9 +21,11 @@ details. Needs the ``bench`` extra (onnx, onnxruntime, onnxscript).
 from __future__ import annotations
 
 import json
+import logging
 import sys
 import tempfile
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -47,6 +49,11 @@ def _session(path: Path) -> Any:
 def _export(net: Any, path: Path) -> str:
     """ONNX export of ``net``; returns which exporter wrote it."""
     import torch
+
+    # the exporter's chatter (torchvision ops it skips, pytree deprecations) is not ours
+    logging.getLogger("torch.onnx").setLevel(logging.ERROR)
+    warnings.filterwarnings("ignore", category=FutureWarning)
+    warnings.filterwarnings("ignore", category=DeprecationWarning)
 
     x = torch.zeros(1, 3, 128, 128).contiguous(memory_format=torch.channels_last)
     names = {"input_names": ["x"], "output_names": ["mask", "cls"]}

@@ -15,6 +15,11 @@ for the map update, none for the plan: the map enters the NLP only through phi_k
 ``coarse_cold_T192_over_T48`` <= 4 means no worse than linear in T. A plot of the three
 curves is written next to the JSON (``--plot FILE``, default ``runs/bench/scaling.png``).
 ``--quick``: one map, two starts.
+
+``--missions 30,90,270,540``: also whole bl-eto missions (seed 0, `mission.run_mission`) of
+those mission minutes, one after the other: wall time and peak RSS per process against the
+mission's length (issue 18: memory flat, wall time linear), plotted to ``<plot>-missions.png``.
+A 540-minute mission takes ~7 min of wall time here; it is not part of ``all``.
 """
 
 from __future__ import annotations
@@ -138,13 +143,66 @@ def plot(result: dict[str, Any], path: Path) -> None:
     plt.close(fig)
 
 
+def mission_points(minutes: list[float]) -> dict[str, dict[str, Any]]:
+    """Wall time, images and peak RSS of bl-eto missions of each length [mission minutes]."""
+    from deploy.benchmarks.mission import run_mission
+
+    out = {}
+    for m in minutes:
+        print(f"bench scaling: a {m:g}-minute mission ...", file=sys.stderr, flush=True)
+        r = run_mission("bl-eto", 0, m)
+        if "error" in r:
+            raise RuntimeError(f"{m:g}-minute mission failed: {r['error']}")
+        out[f"{m:g}"] = {
+            "mission_wall_s": r["mission_wall_s"], "run_wall_s": r["run_wall_s"],
+            "images": r["images"], "path_length_m": r["path_length_m"],
+            "peak_rss_mb": r["peak_rss_mb"], "peak_rss_mb_total": sum(r["peak_rss_mb"].values()),
+            "wall_s_per_mission_minute": r["mission_wall_s"] / m,
+        }
+    return out
+
+
+def plot_missions(points: dict[str, dict[str, Any]], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    xs = [float(k) for k in points]
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.6), constrained_layout=True)
+    walls = [p["mission_wall_s"] for p in points.values()]
+    axes[0].plot(xs, walls, "o-", label="mission wall")
+    axes[0].plot(xs, [walls[0] / xs[0] * x for x in xs], "k:", label="linear from the first")
+    axes[0].set_xlabel("mission length [mission minutes]")
+    axes[0].set_ylabel("wall [s]")
+    names = sorted({n for p in points.values() for n in p["peak_rss_mb"]})
+    for n in names:
+        axes[1].plot(xs, [p["peak_rss_mb"].get(n, np.nan) for p in points.values()], "o-",
+                     label=n)
+    axes[1].set_xlabel("mission length [mission minutes]")
+    axes[1].set_ylabel("peak RSS [MB]")
+    axes[1].legend(fontsize=6, ncol=2)
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(fontsize=7)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def run(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(prog="python -m deploy.bench scaling")
     parser.add_argument("--quick", action="store_true", help="one map, two starts per point")
     parser.add_argument("--plot", type=Path, default=REPO / "runs" / "bench" / "scaling.png")
+    parser.add_argument("--missions", help="comma-separated mission minutes, e.g. 30,90,270,540")
+    parser.add_argument("--only-missions", action="store_true", help="skip the planner points")
     args = parser.parse_args(argv or [])
     details: dict[str, Any] = {"date": time.strftime("%Y-%m-%d", time.gmtime()),
                                "horizon": {}, "modes": {}, "grid": {}}
+    if args.only_missions:
+        if not args.missions:
+            parser.error("--only-missions needs --missions")
+        return _missions(args, details, {}, {})
     for t in HORIZONS:
         print(f"bench scaling: T = {t} ...", file=sys.stderr, flush=True)
         details["horizon"][str(t)] = coarse_point(t, 10, 100, args.quick)
@@ -179,4 +237,27 @@ def run(argv: list[str] | None = None) -> dict:
     result = report("scaling", figures, {}, ratios, details)
     plot(result, args.plot)
     details["plot"] = str(args.plot)
+    if args.missions:
+        return _missions(args, details, figures, ratios)
     return result
+
+
+def _missions(args: argparse.Namespace, details: dict[str, Any], figures: dict[str, Any],
+              ratios: dict[str, Any]) -> dict:
+    minutes = sorted(float(m) for m in args.missions.split(","))
+    pts = mission_points(minutes)
+    details["missions"] = pts
+    first, last = pts[f"{minutes[0]:g}"], pts[f"{minutes[-1]:g}"]
+    for key, p in pts.items():
+        figures[f"mission_wall_s_{key}min"] = p["mission_wall_s"]
+        figures[f"peak_rss_mb_total_{key}min"] = p["peak_rss_mb_total"]
+    ratios[f"wall_per_minute_{minutes[-1]:g}_over_{minutes[0]:g}"] = ratio(
+        last["wall_s_per_mission_minute"], first["wall_s_per_mission_minute"], "<= 1.1"
+    )
+    ratios[f"peak_rss_total_{minutes[-1]:g}_over_{minutes[0]:g}"] = ratio(
+        last["peak_rss_mb_total"], first["peak_rss_mb_total"], "<= 1.1"
+    )
+    mission_plot = args.plot.with_name(args.plot.stem + "-missions.png")
+    plot_missions(pts, mission_plot)
+    details["missions_plot"] = str(mission_plot)
+    return report("scaling", figures, {}, ratios, details)

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import re
 import statistics
 import subprocess
 import sys
@@ -44,6 +45,7 @@ from deploy.benchmarks import sim_core
 from deploy.benchmarks.report import ratio, report
 
 REPO = Path(__file__).resolve().parents[2]
+CHECKPOINTS = re.compile(r"(\d+) checkpoints in ([\d.]+) s wall \(([\d.]+) ms each\)")
 ROVER = "bench"
 KEYS = RoverKeys(ROVER)
 
@@ -95,17 +97,24 @@ def run(argv: list[str] | None = None) -> dict:
         security = RouterSecurity(pki_dir=pki, rover_ids=[ROVER])
         with Router(["tls/127.0.0.1:0"], security=security) as router:
             endpoint = next(loc for loc in router.locators if "127.0.0.1" in loc)
-            proc = subprocess.Popen(
-                [sys.executable, "-m", "sim_bridge", "--connect", endpoint, "--rover-id", ROVER,
-                 "--pki", pki, "--log-level", "WARNING",
-                 "--set", f'state_dir="{Path(tmp) / "state"}"'],
-                cwd=REPO,
-            )
-            try:
-                service = asyncio.run(_measure(endpoint, pki, n_captures))
-            finally:
-                proc.terminate()
-                proc.wait(timeout=10)
+            log_path = Path(tmp) / "sim_bridge.log"
+            with log_path.open("w") as log:
+                proc = subprocess.Popen(
+                    [sys.executable, "-m", "sim_bridge", "--connect", endpoint, "--rover-id",
+                     ROVER, "--pki", pki, "--log-level", "INFO",
+                     "--set", f'state_dir="{Path(tmp) / "state"}"'],
+                    cwd=REPO, stdout=log, stderr=subprocess.STDOUT,
+                )
+                try:
+                    service = asyncio.run(_measure(endpoint, pki, n_captures))
+                finally:
+                    proc.terminate()
+                    proc.wait(timeout=10)
+            found = CHECKPOINTS.findall(log_path.read_text(errors="replace"))
+            if found:  # the durable checkpoint after every request (issue 14), fsynced
+                n, _wall_s, each_ms = found[-1]
+                service["checkpoints"] = int(n)
+                service["checkpoint_ms_mean"] = float(each_ms)
     print("bench sim: bare simulator ...", file=sys.stderr, flush=True)
     core = sim_core.run(n_captures=n_captures)
     figures = {
@@ -127,4 +136,6 @@ def run(argv: list[str] | None = None) -> dict:
             service["capture_ms_p50"], core["raw_render_ms_p50"], "<= 1.27"
         ),
     }
+    if "checkpoint_ms_mean" in service:
+        figures["service_checkpoint_ms_mean"] = service["checkpoint_ms_mean"]
     return report("sim", figures, raw, ratios, {"service": service, "core": core})
