@@ -7,9 +7,11 @@ In the same run:
 - ``capture_ms_p50``: the wall time of a capture request over the bus (render, sky fill,
   segmentation, the truth published, encode, transfer, decode) over the mast sweep
   `sim_core.capture_angles` of the default world (seed 0);
-- ``core``: the bare simulator (`sim_core`, no bus) on the same world and angles, whose
-  ``capture_ms_p50`` is ``Simulation.capture()`` and ``raw_render_ms_p50`` the bare
-  ``pybullet.getCameraImage`` of the same scene;
+- interleaved with it, view by view (the order alternating): ``bare_capture_ms_p50``, a
+  ``Simulation.capture()`` of the same view in a bare simulator of the same world and
+  configuration in this process, and ``raw_render_ms_p50``, the bare
+  ``pybullet.getCameraImage`` of it (`sim_core.raw_render`);
+- ``core``: `sim_core` afterwards (its own captures and the bare drive tour);
 - ``drive_realtime_factor``: mission seconds per wall second of drive requests (physics only).
 
 Ratios (issue 18): capture through the service / bare capture <= 1.15, bare capture / raw
@@ -43,6 +45,8 @@ from common.security import ensure_pki
 from common.wiring import roles
 from deploy.benchmarks import sim_core
 from deploy.benchmarks.report import ratio, report
+from sim_bridge.simulation import Simulation
+from sim_bridge.world import World
 
 REPO = Path(__file__).resolve().parents[2]
 CHECKPOINTS = re.compile(r"(\d+) checkpoints in ([\d.]+) s wall \(([\d.]+) ms each\)")
@@ -50,23 +54,38 @@ ROVER = "bench"
 KEYS = RoverKeys(ROVER)
 
 
-async def _measure(endpoint: str, pki: str, n_captures: int) -> dict[str, float]:
+async def _measure(endpoint: str, pki: str, n_captures: int, bare: Simulation
+                   ) -> dict[str, float]:
+    """The service's captures interleaved with the bare simulator's and raw renders of the
+    same view (``bare``: the same world and configuration, in this process), then drives."""
     security = BusSecurity(mode="mtls", pki_dir=pki, role="executive")
     async with Bus(BusConfig(connect=[endpoint], security=security)) as bus:
         if await bus.wait_alive([KEYS.alive("sim_bridge")], timeout=60):
             raise RuntimeError("sim_bridge did not come up")
         out: dict[str, float] = {}
         angles = sim_core.capture_angles(n_captures + 2)
-        ms = []
+        ms, bare_ms, raw_ms = [], [], []
         for k, (yaw, pitch) in enumerate(angles):
             await bus.request(KEYS.point_camera, PointCameraRequest(yaw=yaw, pitch=pitch),
                               PointCameraReply)
-            t0 = time.perf_counter()
-            await bus.request(KEYS.capture, Empty(), Image)
-            if k >= 2:
-                ms.append((time.perf_counter() - t0) * 1e3)
+            bare.set_camera(yaw, pitch)
+            steps = ("service", "bare", "raw") if k % 2 else ("raw", "bare", "service")
+            for step in steps:  # alternate the order, so load and caches hit all three alike
+                t0 = time.perf_counter()
+                if step == "service":
+                    await bus.request(KEYS.capture, Empty(), Image)
+                elif step == "bare":
+                    bare.capture()
+                else:
+                    sim_core.raw_render(bare)
+                if k >= 2:
+                    {"service": ms, "bare": bare_ms, "raw": raw_ms}[step].append(
+                        (time.perf_counter() - t0) * 1e3
+                    )
         out["capture_ms_p50"] = statistics.median(ms)
         out["capture_ms_max"] = max(ms)
+        out["bare_capture_ms_p50"] = statistics.median(bare_ms)
+        out["raw_render_ms_p50"] = statistics.median(raw_ms)
         pose = await bus.request(KEYS.pose, Empty(), RoverState)
         x, y, h = pose.x, pose.y, pose.heading
         sim_s = wall_s = dist = 0.0
@@ -105,9 +124,13 @@ def run(argv: list[str] | None = None) -> dict:
                      "--set", f'state_dir="{Path(tmp) / "state"}"'],
                     cwd=REPO, stdout=log, stderr=subprocess.STDOUT,
                 )
+                world_cfg, sim_cfg = sim_core.mission_sim()
+                bare = Simulation(World.generate(world_cfg),
+                                  sim_cfg.model_copy(update={"cache_dir": str(Path(tmp))}))
                 try:
-                    service = asyncio.run(_measure(endpoint, pki, n_captures))
+                    service = asyncio.run(_measure(endpoint, pki, n_captures, bare))
                 finally:
+                    bare.close()
                     proc.terminate()
                     proc.wait(timeout=10)
             found = CHECKPOINTS.findall(log_path.read_text(errors="replace"))
@@ -119,21 +142,21 @@ def run(argv: list[str] | None = None) -> dict:
     core = sim_core.run(n_captures=n_captures)
     figures = {
         "service_capture_ms_p50": service["capture_ms_p50"],
+        "bare_capture_ms_p50": service["bare_capture_ms_p50"],
         "service_drive_realtime_factor": service["drive_realtime_factor"],
-        "bare_capture_ms_p50": core["capture_ms_p50"],
         "bare_drive_realtime_factor": core["drive_realtime_factor"],
         "bare_drive_m_per_wall_s": core["drive_m_per_wall_s"],
     }
-    raw = {"raw_render_ms_p50": core["raw_render_ms_p50"]}
-    ratios = {
+    raw = {"raw_render_ms_p50": service["raw_render_ms_p50"]}
+    ratios = {  # the three measured interleaved, view by view
         "service_capture_over_bare_capture": ratio(
-            service["capture_ms_p50"], core["capture_ms_p50"], "<= 1.15"
+            service["capture_ms_p50"], service["bare_capture_ms_p50"], "<= 1.15"
         ),
         "bare_capture_over_raw_render": ratio(
-            core["capture_ms_p50"], core["raw_render_ms_p50"], "<= 1.1"
+            service["bare_capture_ms_p50"], service["raw_render_ms_p50"], "<= 1.1"
         ),
         "service_capture_over_raw_render": ratio(
-            service["capture_ms_p50"], core["raw_render_ms_p50"], "<= 1.27"
+            service["capture_ms_p50"], service["raw_render_ms_p50"], "<= 1.27"
         ),
     }
     if "checkpoint_ms_mean" in service:
