@@ -148,3 +148,19 @@ def read(out: Path) -> dict[str, Any] | None:
         return json.loads((Path(out) / RUN_FILE).read_text())
     except (OSError, json.JSONDecodeError):
         return None
+
+
+def outcome(report: Mapping[str, Any]) -> dict[str, Any]:
+    """``report`` as two runs of the same mission must agree on it: without wall time, the
+    run's own mission id and the processes' health (restarts, kills and exit codes are how the
+    run went), but for what was missing at the end."""
+    out = {k: v for k, v in report.items() if k != "wall_s"}
+    run = dict(out.get("run", {}))
+    run.pop("mission_id", None)
+    config = dict(run.get("config", {}))
+    config["common"] = {k: v for k, v in config.get("common", {}).items() if k != "mission_id"}
+    run["config"] = config
+    out["run"] = run
+    if "health" in out:
+        out["health"] = {"missing": out["health"].get("missing", [])}
+    return out

@@ -24,6 +24,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from common import runinfo
 from deploy.benchmarks.mission import STOPPED
 
 REPO = Path(__file__).resolve().parents[2]
@@ -73,16 +74,8 @@ def _mission(out: Path, minutes: float, record: bool) -> dict:
 
 
 def _stable(report: dict) -> dict:
-    """What must not depend on the recorder: the report but for wall time, the processes'
-    health (the recorder is one more process) and the run's own mission id."""
-    out = {k: v for k, v in report.items() if k not in ("wall_s", "health")}
-    run = dict(out.get("run", {}))
-    run.pop("mission_id", None)
-    config = dict(run.get("config", {}))
-    config["common"] = {k: v for k, v in config.get("common", {}).items() if k != "mission_id"}
-    run["config"] = config
-    out["run"] = run
-    return out
+    """What must not depend on the recorder (one more process): the run's outcome."""
+    return runinfo.outcome(report)
 
 
 def run(minutes: float = MINUTES, pairs: int = PAIRS) -> dict:

@@ -74,3 +74,21 @@ def test_collect_is_deterministic_and_round_trips(tmp_path: Path) -> None:
     assert runinfo.read(tmp_path) is None
     runinfo.write(tmp_path, info)
     assert runinfo.read(tmp_path) == info
+
+
+def test_two_runs_of_one_mission_agree_on_their_outcome_however_their_processes_fared() -> None:
+    from common.runinfo import outcome
+
+    def report(mission_id: str, wall: float, restarts: int, missing: list[str]) -> dict:
+        return {
+            "rocks_found": 12, "wall_s": wall,
+            "run": {"mission_id": mission_id, "seed": 3,
+                    "config": {"common": {"mission_id": mission_id, "x": 1}}},
+            "health": {"services": {"router": {"restarts": restarts}}, "missing": missing},
+        }
+
+    a, b = report("m-a", 70.0, 0, []), report("m-b", 91.0, 2, [])
+    assert outcome(a) == outcome(b)
+    assert outcome(a) != outcome(report("m-c", 70.0, 0, ["link"]))  # a lost service shows
+    assert outcome(a) != outcome({**a, "rocks_found": 11})
+    assert outcome(a)["run"]["config"]["common"] == {"x": 1} and "mission_id" in a["run"]
