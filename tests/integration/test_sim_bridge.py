@@ -213,6 +213,8 @@ async def test_a_retry_after_a_restart_gets_the_committed_answer(
     await _gone(bus, keys)
     again = start_service("sim_bridge", *mission, rover_id="simretry")
     await _alive(bus, keys, again)
+    restored = await bus.request(keys.pose, Empty(), RoverState)  # up and answering
+    assert restored.time_s == first.time_s, again.log()
     retried = await bus.request(keys.advance, step, AdvanceReply, request_id="m:3:0")
     assert retried == first
     assert "answered from the checkpoint" in again.log()
