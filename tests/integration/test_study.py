@@ -175,6 +175,9 @@ def test_a_mission_past_its_time_limit_is_stopped_and_recorded(tmp_path: Path) -
     assert rec["status"] == "failed" and rec["error"] == "timed out after 3 s"
     assert rec["report"] is None and Path(rec["log"]).exists()
     assert rec["log"] == str(Path(rec["dir"]) / "up.log")  # its tail: empty if stopped early
-    assert not any(rec["dir"] in cmd for _, _, cmd in processes())  # every process stopped
+    deadline = time.monotonic() + 10.0  # every process stopped (a killed one takes a moment)
+    while any(rec["dir"] in cmd for _, _, cmd in processes()) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not any(rec["dir"] in cmd for _, _, cmd in processes())
     table = json.loads((tmp_path / "slow" / "table.json").read_text())
     assert table["rows"][0]["failed_seeds"] == [2] and table["rows"][0]["trials"] == 0
