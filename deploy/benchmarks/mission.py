@@ -38,6 +38,17 @@ IN_REQUESTS = re.compile(r"wall time in requests ([\d.]+) s: (.*)$", re.MULTILIN
 REQUEST_PART = re.compile(r"(\w+) ([\d.]+) s/(\d+)")
 
 
+def cpu_seconds_by_service(logs: Path) -> dict[str, float]:
+    """CPU seconds of every service of a run, from the last "stopped (... s cpu)" line of its
+    log in ``logs``."""
+    cpu = {}
+    for log in sorted(logs.glob("*.log")):
+        match = STOPPED.findall(log.read_text(errors="replace"))
+        if match:
+            cpu[log.stem] = float(match[-1][1])
+    return cpu
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -133,12 +144,7 @@ def run_mission(method: str, seed: int, minutes: float) -> dict:
                     "fine_replans"):
             result[key] = rep.get(key)
         result["mission_wall_s"] = rep.get("wall_s")
-        cpu = {}
-        for log in sorted((out / "logs").glob("*.log")):
-            match = STOPPED.findall(log.read_text(errors="replace"))
-            if match:
-                cpu[log.stem] = float(match[-1][1])
-        result["cpu_s_by_service"] = cpu
+        result["cpu_s_by_service"] = cpu_seconds_by_service(out / "logs")
         executive_log = out / "logs" / "executive.log"
         text = executive_log.read_text(errors="replace") if executive_log.exists() else ""
         spent = IN_REQUESTS.findall(text)
@@ -148,7 +154,7 @@ def run_mission(method: str, seed: int, minutes: float) -> dict:
             result["executive_wall_s_by_request"] = {
                 k: {"s": float(v), "calls": int(n)} for k, v, n in REQUEST_PART.findall(parts)
             }
-        result["cpu_s_total"] = sum(cpu.values())
+        result["cpu_s_total"] = sum(result["cpu_s_by_service"].values())
     return result
 
 

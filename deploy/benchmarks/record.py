@@ -25,7 +25,7 @@ import time
 from pathlib import Path
 
 from common import runinfo
-from deploy.benchmarks.mission import STOPPED
+from deploy.benchmarks.mission import cpu_seconds_by_service
 
 REPO = Path(__file__).resolve().parents[2]
 MINUTES = 90.0
@@ -55,12 +55,7 @@ def _mission(out: Path, minutes: float, record: bool) -> dict:
     report = json.loads(report_path.read_text())
     result["report"] = report
     result["mission_wall_s"] = report["wall_s"]
-    cpu = {}
-    for log in sorted((out / "logs").glob("*.log")):
-        match = STOPPED.findall(log.read_text(errors="replace"))
-        if match:
-            cpu[log.stem] = float(match[-1][1])
-    result["cpu_s_by_service"] = cpu
+    result["cpu_s_by_service"] = cpu_seconds_by_service(out / "logs")
     mcap = out / "mission.mcap"
     if mcap.exists():
         from mcap.reader import make_reader
