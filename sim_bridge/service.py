@@ -32,7 +32,6 @@ from common.durable import PublicationLog, current_request_id
 from common.messages import (
     AdvanceReply,
     AdvanceRequest,
-    CameraPose,
     ClockTick,
     DemReply,
     DriveReply,
@@ -43,7 +42,6 @@ from common.messages import (
     HistoryRequest,
     Image,
     ImageTruth,
-    Intrinsics,
     Message,
     OrbitalData,
     PointCameraReply,
@@ -54,7 +52,7 @@ from common.service import Service, ServiceConfig
 from sim_bridge import simulation as sim_mod
 from sim_bridge.checkpoint import SimCheckpoint
 from sim_bridge.simulation import SimConfig, Simulation
-from sim_bridge.truth import ground_truth, image_truth, regions
+from sim_bridge.truth import capture_pose, ground_truth, image_truth, regions
 from sim_bridge.world import World, WorldConfig
 
 T = TypeVar("T")
@@ -276,18 +274,7 @@ class SimBridge(Service):
         itself for observers (tap, recorder)."""
         self.checkpoint.images += 1
         image_id = f"{self.config.rover_id}-img{self.checkpoint.images:05d}"
-        intr = cap.intrinsics
-        pose = CameraPose(
-            position=np.asarray(cap.camera_position, dtype=float),
-            R_world_cam=np.asarray(cap.R_world_cam, dtype=float),
-            yaw=cap.yaw,
-            pitch=cap.pitch,
-            body_heading=cap.rover.heading,
-            R_world_body=np.asarray(cap.rover.R_world_body, dtype=float),
-        )
-        intrinsics = Intrinsics(
-            width=intr.width, height=intr.height, fx=intr.fx, fy=intr.fy, cx=intr.cx, cy=intr.cy
-        )
+        pose, intrinsics = capture_pose(cap)
         self._publish_logged(
             "image_truth",
             image_truth(self.world, image_id, cap.time_s, cap.segmentation, pose, intrinsics),

@@ -20,8 +20,25 @@ from common.messages import (
     RockTruth,
 )
 from sim_bridge.labels import label_from_segmentation
-from sim_bridge.simulation import Simulation
+from sim_bridge.simulation import Capture, Simulation
 from sim_bridge.world import World
+
+
+def capture_pose(cap: Capture) -> tuple[CameraPose, Intrinsics]:
+    """The camera pose and intrinsics of a capture, as the wire messages carry them."""
+    intr = cap.intrinsics
+    pose = CameraPose(
+        position=np.asarray(cap.camera_position, dtype=float),
+        R_world_cam=np.asarray(cap.R_world_cam, dtype=float),
+        yaw=cap.yaw,
+        pitch=cap.pitch,
+        body_heading=cap.rover.heading,
+        R_world_body=np.asarray(cap.rover.R_world_body, dtype=float),
+    )
+    intrinsics = Intrinsics(
+        width=intr.width, height=intr.height, fx=intr.fx, fy=intr.fy, cx=intr.cx, cy=intr.cy
+    )
+    return pose, intrinsics
 
 
 def regions(world: World) -> list[Region]:

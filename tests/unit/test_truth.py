@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 
 from common.mast import clamp_to_mast
-from common.messages import CameraPose, Image, Intrinsics
+from common.messages import Image
 from sim_bridge.simulation import SimConfig, Simulation
-from sim_bridge.truth import ground_truth, image_truth, recorded_image_truth
+from sim_bridge.truth import capture_pose, ground_truth, image_truth, recorded_image_truth
 from sim_bridge.world import World, WorldConfig
 
 SEED = 3
@@ -38,18 +38,7 @@ def sims(world: World, tmp_path_factory: pytest.TempPathFactory):
 
 
 def _image(cap, image_id: str) -> Image:
-    intr = cap.intrinsics
-    pose = CameraPose(
-        position=np.asarray(cap.camera_position, dtype=float),
-        R_world_cam=np.asarray(cap.R_world_cam, dtype=float),
-        yaw=cap.yaw,
-        pitch=cap.pitch,
-        body_heading=cap.rover.heading,
-        R_world_body=np.asarray(cap.rover.R_world_body, dtype=float),
-    )
-    intrinsics = Intrinsics(
-        width=intr.width, height=intr.height, fx=intr.fx, fy=intr.fy, cx=intr.cx, cy=intr.cy
-    )
+    pose, intrinsics = capture_pose(cap)
     return Image(image_id=image_id, time_s=cap.time_s, rgb=cap.rgb, pose=pose,
                  intrinsics=intrinsics)
 
