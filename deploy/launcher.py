@@ -258,8 +258,9 @@ class Supervisor:
         self._watchers.append(asyncio.ensure_future(self._watch(child)))
 
     async def _spawn(self, child: Child) -> None:
+        """Start ``child`` behind `deploy.guard` (it gets SIGTERM if this process dies)."""
         child.proc = await asyncio.create_subprocess_exec(
-            *child.argv,
+            *guarded(child.argv),
             stdin=asyncio.subprocess.DEVNULL,
             stdout=asyncio.subprocess.PIPE,
             stderr=asyncio.subprocess.STDOUT,
@@ -269,6 +270,11 @@ class Supervisor:
         )
         child.started_at = time.monotonic()
         child.last_beat = None
+        if self.stopping:  # stop_all began while it was being started: it could not see it
+            log.warning("%s started while stopping: killing it", child.spec.name)
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(child.proc.pid, signal.SIGKILL)
+            return
         log.info("started %s (pid %d)", child.spec.name, child.proc.pid)
 
     # logs -----------------------------------------------------------------------------
@@ -490,6 +496,11 @@ class Supervisor:
         for task in self._watchers:
             with contextlib.suppress(Exception):
                 await asyncio.wait_for(task, 2.0)
+
+
+def guarded(argv: list[str]) -> list[str]:
+    """``argv`` run by `deploy.guard`, which arms the parent-death signal and execs it."""
+    return [sys.executable, "-m", "deploy.guard", str(os.getpid()), "--", *argv]
 
 
 def python_argv(module: str, args: list[str]) -> list[str]:

@@ -70,7 +70,7 @@ def new_attempt_dir(mission_dir: Path) -> tuple[int, Path]:
 
 
 def up_argv(spec: MissionSpec, out: Path, port: int, config: Path) -> list[str]:
-    """up.py's command line, behind `deploy.study.guard` (stopped if its parent dies)."""
+    """up.py's command line, behind `deploy.guard` (stopped if its parent dies)."""
     deployment = Path(spec.deployment)
     argv = [
         sys.executable,
@@ -93,7 +93,7 @@ def up_argv(spec: MissionSpec, out: Path, port: int, config: Path) -> list[str]:
     ]
     for item in spec.overrides:
         argv += ["--set", item]
-    return [sys.executable, "-m", "deploy.study.guard", str(os.getpid()), "--", *argv]
+    return [sys.executable, "-m", "deploy.guard", str(os.getpid()), "--", *argv]
 
 
 def mission_env(cpus: float) -> dict[str, str]:

@@ -178,6 +178,7 @@ def test_a_mission_past_its_time_limit_is_stopped_and_recorded(tmp_path: Path) -
     deadline = time.monotonic() + 10.0  # every process stopped (a killed one takes a moment)
     while any(rec["dir"] in cmd for _, _, cmd in processes()) and time.monotonic() < deadline:
         time.sleep(0.1)
-    assert not any(rec["dir"] in cmd for _, _, cmd in processes())
+    left = [cmd for _, _, cmd in processes() if rec["dir"] in cmd]
+    assert not left, f"still running: {left}\nup.log:\n{Path(rec['log']).read_text()}"
     table = json.loads((tmp_path / "slow" / "table.json").read_text())
     assert table["rows"][0]["failed_seeds"] == [2] and table["rows"][0]["trials"] == 0
