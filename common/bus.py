@@ -309,6 +309,21 @@ class ReplyCache:
             self._items.popitem(last=False)
 
 
+def reply_handler(
+    on_reply: Callable[[Any], None], on_drop: Callable[[], None]
+) -> zenoh.handlers.Callback:
+    """The handler of a query's replies, run on the zenoh thread that receives them.
+
+    zenoh-python's default (``indirect=True``) starts a new Python thread for every query to
+    run the callbacks in: two thirds of a 1 KB request's round trip on a quiet machine
+    (``python -m deploy.bench bus``). These callbacks only copy the payload and hand off to
+    the loop, and every zenoh call that can block releases the GIL, so running them directly
+    is safe; a process holding the GIL in C code (a render, an NLP) delays its own replies
+    either way.
+    """
+    return zenoh.handlers.Callback(on_reply, on_drop, indirect=False)
+
+
 def _error(code: ErrorCode, reason: str) -> bytes:
     return encode(ErrorReply(code=code, reason=safe_text(reason, MAX_REASON)))
 
@@ -521,7 +536,9 @@ class Bus:
                 return
             inbox.put(query)
 
-        queryable = self.session.declare_queryable(key, on_query)
+        queryable = self.session.declare_queryable(
+            key, zenoh.handlers.Callback(on_query, indirect=False)
+        )
 
         class _Closer:
             def close(self_inner) -> None:
@@ -657,7 +674,7 @@ class Bus:
         assert self.session is not None, "the bus is not open"
         self.session.get(
             key,
-            zenoh.handlers.Callback(on_reply, on_drop),
+            reply_handler(on_reply, on_drop),
             payload=encode(msg),
             attachment=meta.pack(),
             timeout=timeout,
@@ -714,7 +731,7 @@ class Bus:
 
         assert self.session is not None, "the bus is not open"
         self.session.liveliness().get(
-            pattern, zenoh.handlers.Callback(on_reply, on_drop), timeout=timeout
+            pattern, reply_handler(on_reply, on_drop), timeout=timeout
         )
         await asyncio.wait_for(fut, timeout + 2.0)
         return sorted(keys)

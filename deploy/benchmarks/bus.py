@@ -7,7 +7,8 @@ For each bus (``insecure``: plain tcp; ``secure``: mutual TLS and the full gener
 rules plus two benchmark roles) a router runs in this process and a peer process serves:
 
 - request/reply, 1 KB: the façade (`Bus.request` -> `Bus.serve`, msgpack encode/decode and the
-  intake checks) against a raw zenoh ``get`` answered from the queryable's callback;
+  intake checks) against a raw zenoh ``get`` answered from the queryable's callback, one of
+  each in turn;
 - pub/sub, 1 KB and 100 KB: messages received by a `Bus.subscribe` (decoded) against a raw
   subscriber callback, while the peer floods with the façade's / a raw BLOCK publisher;
 - the intake's refusals: the reply time of a ``too_large`` payload and of a strict-schema
@@ -35,7 +36,15 @@ from typing import Any
 
 import zenoh
 
-from common.bus import Bus, BusConfig, BusSecurity, RemoteError, Router, RouterSecurity
+from common.bus import (
+    Bus,
+    BusConfig,
+    BusSecurity,
+    RemoteError,
+    Router,
+    RouterSecurity,
+    reply_handler,
+)
 from common.codec import pack
 from common.messages import Ack, Message
 from common.security import ensure_pki
@@ -199,7 +208,7 @@ async def _refusal_ms(bus: Bus, payload: bytes, n: int = 200) -> float:
         def on_reply(_r: Any, f: asyncio.Future = fut) -> None:
             bus.loop.call_soon_threadsafe(lambda: f.done() or f.set_result(None))
 
-        bus.session.get("bench/echo", zenoh.handlers.Callback(on_reply, lambda: None),
+        bus.session.get("bench/echo", reply_handler(on_reply, lambda: None),
                         payload=payload, timeout=5.0)
         await asyncio.wait_for(fut, 10.0)
         lat.append((time.perf_counter() - t0) * 1e3)
@@ -216,12 +225,14 @@ async def _measure(endpoint: str, pki: str | None, quick: bool = False) -> dict[
         for _ in range(100):
             await bus.request("bench/echo", blob, Blob)
             list(bus.session.get("bench/raw/echo", payload=b"y" * 1024, timeout=5.0))
-        facade = []
+        # interleaved, one of each in turn: a busy machine slows both alike (in two blocks,
+        # one could get a quieter slice than the other)
+        facade, raw = [], []
         for i in range(requests):
             t0 = time.perf_counter()
             await bus.request("bench/echo", Blob(seq=i, data=blob.data), Blob)
             facade.append((time.perf_counter() - t0) * 1e3)
-        raw = await asyncio.to_thread(_raw_latency, bus.session, b"y" * 1040, requests)
+            raw += _raw_latency(bus.session, b"y" * 1040, 1)  # blocks the loop: nothing else runs
         out: dict[str, Any] = {
             "facade": {
                 "request_reply_ms_p50": statistics.median(facade),
