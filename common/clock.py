@@ -29,8 +29,11 @@ class MissionClock:
 
     Ticks are checked (defence in depth behind the access rules, which already let only the
     simulator bridge publish them): a tick that goes backwards, or jumps ahead by more than
-    ``max_jump_s`` since the last accepted one, is refused and logged. The first tick a
-    follower hears is taken as it is (a service that joins mid-mission).
+    ``max_jump_s`` since the last accepted one, is refused and logged. A backward tick is
+    expected after the simulator bridge restarts: it restores its last checkpoint, which can
+    be behind ticks published during the request it died in, and redoes that request (a
+    warning); a jump ahead is not (an error). The first tick a follower hears is taken as it
+    is (a service that joins mid-mission).
     """
 
     def __init__(self, max_jump_s: float = MAX_JUMP_S) -> None:
@@ -59,15 +62,24 @@ class MissionClock:
         if self._heard_tick and (t < self._now - 1e-9 or t - self._now > self.max_jump_s):
             self.refused += 1
             if self.refused <= 5 or self.refused % 100 == 0:  # bounded log volume
-                what = "goes backwards" if t < self._now else "jumps ahead"
-                log.error(
-                    "refused clock tick %.3f s: %s from %.3f s (bound %.0f s; %d refused)",
-                    t,
-                    what,
-                    self._now,
-                    self.max_jump_s,
-                    self.refused,
-                )
+                if t < self._now:  # expected once after the simulator restarts (see above)
+                    log.warning(
+                        "refused clock tick %.3f s: goes backwards from %.3f s (%d refused; a "
+                        "simulator restarted from its last checkpoint redoes the request it "
+                        "died in, and its clock catches up)",
+                        t,
+                        self._now,
+                        self.refused,
+                    )
+                else:
+                    log.error(
+                        "refused clock tick %.3f s: jumps ahead from %.3f s (bound %.0f s; "
+                        "%d refused)",
+                        t,
+                        self._now,
+                        self.max_jump_s,
+                        self.refused,
+                    )
             return False
         self._heard_tick = True
         self.observe(t)
