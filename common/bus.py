@@ -536,9 +536,7 @@ class Bus:
                 return
             inbox.put(query)
 
-        queryable = self.session.declare_queryable(
-            key, zenoh.handlers.Callback(on_query, indirect=False)
-        )
+        queryable = self.session.declare_queryable(key, on_query)
 
         class _Closer:
             def close(self_inner) -> None:
