@@ -22,6 +22,7 @@ update that raises leaves every map unchanged.
 
 from __future__ import annotations
 
+import collections
 import logging
 import math
 from collections.abc import Iterable, Sequence
@@ -240,13 +241,75 @@ _UPDATE_ADAPTER: TypeAdapter[AnyRecord] = TypeAdapter(MapRecord)
 
 
 #: Version of the journal record format: v1 was the update alone; v2 adds ``v`` and the
-#: ``mission`` it belongs to (v1 records still replay).
-RECORD_VERSION = 2
+#: ``mission`` it belongs to; v3 the ``request`` id it answered and that ``answer`` (v1 and v2
+#: records still replay).
+RECORD_VERSION = 3
+_ENVELOPE = ("v", "mission", "request", "answer")
 
 
-def journal_record(update: AnyRecord, mission_id: str) -> dict[str, Any]:
-    """The journal form of an update: the typed update, its format version and mission."""
-    return {"v": RECORD_VERSION, "mission": mission_id, **update.model_dump(mode="python")}
+class Answer(BaseModel):
+    """What a map update was answered: the version after it, whether it changed Phi_c, and
+    the detail sentence (a `common.messages.MapUpdateReply` without the sweep's part)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    version: int = Field(ge=0)
+    applied: bool
+    detail: str
+
+
+def journal_record(
+    update: AnyRecord,
+    mission_id: str,
+    request_id: str | None = None,
+    answer: Answer | None = None,
+) -> dict[str, Any]:
+    """The journal form of an update: the typed update, its format version and mission, and
+    the request it answered with that answer (kept so a retry after a restart gets it again)."""
+    record = {"v": RECORD_VERSION, "mission": mission_id, **update.model_dump(mode="python")}
+    if request_id is not None and answer is not None:
+        record |= {"request": request_id, "answer": answer.model_dump()}
+    return record
+
+
+class AnswerWindow:
+    """The answers to the last ``keep`` map-update requests, by request id, as journaled.
+
+    The bus's reply window (`common.bus.ReplyCache`) is in memory: a map server killed after
+    journaling an update but before its answer left would, restarted, apply the client's
+    retry a second time. This window is rebuilt from the journal (`from_records`), so the
+    retry gets the first answer instead.
+    """
+
+    def __init__(self, keep: int) -> None:
+        self.keep = keep
+        self._items: collections.OrderedDict[str, Answer] = collections.OrderedDict()
+
+    @classmethod
+    def from_records(cls, records: Iterable[dict[str, Any]], keep: int) -> AnswerWindow:
+        window = cls(keep)
+        for rec in records:
+            request, answer = rec.get("request"), rec.get("answer")
+            if isinstance(request, str) and isinstance(answer, dict):
+                try:
+                    window.add(request, Answer.model_validate(answer))
+                except ValueError:
+                    log.warning("journal record with a malformed answer: not remembered")
+        return window
+
+    def add(self, request_id: str | None, answer: Answer) -> None:
+        if request_id is None or self.keep <= 0:
+            return
+        self._items[request_id] = answer
+        self._items.move_to_end(request_id)
+        while len(self._items) > self.keep:
+            self._items.popitem(last=False)
+
+    def get(self, request_id: str | None) -> Answer | None:
+        return None if request_id is None else self._items.get(request_id)
+
+    def __len__(self) -> int:
+        return len(self._items)
 
 
 def record_mission(record: dict[str, Any]) -> str | None:
@@ -260,9 +323,9 @@ def parse_update(record: AnyRecord | dict[str, Any]) -> AnyRecord:
     MapUpdateError if bad."""
     if isinstance(record, AnyRecord):
         return record
-    body = {k: v for k, v in record.items() if k not in ("v", "mission")}
+    body = {k: v for k, v in record.items() if k not in _ENVELOPE}
     version = record.get("v", 1)
-    if version not in (1, RECORD_VERSION):
+    if version not in (1, 2, RECORD_VERSION):
         raise MapUpdateError(f"journal record version {version!r} is not known")
     try:
         return _UPDATE_ADAPTER.validate_python(body)

@@ -4,12 +4,13 @@ Every accepted update is checked on a trial copy of the map (nothing non-finite 
 non-positive is ever accepted), appended to the journal (fsynced, tagged with the mission id)
 and only then adopted and acknowledged, so a map server killed -9 and restarted replays the
 journal to the same map version and the same detections; a journal of another mission is
-refused. A request whose deadline passed before the commit is dropped (``expired``), a prior is
-applied once per ``prior_id``, and a request that needs the terrain model before it arrived is
-answered ``unavailable`` at once. Phi_f lives for one sweep (paper Sec. III-C: the camera's
+refused. Each record keeps the request id it answered and that answer, so a client's retry
+after a restart gets the first answer instead of the update applied twice. A request whose
+deadline passed before the commit is dropped (``expired``), a prior is applied once per
+``prior_id``, and a request that needs the terrain model before it arrived is answered
+``unavailable`` at once. Phi_f lives for one sweep (paper Sec. III-C: the camera's
 information is frozen during a sweep) and is rebuilt when a new sweep id arrives. Every map
 event is logged before it is published (``map_history``), for a subscriber that was down.
-information is frozen during a sweep) and is rebuilt when a new sweep id arrives.
 
 For observers (tap, recorder) every version of Phi_c is published on ``phi_c_versions`` and
 every sweep's Phi_f, once, on ``phi_f_sweeps``, as the queries answer them.
@@ -22,7 +23,7 @@ import logging
 
 from pydantic import Field
 
-from common.bus import BusError, Subscription, Unavailable, check_deadline
+from common.bus import BusError, Subscription, Unavailable, check_deadline, current_request_id
 from common.durable import PublicationLog, check_mission
 from common.geometry import DEM, PinholeIntrinsics
 from common.journal import Journal
@@ -46,6 +47,8 @@ from common.messages import (
 )
 from common.service import Service, ServiceConfig
 from services.map_server.maps import (
+    Answer,
+    AnswerWindow,
     AnyRecord,
     FineSweep,
     ImagedRecord,
@@ -87,6 +90,7 @@ class MapServer(Service):
             self.state_path("published.journal"), self.config.mission_id, ("map_events",)
         )
         self.state = MapState.from_records(records, self.config.maps)
+        self.answers = AnswerWindow.from_records(records, self.config.bus.reply_window)
         self.sweep_id: str | None = None
         self.sweep: FineSweep | None = None
         self._dem: DEM | None = None
@@ -131,9 +135,9 @@ class MapServer(Service):
 
     # updates -------------------------------------------------------------------------------
     def _commit(self, update: AnyRecord, kind: MapEventKind, detail: str) -> MapUpdateReply:
-        """Check on a trial copy, journal, then adopt: the write-ahead rule. ``detail`` (built
-        from the input's names) is cut to fit the event and the reply before anything is
-        journaled."""
+        """Check on a trial copy, journal (with the request's id and answer), then adopt: the
+        write-ahead rule. ``detail`` (built from the input's names) is cut to fit the event
+        and the reply before anything is journaled."""
         detail = brief(detail, MAX_TEXT - 40)  # room for "; phi_f raised", ": already applied"
         prepared = self.state.prepare(update)  # MapUpdateError is a ValueError -> error reply
         if prepared.duplicate:
@@ -141,7 +145,14 @@ class MapServer(Service):
                 version=self.state.version, applied=False, detail=f"{detail}: already applied"
             )
         check_deadline("map update")  # late work is dropped, never applied late
-        self.journal.append(journal_record(update, self.config.mission_id))
+        request_id = current_request_id()
+        answer = Answer(
+            version=self.state.version + int(prepared.applied),
+            applied=prepared.applied,
+            detail=detail,
+        )
+        self.journal.append(journal_record(update, self.config.mission_id, request_id, answer))
+        self.answers.add(request_id, answer)
         applied = self.state.adopt(prepared)
         event_kind = kind if applied else "clipped"
         self._publish_event(
@@ -156,6 +167,15 @@ class MapServer(Service):
     async def _on_update(
         self, msg: PriorUpdate | DetectionUpdate | GroundImaged
     ) -> MapUpdateReply:
+        """One map update. A request id answered before a restart (journaled, `AnswerWindow`)
+        gets that answer again, without the sweep's part (the sweep died with the process)."""
+        journaled = self.answers.get(current_request_id())
+        if journaled is not None:
+            return MapUpdateReply(
+                version=journaled.version,
+                applied=journaled.applied,
+                detail=brief(f"{journaled.detail} (answered before a restart)", MAX_TEXT),
+            )
         if isinstance(msg, PriorUpdate):
             return self._apply_prior(msg)
         if isinstance(msg, GroundImaged):

@@ -191,3 +191,38 @@ async def test_imaged_ground_loses_information_and_survives_a_restart(
     await _kill_and_restart(bus, proc, start_service, "--set", "maps.miss_factor=0.5")
     after = await bus.request(KEYS.phi_c, PhiCRequest(), PhiCReply)
     assert after.version == 1 and np.array_equal(after.phi, phi)
+
+
+async def test_a_retry_after_a_restart_gets_the_journaled_answer(bus: Bus, start_service) -> None:
+    """Killed after journaling an update but before its answer left: the client retries with
+    the same request id, and the restarted map server answers from its journal instead of
+    lowering Phi_c a second time (the bus's reply window died with the process)."""
+
+    async def dem(_: Empty) -> DemReply:
+        return DemReply(heights=np.zeros((129, 129)), size_m=100.0)
+
+    bus.serve(KEYS.dem, dem, Empty)
+    args = ("--set", "maps.miss_factor=0.5")
+    proc = await _start(bus, start_service, *args)
+    intr = PinholeIntrinsics.from_fov(128, 128, 45.0)
+    pose = CameraPose(
+        position=np.array([50.0, 50.0, 1.05]),
+        R_world_cam=camera_rotation(rotation_z(0.0), 0.0, -0.5),
+        yaw=0.0,
+        pitch=-0.5,
+        body_heading=0.0,
+    )
+    msg = GroundImaged(
+        image_id="img-8", time_s=3.0, pose=pose, intrinsics=Intrinsics(**intr.as_dict())
+    )
+    first = await bus.request(KEYS.map_update, msg, MapUpdateReply, request_id="m:7:3")
+    assert first.applied and first.version == 1
+    phi = (await bus.request(KEYS.phi_c, PhiCRequest(), PhiCReply)).phi
+    await _kill_and_restart(bus, proc, start_service, *args)
+    again = await bus.request(KEYS.map_update, msg, MapUpdateReply, request_id="m:7:3")
+    assert (again.version, again.applied) == (first.version, first.applied)
+    assert again.detail.startswith(first.detail) and "before a restart" in again.detail
+    after = await bus.request(KEYS.phi_c, PhiCRequest(), PhiCReply)
+    assert after.version == 1 and np.array_equal(after.phi, phi)  # not lowered twice
+    fresh = await bus.request(KEYS.map_update, msg, MapUpdateReply, request_id="m:7:4")
+    assert fresh.applied and fresh.version == 2  # a new request is applied as ever

@@ -14,6 +14,9 @@ from services.map_server.maps import (
     FINE_PITCH,
     FINE_SHAPE,
     FINE_YAW,
+    RECORD_VERSION,
+    Answer,
+    AnswerWindow,
     CoarseMap,
     DetectionRecord,
     FineSweep,
@@ -26,6 +29,7 @@ from services.map_server.maps import (
     build_fine_map,
     ground_area_per_sr,
     imaged_cells,
+    journal_record,
     pitch_weights,
 )
 
@@ -228,6 +232,44 @@ def test_imaged_update_off_out_of_grid_and_replay():
     assert a.version == b.version == 4 and np.array_equal(a.phi_c, b.phi_c)
     with pytest.raises(MapUpdateError):
         a.validate({"kind": "imaged", "cells": [[100, 0]]})
+
+
+def test_journal_records_carry_their_answer_and_every_version_replays():
+    """v3 records keep the request id and answer (a retry after a restart gets that answer);
+    v1 (the update alone) and v2 (with the mission) records replay as before."""
+    cfg = MapConfig(miss_factor=0.3)
+    imaged = ImagedRecord(cells=((20, 60), (21, 60)))
+    v3 = journal_record(imaged, "m1", "m1:4:2", Answer(version=2, applied=True, detail="img-9"))
+    assert v3["v"] == RECORD_VERSION == 3 and v3["request"] == "m1:4:2"
+    v1 = PriorRecord(regions=PRIOR).model_dump()
+    v2 = {"v": 2, "mission": "m1", **DetectionRecord(x=20.5, y=60.5, label="igneous").model_dump()}
+    unanswered = journal_record(ImagedRecord(cells=((20, 60),)), "m1")  # no request id
+    records = msgpack.unpackb(msgpack.packb([v1, v3, v2, unanswered]))
+    state = MapState.from_records(records, cfg)
+    plain = MapState.from_records(
+        [v1, imaged.model_dump(), v2, ImagedRecord(cells=((20, 60),)).model_dump()], cfg
+    )
+    assert state.version == plain.version == 4 and np.array_equal(state.phi_c, plain.phi_c)
+    window = AnswerWindow.from_records(records, keep=8)
+    assert len(window) == 1 and window.get(None) is None and window.get("other") is None
+    assert window.get("m1:4:2") == Answer(version=2, applied=True, detail="img-9")
+
+
+def test_answer_window_keeps_the_latest_and_skips_malformed_answers():
+    records = [
+        {"request": f"r{k}", "answer": {"version": k, "applied": True, "detail": ""}}
+        for k in range(5)
+    ]
+    records.append({"request": "bad", "answer": {"version": -1, "applied": True, "detail": ""}})
+    window = AnswerWindow.from_records(records, keep=3)
+    assert [window.get(f"r{k}") is not None for k in range(5)] == [False, False, True, True, True]
+    assert window.get("bad") is None
+    window.add("r2", Answer(version=9, applied=False, detail="again"))  # refreshed, kept
+    window.add("r5", Answer(version=5, applied=True, detail=""))
+    assert window.get("r3") is None and window.get("r2").version == 9  # type: ignore[union-attr]
+    off = AnswerWindow(keep=0)
+    off.add("r1", Answer(version=1, applied=True, detail=""))
+    assert len(off) == 0
 
 
 def test_map_state_version_counts_applied_updates_and_snapshot_round_trips():
