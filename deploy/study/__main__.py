@@ -1,4 +1,5 @@
-"""``python -m deploy.study {run,table,plot}``: run a study, re-aggregate it, draw its figures.
+"""``python -m deploy.study {run,table,plot,decide}``: run a study, re-aggregate it, draw its
+figures, apply the protocol's decision rule.
 
   python -m deploy.study run deploy/studies/table1.toml          # a study file (docs/studies.md)
   python -m deploy.study run --methods bl-eto fixed --seeds 0-4 --minutes 30
@@ -7,6 +8,7 @@
   python -m deploy.study run LADDER.toml --reuse runs/paper      # take over the same missions
   python -m deploy.study table runs/table1                       # table.json, table.md again
   python -m deploy.study plot runs/table1                        # plots/ again
+  python -m deploy.study decide runs/protocol-mission runs/protocol-paper   # docs/protocol.md
 
 Flags replace the study file's values (``--set`` and ``--sweep`` add to them).
 """
@@ -117,6 +119,11 @@ def main(argv: list[str] | None = None) -> int:
     for name, text in (("table", "write table.json and table.md"), ("plot", "draw plots/")):
         p = sub.add_parser(name, help=f"{text} again from a study directory's results")
         p.add_argument("dir", type=Path, help="study directory")
+    p = sub.add_parser(
+        "decide", help="the protocol's decision rule over study directories (docs/protocol.md)"
+    )
+    p.add_argument("dirs", nargs="+", type=Path, help="study directories with a table.json")
+    p.add_argument("--json", type=Path, help="also write the decisions as JSON here")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     logging.getLogger("study").setLevel(logging.INFO)
@@ -124,6 +131,14 @@ def main(argv: list[str] | None = None) -> int:
     from deploy.study.runner import run_study, write_outputs
 
     try:
+        if args.command == "decide":
+            from deploy.study.decide import decide, to_markdown
+
+            decision = decide(args.dirs)
+            print(to_markdown(decision), end="")
+            if args.json:
+                args.json.write_text(json.dumps(decision, indent=1) + "\n")
+            return 0
         if args.command == "table":
             paths = write_outputs(args.dir.resolve(), plots=False)
             print((args.dir / "table.md").read_text(), end="")
