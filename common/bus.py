@@ -315,11 +315,12 @@ def reply_handler(
     """The handler of a query's replies, run on the zenoh thread that receives them.
 
     zenoh-python's default (``indirect=True``) starts a new Python thread for every query to
-    run the callbacks in: two thirds of a 1 KB request's round trip on a quiet machine
-    (``python -m deploy.bench bus``). These callbacks only copy the payload and hand off to
-    the loop, and every zenoh call that can block releases the GIL, so running them directly
-    is safe; a process holding the GIL in C code (a render, an NLP) delays its own replies
-    either way.
+    run the callbacks in, which cost more than the rest of a 1 KB request's round trip
+    (``python -m deploy.bench bus``: docs/results/bench/bus.json). These callbacks only copy
+    the payload and hand off to the loop, and every zenoh call that can block releases the
+    GIL, so running them directly is safe; a process holding the GIL in C code (a render, an
+    NLP) delays its own replies either way. Subscriptions and queryables keep the default:
+    one long-lived thread each, whose queue absorbs bursts (measured no faster direct).
     """
     return zenoh.handlers.Callback(on_reply, on_drop, indirect=False)
 
