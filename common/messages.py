@@ -343,8 +343,16 @@ class DriveRequest(Message):
 
 
 class DriveReply(Message):
+    VERSION: ClassVar[int] = 2  # v2: flipped, at_edge
+
     state: RoverState
     reached: Flag
+    flipped: Flag = Field(
+        False, description="the body tipped over (beyond the simulator's flip limit): for good"
+    )
+    at_edge: Flag = Field(
+        False, description="stopped at the geofence: the terrain's edge is a footprint away"
+    )
     distance_m: Finite = Field(ge=0.0, le=1.0e4, description="driven for this request [m]")
     elapsed_s: Duration = Field(description="mission time spent [s]")
     tracking_error_m: Finite = Field(0.0, ge=0.0, le=1.0e4, description="max cross-track [m]")

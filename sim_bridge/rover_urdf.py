@@ -39,6 +39,7 @@ on a fixed base that the simulator keeps on the mast top; see ``sim_bridge.simul
 from __future__ import annotations
 
 import hashlib
+import math
 import os
 import tempfile
 from dataclasses import dataclass, field
@@ -89,6 +90,14 @@ class RoverSpec:
             "head": (0.20, 0.22, 0.25, 1.0),
         }
     )
+
+    @property
+    def footprint_radius(self) -> float:
+        """Distance from the body centre to the outermost wheel edge in plan view [m]."""
+        return math.hypot(
+            max(abs(x) for x in self.wheel_x) + self.wheel_radius,
+            self.wheel_y + self.wheel_width / 2.0,
+        )
 
     @property
     def camera_offset(self) -> np.ndarray:

@@ -233,9 +233,19 @@ class SimBridge(Service):
         def reply(result: sim_mod.DriveResult) -> DriveReply:
             if result.flipped:
                 self.log.error("rover flipped driving to (%.1f, %.1f)", req.x, req.y)
+            if result.at_edge:
+                self.log.warning(
+                    "drive to (%.1f, %.1f) stopped at the geofence: at (%.2f, %.2f)",
+                    req.x,
+                    req.y,
+                    result.final.x,
+                    result.final.y,
+                )
             return DriveReply(
                 state=self._state(result.final),
                 reached=result.reached,
+                flipped=result.flipped,
+                at_edge=result.at_edge,
                 distance_m=result.distance_m,
                 elapsed_s=result.elapsed_s,
                 tracking_error_m=result.max_cross_track_m,

@@ -303,6 +303,8 @@ class DriveResult:
         target_x, target_y: the goal actually driven to (clamped inside the edge margin) [m].
         reached: the body centre came within ``arrival_tolerance_m`` of the goal.
         flipped: the drive was aborted because the body tilted beyond ``flip_limit_deg``.
+        at_edge: the drive was stopped because the body centre came within the rover's
+            footprint radius of the terrain's edge (a wheel beyond it tips the rover over).
         distance_m: path length driven (integrated at the control rate) [m].
         elapsed_s: mission time spent, settling included [s].
         final_error_m: distance from the body centre to the goal at the end [m].
@@ -320,6 +322,7 @@ class DriveResult:
     final_error_m: float
     max_cross_track_m: float
     mean_cross_track_m: float
+    at_edge: bool = False
 
 
 @dataclass(frozen=True)
@@ -807,8 +810,11 @@ class Simulation:
         kappa = 2 sin(alpha) / d, or a point turn while |alpha| is large (`pursuit`), realised
         by steered corner wheels (`wheel_commands`) whose servos slew at ``steer_rate_deg_s``
         (`slew_steering`). A detour point counts as passed within ``via_tolerance_m``. The
-        drive ends on arrival (within ``arrival_tolerance_m``), timeout, or when the body
-        tilts past ``flip_limit_deg``; the rover is then braked and settled.
+        drive ends on arrival (within ``arrival_tolerance_m``), timeout, when the body tilts
+        past ``flip_limit_deg``, or at the geofence: when the body centre moves outwards within
+        the rover's footprint radius of the square's edge (the terrain ends there, and a
+        pursuit curve from near the edge can swing out over it; inwards it may always drive);
+        the rover is then braked and settled.
 
         Args:
             x, y: goal in the world [m], inside the square [0, size]. Goals closer than
@@ -845,7 +851,15 @@ class Simulation:
         steer_step = math.radians(cfg.steer_rate_deg_s) / cfg.control_hz
         align = math.radians(cfg.steer_align_deg)
         cos_flip = math.cos(math.radians(cfg.flip_limit_deg))
-        reached = flipped = turning = False
+        reached = flipped = turning = at_edge = False
+        size = self.world.size_m
+
+        def edge_distance(p: np.ndarray) -> float:
+            return float(min(p[0], p[1], size - p[0], size - p[1]))
+
+        # geofence: the body centre stays a footprint radius inside the square, or, starting
+        # closer, gets no closer (1 cm of slack for the settling body): inwards is always free
+        fence = min(self.spec.footprint_radius, edge_distance(start)) - 0.01
         next_odometry = t0 + odometry_period_s
         while True:
             pos, R, _ = self._body_pose()
@@ -861,6 +875,9 @@ class Simulation:
                 break
             if R[2, 2] < cos_flip:
                 flipped = True
+                break
+            if edge_distance(xy) < fence:
+                at_edge = True
                 break
             if self.time_s - t0 >= timeout_s:
                 break
@@ -892,6 +909,7 @@ class Simulation:
             final_error_m=math.hypot(gx - final.x, gy - final.y),
             max_cross_track_m=max_cross,
             mean_cross_track_m=mean_cross,
+            at_edge=at_edge,
         )
 
     # ------------------------------------------------------------------------------------

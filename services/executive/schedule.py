@@ -64,6 +64,7 @@ from pydantic import BaseModel, Field, field_validator, model_validator
 
 from common.mast import PITCH_MAX_DEG, PITCH_MIN_DEG, YAW_MAX_DEG, clamp_to_mast
 from common.messages import (
+    MAX_HORIZON,
     CoarsePlanReply,
     FinePlanReply,
     Image,
@@ -274,7 +275,8 @@ class Counters:
 
 
 class MissionStopped(Exception):
-    """The mission cannot go on (clock stalled, cannot start); carries the reason."""
+    """The mission cannot go on (clock stalled, cannot start, rover tipped over); carries the
+    reason."""
 
 
 def _array_out(a: np.ndarray | None) -> dict[str, Any] | None:
@@ -537,7 +539,9 @@ class Mission:
         reply = None
         if self.phi_c is not None:
             start = (self.state.x, self.state.y, self.state.heading)
-            steps = self.steps_since_planner if self.count.coarse_plans else 0
+            # the warm start shifts by the steps driven since; beyond the message's bound
+            # (plans failing for a long time) nothing of the old plan is left to shift
+            steps = min(self.steps_since_planner, MAX_HORIZON) if self.count.coarse_plans else 0
 
             async def plan() -> CoarsePlanReply:
                 track = np.array(self.body_track, dtype=float).reshape(-1, 2)
@@ -629,6 +633,11 @@ class Mission:
             self.fallback("drive to (%.1f, %.1f) m failed: waypoint skipped", x, y)
             return
         self._set_state(reply.state)
+        if reply.flipped:  # no drive, image or plan can help a rover on its side
+            raise MissionStopped(
+                f"rover tipped over driving to ({x:.1f}, {y:.1f}) m, at "
+                f"({reply.state.x:.1f}, {reply.state.y:.1f}) m"
+            )
         if not reply.reached:
             log.warning(
                 "waypoint (%.1f, %.1f) m not reached in %.0f s: at (%.1f, %.1f) m",

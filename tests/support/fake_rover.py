@@ -79,6 +79,7 @@ class FakeRover:
         start: (x, y) body position at mission start [m]
         plan_steps: waypoints per coarse plan; plan_step_m: their spacing along x [m]
         time_model: what slews, images and driving cost, as the simulator bridge reads it
+        flip_at: the drive (1-based) that tips the rover over (its reply says ``flipped``)
     """
 
     def __init__(
@@ -96,6 +97,7 @@ class FakeRover:
         plan_steps: int = 4,
         plan_step_m: float = 1.0,
         time_model: TimeModel | None = None,
+        flip_at: int | None = None,
     ) -> None:
         self.time_model = time_model or TimeModel()
         self.t = 0.0
@@ -108,6 +110,7 @@ class FakeRover:
         self.failing = dict(failing or {})
         self.fail_calls = {op: set(ix) for op, ix in (fail_calls or {}).items()}
         self.steps = steps
+        self.flip_at = flip_at
         self.applied = applied
         self.fine_applied = applied if fine_applied is None else fine_applied
         self.update_replies = dict(update_replies or {})
@@ -299,7 +302,14 @@ class FakeRover:
         self._spend(elapsed)
         if self.steps is not None and self.drives >= self.steps:
             self._spend(1e9)
-        return DriveReply(state=self.state(), reached=True, distance_m=d, elapsed_s=elapsed)
+        flipped = self.flip_at is not None and self.drives >= self.flip_at
+        return DriveReply(
+            state=self.state(),
+            reached=not flipped,
+            flipped=flipped,
+            distance_m=d,
+            elapsed_s=elapsed,
+        )
 
     async def advance(self, seconds, reason) -> AdvanceReply:
         self._enter("advance", seconds, reason)

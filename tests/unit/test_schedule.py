@@ -267,6 +267,26 @@ async def test_stalled_clock_stops_the_mission() -> None:
     assert "stalled" in done.reason and done.coarse_steps == 3
 
 
+async def test_a_rover_tipped_over_ends_the_mission_with_the_reason() -> None:
+    """Nothing can help a rover on its side: the mission ends at once, reported as such (a
+    protocol mission drove on for 78 minutes of steps that could not move it)."""
+    rover = FakeRover(flip_at=3)
+    _, done = await fly(rover, method="fixed")
+    assert "tipped over" in done.reason and done.coarse_steps == 2  # its 3rd step not done
+    assert rover.kinds().count("drive") == 3  # nothing more was tried
+
+
+async def test_steps_since_the_last_plan_stay_within_the_request_bound() -> None:
+    """Coarse plans failing for longer than the message allows: the warm start count sent is
+    clamped (it crashed the executive with a ValidationError after 1001 steps)."""
+    from common.messages import MAX_HORIZON
+
+    rover = FakeRover(fail_calls={"coarse_plan": range(2, 10_000)}, steps=MAX_HORIZON + 20)
+    _, done = await fly(rover, method="fixed", minutes=100_000.0)
+    sent = [c[2] for c in rover.calls if c[0] == "coarse_plan"]
+    assert max(sent) == MAX_HORIZON and done.coarse_steps == MAX_HORIZON + 20
+
+
 # --------------------------------------------------------------------------------------------
 # failures
 

@@ -222,6 +222,23 @@ def test_default_physics_rate_drives_like_240_hz(world, cache_dir):
     assert t1 == pytest.approx(t2, abs=0.5)
 
 
+def test_the_geofence_stops_a_drive_out_over_the_edge_and_lets_one_in(world, cache_dir):
+    """The terrain ends at the square's edge: a drive that would take the body centre closer
+    to it than the rover's footprint radius is stopped there (not reached, not flipped); a
+    rover already that close drives inwards freely. (A protocol mission's rover went over the
+    edge at x = -0.2 m and tipped over.)"""
+    with Simulation(world, SimConfig(cache_dir=cache_dir, edge_margin_m=0.0)) as s:
+        fence = s.spec.footprint_radius
+        assert 0.45 < fence < 0.6  # outermost wheel edge from the body centre
+        s.place_rover(2.0, 50.0, math.pi)
+        out = s.drive_to(0.1, 50.0)  # straight at the edge (no margin clamps the goal here)
+        assert out.at_edge and not out.reached and not out.flipped
+        assert fence - 0.05 < out.final.x < fence
+        s.place_rover(0.45, 50.0, 0.0)  # inside the fence, facing inwards
+        back = s.drive_to(4.0, 50.0)
+        assert back.reached and not back.at_edge
+
+
 def test_drives_across_the_steepest_slope(sim, world):
     gx, gy = np.gradient(world.heights, world.resolution_m)
     slope = np.hypot(gx, gy)
