@@ -34,7 +34,7 @@ import secrets
 import time
 from collections.abc import AsyncIterator, Awaitable, Callable
 from dataclasses import dataclass
-from typing import Any, Literal, TypeVar
+from typing import Any, Generic, Literal, TypeVar
 
 import msgpack
 import zenoh
@@ -57,6 +57,7 @@ log = logging.getLogger("bus")
 
 M = TypeVar("M", bound=Message)
 R = TypeVar("R", bound=Message)
+V = TypeVar("V")
 
 _zenoh_log_initialised = False
 
@@ -287,26 +288,30 @@ class RequestMeta:
 MAX_ATTACHMENT = 256
 
 
-class ReplyCache:
-    """The answers to the last ``size`` request ids of one key (idempotent retries)."""
+class ReplyCache(Generic[V]):
+    """The answers to the last ``size`` request ids (idempotent retries): the bus keeps one per
+    served key in memory, the map server rebuilds one from its journal (`AnswerWindow`)."""
 
     def __init__(self, size: int) -> None:
         self.size = size
-        self._items: collections.OrderedDict[str, tuple[bool, bytes]] = collections.OrderedDict()
+        self._items: collections.OrderedDict[str, V] = collections.OrderedDict()
 
-    def get(self, request_id: str | None) -> tuple[bool, bytes] | None:
+    def get(self, request_id: str | None) -> V | None:
         if request_id is None or request_id not in self._items:
             return None
         self._items.move_to_end(request_id)
         return self._items[request_id]
 
-    def put(self, request_id: str | None, ok: bool, payload: bytes) -> None:
+    def put(self, request_id: str | None, answer: V) -> None:
         if request_id is None or self.size <= 0:
             return
-        self._items[request_id] = (ok, payload)
+        self._items[request_id] = answer
         self._items.move_to_end(request_id)
         while len(self._items) > self.size:
             self._items.popitem(last=False)
+
+    def __len__(self) -> int:
+        return len(self._items)
 
 
 def reply_handler(
@@ -547,7 +552,7 @@ class Bus:
 
         self._closables.append(_Closer())
         types = request_type if isinstance(request_type, tuple) else (request_type,)
-        cache = ReplyCache(self.config.reply_window)
+        cache: ReplyCache[tuple[bool, bytes]] = ReplyCache(self.config.reply_window)
         self._spawn(self._serve_loop(key, inbox, handler, types, cache))
 
     async def _serve_loop(
@@ -556,7 +561,7 @@ class Bus:
         inbox: _Inbox,
         handler: Callable[[Any], Awaitable[Message]],
         types: tuple[type[Message], ...],
-        cache: ReplyCache,
+        cache: ReplyCache[tuple[bool, bytes]],
     ) -> None:
         async for batch in inbox.batches():
             while batch:
@@ -568,7 +573,7 @@ class Bus:
         query: Any,
         handler: Callable[[Any], Awaitable[Message]],
         types: tuple[type[Message], ...],
-        cache: ReplyCache,
+        cache: ReplyCache[tuple[bool, bytes]],
     ) -> None:
         qkey = str(query.key_expr)
         try:
@@ -599,7 +604,7 @@ class Bus:
             except DecodeError as exc:
                 log.warning("rejected request on %s: %s", qkey, safe_text(str(exc)))
                 answer = _error("decode", str(exc))
-                cache.put(meta.request_id, False, answer)
+                cache.put(meta.request_id, (False, answer))
                 query.reply_err(answer)
                 return
             token = _DEADLINE.set(meta.deadline)
@@ -613,7 +618,7 @@ class Bus:
             except ValueError as exc:
                 log.warning("invalid request on %s: %s", qkey, safe_text(str(exc)))
                 answer = _error("invalid", str(exc))
-                cache.put(meta.request_id, False, answer)
+                cache.put(meta.request_id, (False, answer))
                 query.reply_err(answer)
                 return
             except asyncio.CancelledError:
@@ -627,7 +632,7 @@ class Bus:
                 _DEADLINE.reset(token)
                 _REQUEST_ID.reset(id_token)
             payload = encode(reply)
-            cache.put(meta.request_id, True, payload)
+            cache.put(meta.request_id, (True, payload))
             query.reply(qkey, payload)
         except asyncio.CancelledError:
             raise

@@ -22,7 +22,6 @@ update that raises leaves every map unchanged.
 
 from __future__ import annotations
 
-import collections
 import logging
 import math
 from collections.abc import Iterable, Sequence
@@ -33,6 +32,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, field_validator, model_validator
 
+from common.bus import ReplyCache
 from common.geometry import DEM, PinholeIntrinsics, pixel_rays, rotation_z
 from common.mast import (  # the fine map's grid (conventions.md "Grids"), re-exported here
     FINE_CELL_AREA_RAD2,
@@ -272,18 +272,14 @@ def journal_record(
     return record
 
 
-class AnswerWindow:
-    """The answers to the last ``keep`` map-update requests, by request id, as journaled.
+class AnswerWindow(ReplyCache[Answer]):
+    """The answers to the last map-update requests, by request id, as journaled.
 
     The bus's reply window (`common.bus.ReplyCache`) is in memory: a map server killed after
     journaling an update but before its answer left would, restarted, apply the client's
     retry a second time. This window is rebuilt from the journal (`from_records`), so the
     retry gets the first answer instead.
     """
-
-    def __init__(self, keep: int) -> None:
-        self.keep = keep
-        self._items: collections.OrderedDict[str, Answer] = collections.OrderedDict()
 
     @classmethod
     def from_records(cls, records: Iterable[dict[str, Any]], keep: int) -> AnswerWindow:
@@ -292,24 +288,10 @@ class AnswerWindow:
             request, answer = rec.get("request"), rec.get("answer")
             if isinstance(request, str) and isinstance(answer, dict):
                 try:
-                    window.add(request, Answer.model_validate(answer))
+                    window.put(request, Answer.model_validate(answer))
                 except ValueError:
                     log.warning("journal record with a malformed answer: not remembered")
         return window
-
-    def add(self, request_id: str | None, answer: Answer) -> None:
-        if request_id is None or self.keep <= 0:
-            return
-        self._items[request_id] = answer
-        self._items.move_to_end(request_id)
-        while len(self._items) > self.keep:
-            self._items.popitem(last=False)
-
-    def get(self, request_id: str | None) -> Answer | None:
-        return None if request_id is None else self._items.get(request_id)
-
-    def __len__(self) -> int:
-        return len(self._items)
 
 
 def record_mission(record: dict[str, Any]) -> str | None:

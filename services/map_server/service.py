@@ -152,7 +152,7 @@ class MapServer(Service):
             detail=detail,
         )
         self.journal.append(journal_record(update, self.config.mission_id, request_id, answer))
-        self.answers.add(request_id, answer)
+        self.answers.put(request_id, answer)
         applied = self.state.adopt(prepared)
         event_kind = kind if applied else "clipped"
         self._publish_event(

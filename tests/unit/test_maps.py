@@ -264,11 +264,11 @@ def test_answer_window_keeps_the_latest_and_skips_malformed_answers():
     window = AnswerWindow.from_records(records, keep=3)
     assert [window.get(f"r{k}") is not None for k in range(5)] == [False, False, True, True, True]
     assert window.get("bad") is None
-    window.add("r2", Answer(version=9, applied=False, detail="again"))  # refreshed, kept
-    window.add("r5", Answer(version=5, applied=True, detail=""))
+    window.put("r2", Answer(version=9, applied=False, detail="again"))  # refreshed, kept
+    window.put("r5", Answer(version=5, applied=True, detail=""))
     assert window.get("r3") is None and window.get("r2").version == 9  # type: ignore[union-attr]
-    off = AnswerWindow(keep=0)
-    off.add("r1", Answer(version=1, applied=True, detail=""))
+    off = AnswerWindow(0)
+    off.put("r1", Answer(version=1, applied=True, detail=""))
     assert len(off) == 0
 
 
