@@ -20,6 +20,11 @@ import sys
 PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
 
 
+def guarded(argv: list[str]) -> list[str]:
+    """``argv`` run behind the guard, with this process as the parent it watches."""
+    return [sys.executable, "-m", "deploy.guard", str(os.getpid()), "--", *argv]
+
+
 def main(argv: list[str]) -> int:
     if len(argv) < 3 or argv[1] != "--":
         print("usage: python -m deploy.guard PARENT_PID -- PROGRAM ARGS...", file=sys.stderr)

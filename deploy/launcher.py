@@ -44,6 +44,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, Field
 
 from common.codec import safe_text
+from deploy.guard import guarded
 
 log = logging.getLogger("up")
 
@@ -496,11 +497,6 @@ class Supervisor:
         for task in self._watchers:
             with contextlib.suppress(Exception):
                 await asyncio.wait_for(task, 2.0)
-
-
-def guarded(argv: list[str]) -> list[str]:
-    """``argv`` run by `deploy.guard`, which arms the parent-death signal and execs it."""
-    return [sys.executable, "-m", "deploy.guard", str(os.getpid()), "--", *argv]
 
 
 def python_argv(module: str, args: list[str]) -> list[str]:

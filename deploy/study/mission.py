@@ -24,6 +24,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from deploy.guard import guarded
 from deploy.launcher import REPO
 from deploy.study.spec import MissionSpec
 
@@ -93,7 +94,7 @@ def up_argv(spec: MissionSpec, out: Path, port: int, config: Path) -> list[str]:
     ]
     for item in spec.overrides:
         argv += ["--set", item]
-    return [sys.executable, "-m", "deploy.guard", str(os.getpid()), "--", *argv]
+    return guarded(argv)
 
 
 def mission_env(cpus: float) -> dict[str, str]:
