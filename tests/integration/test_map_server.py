@@ -56,6 +56,30 @@ def _detection(x: float, y: float, image: str = "img-1") -> Detection:
     )
 
 
+def _serve_flat_dem(bus: Bus) -> None:
+    """Answer the map server's DEM request in the simulator's place: flat ground."""
+
+    async def dem(_: Empty) -> DemReply:
+        return DemReply(heights=np.zeros((129, 129)), size_m=100.0)
+
+    bus.serve(KEYS.dem, dem, Empty)
+
+
+def _ground_imaged(image_id: str) -> GroundImaged:
+    """An image from 1.05 m over (50, 50) m, looking along +x at -0.5 rad pitch."""
+    intr = PinholeIntrinsics.from_fov(128, 128, 45.0)
+    pose = CameraPose(
+        position=np.array([50.0, 50.0, 1.05]),
+        R_world_cam=camera_rotation(rotation_z(0.0), 0.0, -0.5),
+        yaw=0.0,
+        pitch=-0.5,
+        body_heading=0.0,
+    )
+    return GroundImaged(
+        image_id=image_id, time_s=3.0, pose=pose, intrinsics=Intrinsics(**intr.as_dict())
+    )
+
+
 async def _start(bus: Bus, start_service, *args: str):
     proc = start_service("services.map_server", *args, rover_id=RID)
     assert not await bus.wait_alive([KEYS.alive("map_server")], timeout=30), proc.log()
@@ -76,10 +100,7 @@ async def _kill_and_restart(bus: Bus, proc, start_service, *args: str):
 
 
 async def test_updates_recovery_and_bad_input(bus: Bus, start_service) -> None:
-    async def dem(_: Empty) -> DemReply:
-        return DemReply(heights=np.zeros((129, 129)), size_m=100.0)
-
-    bus.serve(KEYS.dem, dem, Empty)
+    _serve_flat_dem(bus)
     proc = await _start(bus, start_service)
 
     prior = PriorUpdate(
@@ -159,22 +180,10 @@ async def test_uplinked_prior_is_applied(bus: Bus, start_service) -> None:
 async def test_imaged_ground_loses_information_and_survives_a_restart(
     bus: Bus, start_service
 ) -> None:
-    async def dem(_: Empty) -> DemReply:
-        return DemReply(heights=np.zeros((129, 129)), size_m=100.0)
-
-    bus.serve(KEYS.dem, dem, Empty)
+    _serve_flat_dem(bus)
     proc = await _start(bus, start_service, "--set", "maps.miss_factor=0.5")
-    intr = PinholeIntrinsics.from_fov(128, 128, 45.0)
-    pose = CameraPose(
-        position=np.array([50.0, 50.0, 1.05]),
-        R_world_cam=camera_rotation(rotation_z(0.0), 0.0, -0.5),
-        yaw=0.0,
-        pitch=-0.5,
-        body_heading=0.0,
-    )
-    msg = GroundImaged(
-        image_id="img-7", time_s=3.0, pose=pose, intrinsics=Intrinsics(**intr.as_dict())
-    )
+    msg = _ground_imaged("img-7")
+    pose = msg.pose
     reply = await bus.request(KEYS.map_update, msg, MapUpdateReply)
     assert reply.applied and reply.version == 1 and "img-7" in reply.detail
     phi = (await bus.request(KEYS.phi_c, PhiCRequest(), PhiCReply)).phi
@@ -198,23 +207,10 @@ async def test_a_retry_after_a_restart_gets_the_journaled_answer(bus: Bus, start
     the same request id, and the restarted map server answers from its journal instead of
     lowering Phi_c a second time (the bus's reply window died with the process)."""
 
-    async def dem(_: Empty) -> DemReply:
-        return DemReply(heights=np.zeros((129, 129)), size_m=100.0)
-
-    bus.serve(KEYS.dem, dem, Empty)
+    _serve_flat_dem(bus)
     args = ("--set", "maps.miss_factor=0.5")
     proc = await _start(bus, start_service, *args)
-    intr = PinholeIntrinsics.from_fov(128, 128, 45.0)
-    pose = CameraPose(
-        position=np.array([50.0, 50.0, 1.05]),
-        R_world_cam=camera_rotation(rotation_z(0.0), 0.0, -0.5),
-        yaw=0.0,
-        pitch=-0.5,
-        body_heading=0.0,
-    )
-    msg = GroundImaged(
-        image_id="img-8", time_s=3.0, pose=pose, intrinsics=Intrinsics(**intr.as_dict())
-    )
+    msg = _ground_imaged("img-8")
     first = await bus.request(KEYS.map_update, msg, MapUpdateReply, request_id="m:7:3")
     assert first.applied and first.version == 1
     phi = (await bus.request(KEYS.phi_c, PhiCRequest(), PhiCReply)).phi
