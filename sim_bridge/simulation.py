@@ -998,13 +998,13 @@ class Simulation:
             rover=state,
         )
 
-    def _render(
-        self, cam: NDArray[np.float64], R_wc: NDArray[np.float64]
-    ) -> tuple[NDArray[np.uint8], NDArray[np.int32]]:
-        W, H = self.config.camera_width, self.config.camera_height
-        _, _, rgba, _, seg_raw = pb.getCameraImage(
-            W,
-            H,
+    def camera_image(self, cam: NDArray[np.float64], R_wc: NDArray[np.float64]) -> Any:
+        """pybullet's TinyRenderer image from camera position ``cam`` and rotation ``R_wc``,
+        with the scene's projection and lights, as pybullet returns it (width, height, rgba,
+        depth, segmentation): the bare render a capture is made from."""
+        return pb.getCameraImage(
+            self.config.camera_width,
+            self.config.camera_height,
             viewMatrix=view_matrix(R_wc, cam),
             projectionMatrix=self._proj,
             lightDirection=self._sun,
@@ -1017,6 +1017,12 @@ class Simulation:
             renderer=pb.ER_TINY_RENDERER,
             physicsClientId=self._cid,
         )
+
+    def _render(
+        self, cam: NDArray[np.float64], R_wc: NDArray[np.float64]
+    ) -> tuple[NDArray[np.uint8], NDArray[np.int32]]:
+        W, H = self.config.camera_width, self.config.camera_height
+        _, _, rgba, _, seg_raw = self.camera_image(cam, R_wc)
         rgb = np.asarray(rgba, dtype=np.uint8).reshape(H, W, 4)[..., :3].copy()
         seg_ids = np.asarray(seg_raw, dtype=np.int64).reshape(H, W)
         sky = seg_ids < 0

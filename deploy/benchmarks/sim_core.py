@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from common.service import load_config
-from sim_bridge.simulation import SimConfig, Simulation, view_matrix
+from sim_bridge.simulation import SimConfig, Simulation
 from sim_bridge.world import World, WorldConfig
 
 MISSION = Path(__file__).resolve().parents[1] / "mission.toml"
@@ -43,26 +43,10 @@ def capture_angles(n: int = 40) -> list[tuple[float, float]]:
 
 def raw_render(sim: Simulation) -> None:
     """The bare library's render of what `Simulation.capture` renders (same pose, matrices,
-    lights, renderer), and nothing else: the floor of a capture."""
-    import pybullet as pb
-
+    lights, renderer: `Simulation.camera_image`, pybullet's call alone), and nothing else: the
+    floor of a capture."""
     cam, R_wc = sim.camera_pose()
-    cfg = sim.config
-    pb.getCameraImage(
-        cfg.camera_width,
-        cfg.camera_height,
-        viewMatrix=view_matrix(R_wc, cam),
-        projectionMatrix=sim._proj,
-        lightDirection=sim._sun,
-        lightColor=[1.0, 0.96, 0.9],
-        lightDistance=100.0,
-        shadow=0,
-        lightAmbientCoeff=0.45,
-        lightDiffuseCoeff=0.6,
-        lightSpecularCoeff=0.02,
-        renderer=pb.ER_TINY_RENDERER,
-        physicsClientId=sim._cid,
-    )
+    sim.camera_image(cam, R_wc)
 
 
 def mission_sim(config: Path = MISSION) -> tuple[WorldConfig, SimConfig]:
