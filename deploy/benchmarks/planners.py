@@ -117,20 +117,11 @@ def opti_baseline(
             energy += basis.lambda_k[i, j] * (c_k - phi_k[i, j]) ** 2
     r_v, r_omega = cfg.control_weight
     opti.minimize(energy + r_v * ca.sumsqr(u[0, :]) + r_omega * ca.sumsqr(u[1, :]))
-    opti.solver("ipopt", {"print_time": False}, {"print_level": 0, "sb": "yes"})
     if guess is not None:
         opti.set_initial(x, guess[0].T)
         opti.set_initial(u, guess[1].T)
-    t0 = time.perf_counter()
-    try:
-        sol = opti.solve()
-        states = sol.value(x)
-    except RuntimeError:
-        states = opti.debug.value(x)
-    ms = (time.perf_counter() - t0) * 1e3
-    stats = opti.stats()
-    e = ergodic_metric(basis, np.asarray(states)[:2, 1:].T, phi_k)
-    return ms, e, int(stats.get("iter_count", 0)), str(stats.get("return_status", ""))
+    states, ms, iters, status = _solve(opti, x)
+    return ms, ergodic_metric(basis, states[:2, 1:].T, phi_k), iters, status
 
 
 def fine_opti_baseline(
@@ -163,19 +154,25 @@ def fine_opti_baseline(
             c_k = ca.sum2(f_k) / (T * basis.h_k[i, j])
             energy += basis.lambda_k[i, j] * (c_k - phi_k[i, j]) ** 2
     opti.minimize(energy + cfg.control_weight * ca.sumsqr(u))
-    opti.solver("ipopt", {"print_time": False}, {"print_level": 0, "sb": "yes"})
     if guess is not None:
         opti.set_initial(y, guess.T)
+    states, ms, iters, status = _solve(opti, y)
+    return ms, ergodic_metric(basis, states.reshape(2, T).T, phi_k), iters, status
+
+
+def _solve(opti: ca.Opti, var: ca.MX) -> tuple[np.ndarray, float, int, str]:
+    """Solve a baseline with IPOPT's defaults (quiet); returns (``var``'s values, the last
+    iterate's if IPOPT fails; solve ms; iterations; IPOPT's return status)."""
+    opti.solver("ipopt", {"print_time": False}, {"print_level": 0, "sb": "yes"})
     t0 = time.perf_counter()
     try:
-        sol = opti.solve()
-        states = sol.value(y)
+        states = opti.solve().value(var)
     except RuntimeError:
-        states = opti.debug.value(y)
+        states = opti.debug.value(var)
     ms = (time.perf_counter() - t0) * 1e3
     stats = opti.stats()
-    e = ergodic_metric(basis, np.asarray(states).reshape(2, T).T, phi_k)
-    return ms, e, int(stats.get("iter_count", 0)), str(stats.get("return_status", ""))
+    iters, status = int(stats.get("iter_count", 0)), str(stats.get("return_status", ""))
+    return np.asarray(states), ms, iters, status
 
 
 def _p(values: list[float], q: float) -> float:
