@@ -24,6 +24,7 @@ import ray
 from deploy.study.results import RESULTS, STUDY, append_result, read_results
 from deploy.study.runner import Outcome, run_study
 from deploy.study.spec import StudyError, StudyFile, resolve
+from tests.support.processes import processes
 from tests.support.reports import stable
 
 MINUTES = 1.5
@@ -52,20 +53,6 @@ def two_missions(ray_instance: None, tmp_path_factory: pytest.TempPathFactory) -
     out = tmp_path_factory.mktemp("study") / "two"
     study = study_of(out, name="two", methods=["bl-eto", "fixed"], seeds=[0])
     return run_study(study, engine="ray", progress="plain")
-
-
-def processes() -> Iterator[tuple[int, int, str]]:
-    """(pid, parent pid, command line) of every process visible in /proc."""
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            stat = (entry / "stat").read_text()
-            cmd = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-        except OSError:
-            continue
-        ppid = int(stat.rsplit(")", 1)[1].split()[1])
-        yield int(entry.name), ppid, cmd
 
 
 def wait_for(condition: object, timeout_s: float, what: str) -> object:

@@ -14,23 +14,14 @@ import uuid
 from pathlib import Path
 
 from deploy.launcher import ServiceSpec, Supervisor
+from tests.support.processes import processes
 
 SLEEPER = "import time; time.sleep(600)"
 
 
 def alive_with(marker: str) -> list[int]:
     """Pids of the live (not zombie) processes whose command line holds ``marker``."""
-    pids = []
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit() or int(entry.name) == os.getpid():
-            continue
-        try:
-            cmd = (entry / "cmdline").read_bytes()
-        except OSError:
-            continue
-        if marker.encode() in cmd:
-            pids.append(int(entry.name))
-    return pids
+    return [pid for pid, _, cmd in processes() if marker in cmd and pid != os.getpid()]
 
 
 def spec(name: str) -> ServiceSpec:
@@ -66,6 +57,7 @@ def test_services_stop_when_their_supervisor_is_killed(tmp_path: Path) -> None:
 import asyncio, os, sys
 from pathlib import Path
 from deploy.launcher import ServiceSpec, Supervisor
+from tests.support.processes import processes
 
 async def main():
     sup = Supervisor(Path({str(tmp_path)!r}), echo=False)
