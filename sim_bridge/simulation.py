@@ -148,6 +148,16 @@ class SimConfig(BaseModel):
             "threshold out to ~4 m and a 0.9 m rock to ~6 m, the paper's ~5 m detection range."
         ),
     )
+    mast_height_m: float = Field(
+        default=RoverSpec.mast_height,
+        ge=0.2,
+        le=2.0,
+        description=(
+            "Mast tube from the body top to the pan joint [m]; sets the camera height (0.64 m "
+            "puts the optical centre 1.05 m above flat ground). A sensitivity setting: the "
+            "classifier was trained at 0.64 m."
+        ),
+    )
     near_m: float = Field(default=0.05, gt=0.0, description="Near clipping distance [m].")
     far_m: float = Field(default=150.0, gt=1.0, description="Far clipping distance [m].")
     slew_rate_deg_s: float = Field(
@@ -446,7 +456,7 @@ class Simulation:
     def __init__(self, world: World, config: SimConfig | None = None) -> None:
         self.world = world
         self.config = cfg = config if config is not None else SimConfig()
-        self.spec = RoverSpec()
+        self.spec = RoverSpec(mast_height=cfg.mast_height_m)
         self._dem = world.dem()
         self._substeps = cfg.physics_hz // cfg.control_hz
         self._steps = 0  # physics steps taken

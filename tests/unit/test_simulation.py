@@ -106,6 +106,25 @@ def test_capture_shapes_time_and_geometry(sim, world):
     assert 0.9 < cam_height < 1.2
 
 
+def test_mast_height_sets_the_camera_height(world, cache_dir):
+    """``mast_height_m`` lengthens the mast tube: the optical centre (where the mast head link
+    renders from) rises by the difference above the same parked body."""
+    default = SimConfig().mast_height_m
+    heights = {}
+    for mast in (default, default + 0.3):
+        with Simulation(world, SimConfig(cache_dir=cache_dir, mast_height_m=mast)) as s:
+            s.place_rover(world.start_pose.x, world.start_pose.y, 0.3)
+            cap = s.capture()
+            _, _, _, _, pos, _ = pb.getLinkState(
+                s._head, s._cam_link, computeForwardKinematics=True, physicsClientId=s._cid
+            )
+            assert np.allclose(pos, cap.camera_position, atol=1e-6)
+            body_up = cap.rover.R_world_body[:, 2]
+            body = np.array([cap.rover.x, cap.rover.y, cap.rover.z])
+            heights[mast] = float(body_up @ (cap.camera_position - body))
+    assert heights[default + 0.3] - heights[default] == pytest.approx(0.3, abs=1e-6)
+
+
 def test_projection_agrees_with_segmentation(sim, world):
     """A rock centre projected with common.geometry lands on that rock in the render."""
     checked = 0
