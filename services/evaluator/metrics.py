@@ -24,6 +24,7 @@ Pure logic: no bus, no asyncio.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
@@ -32,7 +33,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from common.ergodic import Basis, ergodic_metric, map_coefficients, validate_map
+from common.ergodic import Basis, cos_features, ergodic_metric, map_coefficients, validate_map
 from common.geometry import DEM, PinholeIntrinsics, project_points
 
 FloatArray = NDArray[np.float64]
@@ -220,6 +221,35 @@ def realised_ergodic_metric(basis: Basis, phi_k: FloatArray, positions: ArrayLik
     return ergodic_metric(basis, pts, phi_k) if len(pts) else None
 
 
+def prefix_ergodic_metrics(
+    basis: Basis, phi_k: FloatArray, positions: ArrayLike, counts: Sequence[int]
+) -> list[float | None]:
+    """E of each prefix ``positions[:m]``, m in ``counts`` (non-decreasing), against phi_k.
+
+    c_k of a prefix is its running sum of F_k over m (Eq. 3), so each point's F_k is summed
+    once, segment by segment: O(N K^2) for the whole series, where one `realised_ergodic_metric`
+    per prefix costs O(N K^2) each and the series O(N^2 K^2 / period) (6.8 s for a 540-minute
+    mission's 541 samples, against 0.16 s at 90 minutes). None for an empty prefix.
+    """
+    pts = np.asarray(positions, dtype=float).reshape(-1, 2)
+    if any(b < a for a, b in itertools.pairwise(counts)):
+        raise ValueError("counts must be non-decreasing")
+    c_0, c_1 = cos_features(basis, pts)
+    total = np.zeros(basis.n_modes)
+    done, out = 0, []
+    for count in counts:
+        m = min(int(count), len(pts))
+        if m > done:
+            total += c_0[done:m].T @ c_1[done:m]
+            done = m
+        if m <= 0:
+            out.append(None)
+            continue
+        c_k = total / (m * basis.h_k)
+        out.append(float(np.sum(basis.lambda_k * (c_k - phi_k) ** 2)))
+    return out
+
+
 # --------------------------------------------------------------------------------------------
 # Series and path as reported
 
@@ -263,10 +293,8 @@ def mission_series(
     # odometry sample's position holds back to t = 0
     t0 = min(0.0, float(path_times[0])) if len(path_times) else 0.0
     positions = resample_in_time(path_times, path_xy, dt_s, max(times, default=0.0), t0)
-    ergodic: list[float | None] = []
-    for t in times:
-        m = math.floor((t - t0) / dt_s + 1e-9) + 1 if t >= t0 else 0
-        ergodic.append(realised_ergodic_metric(basis, phi_k, positions[:m]))
+    counts = [math.floor((t - t0) / dt_s + 1e-9) + 1 if t >= t0 else 0 for t in times]
+    ergodic = prefix_ergodic_metrics(basis, phi_k, positions, counts)
     return {
         "t_s": times,
         "rocks_found": [int(np.searchsorted(found, t, side="right")) for t in times],

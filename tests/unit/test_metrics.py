@@ -17,6 +17,7 @@ from services.evaluator.metrics import (
     downsample_path,
     footprint_cells,
     mission_series,
+    prefix_ergodic_metrics,
     realised_ergodic_metric,
     reference_coefficients,
     resample_in_time,
@@ -169,6 +170,25 @@ def test_time_in_the_prior_region_lowers_the_metric() -> None:
     assert realised_ergodic_metric(BASIS, phi_k, inside) < realised_ergodic_metric(
         BASIS, phi_k, outside
     )
+
+
+def test_prefix_metrics_are_the_metric_of_each_prefix() -> None:
+    """The running sums give each prefix's E as computing it from scratch does (the series'
+    linear-time path), including repeated and empty prefixes."""
+    prior = np.ones((100, 100))
+    prior[10:30, 60:90] *= 20.0
+    phi_k = reference_coefficients(BASIS, prior)
+    pts = np.random.default_rng(1).uniform(0.0, 100.0, (500, 2))
+    counts = [0, 1, 1, 7, 250, 499, 500, 500, 900]  # past the end: the whole path
+    got = prefix_ergodic_metrics(BASIS, phi_k, pts, counts)
+    assert got[0] is None
+    for m, e in zip(counts[1:], got[1:], strict=True):
+        assert e == pytest.approx(realised_ergodic_metric(BASIS, phi_k, pts[:m]), rel=1e-12)
+    assert got[-1] == got[-2]
+    line = np.stack([(np.arange(200) + 0.5) / 2.0, np.full(200, 50.0)], -1)
+    assert prefix_ergodic_metrics(BASIS, UNIFORM_K, line, [200]) == [pytest.approx(E_LINE)]
+    with pytest.raises(ValueError, match="non-decreasing"):
+        prefix_ergodic_metrics(BASIS, phi_k, pts, [5, 4])
 
 
 def test_resample_in_time_interpolates_and_holds() -> None:
