@@ -156,6 +156,7 @@ def mission_points(minutes: list[float]) -> dict[str, dict[str, Any]]:
         out[f"{m:g}"] = {
             "mission_wall_s": r["mission_wall_s"], "run_wall_s": r["run_wall_s"],
             "images": r["images"], "path_length_m": r["path_length_m"],
+            "rocks_found": r["rocks_found"], "rocks_total": r["rocks_total"],
             "peak_rss_mb": r["peak_rss_mb"], "peak_rss_mb_total": sum(r["peak_rss_mb"].values()),
             "wall_s_per_mission_minute": r["mission_wall_s"] / m,
         }
