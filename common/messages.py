@@ -752,6 +752,8 @@ class MissionStatus(Message):
 class MissionDone(Message):
     """The executive's last word: the mission clock reached the end (or it gave up)."""
 
+    VERSION: ClassVar[int] = 2  # v2: planning_s
+
     time_s: MissionTime
     method: Method
     reason: Text
@@ -760,6 +762,9 @@ class MissionDone(Message):
     coarse_replans: Count
     fine_replans: Count
     coarse_steps: Count
+    planning_s: MissionTime = Field(
+        description="mission time charged for plans, every coarse and fine solve [s]"
+    )
 
 
 class PlanEvent(Message):

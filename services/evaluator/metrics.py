@@ -236,7 +236,7 @@ def prefix_ergodic_metrics(
         raise ValueError("counts must be non-decreasing")
     c_0, c_1 = cos_features(basis, pts)
     total = np.zeros(basis.n_modes)
-    done, out = 0, []
+    done, out = 0, list[float | None]()
     for count in counts:
         m = min(int(count), len(pts))
         if m > done:

@@ -618,9 +618,7 @@ class EvaluatorService(Service):
         mission_s = done.time_s if done is not None else self.clock.now
         coarse = done.coarse_replans if done else (status.coarse_replans if status else 0)
         fine = done.fine_replans if done else (status.fine_replans if status else 0)
-        planning_s = (
-            coarse * tm.coarse_plan_s + fine * tm.fine_plan_s if tm.charge == "configured" else None
-        )
+        planning_s = done.planning_s if done is not None else None  # as charged, every plan
         imaging_s = images * tm.capture_classify_s
         driving_s = self.path.length_m / tm.drive_speed_m_s
         other = mission_s - driving_s - imaging_s - planning_s if planning_s is not None else None
@@ -661,9 +659,11 @@ class EvaluatorService(Service):
             "plans_adopted": len(self.plan_events),
             "map_events": dict(self.map_events),
             "time_breakdown_s": {
-                "note": "estimates: driving = path / cruise speed (driving_odometry: time "
-                "between odometry samples that moved); imaging and planning from the time "
-                "model's configured charges; other = slews, turns and the rest",
+                "note": "driving = path / cruise speed, an estimate (driving_odometry: time "
+                "between odometry samples that moved); imaging = images x the time model's "
+                "charge; planning = the mission time the executive charged for its plans "
+                "(MissionDone.planning_s; none before the mission is done); other = slews, "
+                "turns and the rest",
                 "driving": driving_s,
                 "driving_odometry": self.path.moving_s,
                 "imaging": imaging_s,

@@ -216,6 +216,7 @@ class Counters:
     coarse_replans: int = 0  # ... after the initial one (detection or plan used up)
     fine_plans: int = 0  # fine planner replies adopted
     fine_replans: int = 0  # ... after a detection within a sweep
+    planning_s: float = 0.0  # mission time charged for plans (common/time_model.py) [s]
     fallbacks: int = 0  # plans replaced by a fallback, waypoints skipped
     skipped_images: int = 0  # camera steps without an image (point or capture failed)
     unclassified_images: int = 0  # images whose classification failed
@@ -270,6 +271,7 @@ class Counters:
             method=method,
             reason=reason,
             coarse_steps=self.coarse_steps,
+            planning_s=self.planning_s,
             **self._reported(),
         )
 
@@ -504,6 +506,8 @@ class Mission:
         )
         if reply is None:
             log.warning("%s plan time (%.1f s) not charged", kind, seconds)
+        else:
+            self.count.planning_s += seconds
 
     # body ------------------------------------------------------------------------------
     async def _refresh_pose(self) -> None:

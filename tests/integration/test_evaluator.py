@@ -204,6 +204,7 @@ async def test_evaluator_scores_a_scripted_mission(bus: Bus, start_service, tmp_
             coarse_replans=3,
             fine_replans=0,
             coarse_steps=20,
+            planning_s=25.5,
         ),
     )
     code = await asyncio.to_thread(proc.wait, WAIT)
@@ -213,6 +214,7 @@ async def test_evaluator_scores_a_scripted_mission(bus: Bus, start_service, tmp_
     assert rep["complete"] is True and rep["method"] == "fixed" and rep["seed"] == 7
     assert rep["minutes"] == 3.0 and rep["mission_time_s"] == 200.0
     assert rep["rocks_total"] == 3 and rep["rocks_found"] == 1 and rep["found_rock_ids"] == [0]
+    assert rep["time_breakdown_s"]["planning"] == 25.5  # as charged, not 3 replans x 6 s
     assert abs(rep["fraction_found"] - 1 / 3) < 1e-9
     assert rep["false_detections"] == 1 and rep["unlocalised_detections"] == 1
     assert rep["detections_total"] == 4
@@ -300,6 +302,7 @@ async def test_evaluator_refuses_a_summary_that_contradicts_what_it_saw(
             coarse_replans=0,
             fine_replans=0,
             coarse_steps=1,
+            planning_s=0.0,
         ),
     )
     assert await asyncio.to_thread(proc.wait, WAIT) != 0, proc.log()
@@ -368,7 +371,7 @@ def _scripted_mission(keys: RoverKeys) -> list[list[tuple[str, Message] | float]
     plan = PlanEvent(time_s=0.0, states=np.zeros((3, 3)), ergodic_metric=0.1, reason="initial")
     done = MissionDone(
         time_s=200.0, method="fixed", reason="end of mission", images=3, detections=2,
-        coarse_replans=1, fine_replans=0, coarse_steps=3,
+        coarse_replans=1, fine_replans=0, coarse_steps=3, planning_s=9.0,
     )
     return [
         [

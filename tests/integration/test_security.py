@@ -113,6 +113,7 @@ def _done(reason: str) -> MissionDone:
         coarse_replans=0,
         fine_replans=0,
         coarse_steps=1,
+        planning_s=0.0,
     )
 
 

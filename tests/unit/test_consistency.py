@@ -16,6 +16,7 @@ def _done(**kw: object) -> MissionDone:
         coarse_replans=10,
         fine_replans=5,
         coarse_steps=158,
+        planning_s=1000.0,
     )
     return MissionDone(**{**base, **kw})  # type: ignore[arg-type]
 

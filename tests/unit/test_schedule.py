@@ -82,6 +82,8 @@ async def test_detection_replans_camera_for_remaining_steps_then_body() -> None:
     # charges: 2 coarse plans x 6 s and 3 fine plans x 3 s (TimeModel defaults)
     charges = Counter(c[2] for c in rover.calls if c[0] == "advance")
     assert charges == {"coarse plan": 2, "fine plan": 3}
+    # MissionDone counts every charged plan, not only the replans (2 x 6 + 3 x 3 s)
+    assert done.planning_s == pytest.approx(2 * 6.0 + 3 * 3.0)
 
 
 async def test_detection_at_last_camera_step_replans_only_the_body() -> None:
@@ -452,7 +454,14 @@ def test_call_trace_matches_the_recorded_schedule(scenario: str) -> None:
         for i, (a, b) in enumerate(zip(got[key], expected[key], strict=False)):
             assert a == b, f"{key}[{i}]"
         assert len(got[key]) == len(expected[key]), key
-    assert got["done"] == expected["done"]
+    # MissionDone v2 added planning_s since the recording: the sum of the recorded plan
+    # charges, less the advance calls the scenario fails
+    failed = schedule_trace.SCENARIOS[scenario][1].get("fail_calls", {}).get("advance", set())
+    advances = [c for c in expected["calls"] if c[0] == "advance"]
+    charged = [c[2] for i, c in enumerate(advances) if c[3].endswith(" plan") and i not in failed]
+    done = dict(got["done"])
+    assert charged and done.pop("planning_s") == pytest.approx(sum(charged))
+    assert done == expected["done"]
 
 
 # --------------------------------------------------------------------------------------------
