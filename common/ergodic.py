@@ -274,6 +274,11 @@ def ergodic_metric(
 ) -> float:
     """E = sum_k Lambda_k (c_k - phi_k)^2 (Eq. 3). Arguments as `trajectory_coefficients`."""
     c_k = trajectory_coefficients(basis, points, weight, c_offset)
+    return coefficient_metric(basis, c_k, phi_k)
+
+
+def coefficient_metric(basis: Basis, c_k: np.ndarray, phi_k: np.ndarray) -> float:
+    """E = sum_k Lambda_k (c_k - phi_k)^2 (Eq. 3) of given trajectory coefficients c_k."""
     return float(np.sum(basis.lambda_k * (c_k - phi_k) ** 2))
 
 

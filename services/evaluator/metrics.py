@@ -33,7 +33,14 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from common.ergodic import Basis, cos_features, ergodic_metric, map_coefficients, validate_map
+from common.ergodic import (
+    Basis,
+    coefficient_metric,
+    ergodic_metric,
+    map_coefficients,
+    trajectory_coefficients,
+    validate_map,
+)
 from common.geometry import DEM, PinholeIntrinsics, project_points
 
 FloatArray = NDArray[np.float64]
@@ -234,19 +241,14 @@ def prefix_ergodic_metrics(
     pts = np.asarray(positions, dtype=float).reshape(-1, 2)
     if any(b < a for a, b in itertools.pairwise(counts)):
         raise ValueError("counts must be non-decreasing")
-    c_0, c_1 = cos_features(basis, pts)
-    total = np.zeros(basis.n_modes)
+    total = np.zeros(basis.n_modes)  # sum of F_k over pts[:done]
     done, out = 0, list[float | None]()
     for count in counts:
         m = min(int(count), len(pts))
         if m > done:
-            total += c_0[done:m].T @ c_1[done:m]
+            total += trajectory_coefficients(basis, pts[done:m], weight=1.0)
             done = m
-        if m <= 0:
-            out.append(None)
-            continue
-        c_k = total / (m * basis.h_k)
-        out.append(float(np.sum(basis.lambda_k * (c_k - phi_k) ** 2)))
+        out.append(coefficient_metric(basis, total / m, phi_k) if m > 0 else None)
     return out
 
 

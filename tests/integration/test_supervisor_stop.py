@@ -57,7 +57,6 @@ def test_services_stop_when_their_supervisor_is_killed(tmp_path: Path) -> None:
 import asyncio, os, sys
 from pathlib import Path
 from deploy.launcher import ServiceSpec, Supervisor
-from tests.support.processes import processes
 
 async def main():
     sup = Supervisor(Path({str(tmp_path)!r}), echo=False)
