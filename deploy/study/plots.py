@@ -9,6 +9,11 @@
   mean over seeds with a ±1 sample-std band.
 - ``series_<name>``: every numeric series found in the reports' ``series`` (mean and ±1 std band
   over seeds per method and arm); nothing when no report has one.
+- ``ladder`` (ladder studies only): rocks found per rung for each method (mean, 95 % CI; a rung
+  that does not run a method shows the rung that stands for it, hollow), and below it each
+  rung's paired difference from the rung before that ran the method. In a ladder study the
+  time figures are drawn once per method (``<name>.<method>``), a curve per rung, since ten
+  rungs of three methods on one axis cannot be read.
 
 Uses matplotlib's object API (no pyplot state), so it is safe to call from any thread.
 """
@@ -21,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from matplotlib import colormaps
 from matplotlib.figure import Figure
 
 from deploy.study import series as ts
@@ -138,6 +144,83 @@ def _paired(table: Mapping[str, Any]) -> Figure | None:
     return fig
 
 
+def _ladder(table: Mapping[str, Any]) -> Figure | None:
+    """Rocks found along the ladder (`deploy.study.table.ladder_rows`) and each rung's step."""
+    rows = table.get("ladder") or []
+    if not any(
+        c["ran"] and c["summary"] and c["summary"]["n"] for r in rows for c in r["methods"].values()
+    ):
+        return None
+    methods = list(rows[0]["methods"])
+    by_arm = {r["arm"]: r for r in rows}
+    fig = Figure(figsize=(max(6.0, 0.9 * len(rows) + 2.0), 6.5))
+    top, bottom = fig.subplots(2, 1, sharex=True, gridspec_kw={"height_ratios": [3, 2]})
+    bottom.axhline(0.0, color="grey", lw=1)
+    width = 0.5 / max(1, len(methods))
+    for i, method in enumerate(methods):
+        colour = _colour(method, i)
+        dx = (i - (len(methods) - 1) / 2) * width
+        xs, means = [], []
+        for row in rows:
+            cell = row["methods"][method]
+            ran = cell["ran"]
+            summary = (
+                cell["summary"]
+                if ran
+                else by_arm.get(cell["same_as"], {})
+                .get("methods", {})
+                .get(method, {})
+                .get("summary")
+            )
+            if not summary or not summary["n"]:
+                continue
+            mean = 100.0 * summary["mean"]
+            lo, hi = (100.0 * v for v in summary["ci"]) if summary["ci"] else (mean, mean)
+            x = row["rung"] + dx
+            top.errorbar(
+                [x],
+                [mean],
+                yerr=[[mean - lo], [hi - mean]],
+                fmt="o",
+                color=colour,
+                mfc=colour if ran else "white",
+                capsize=3,
+                zorder=3,
+            )
+            xs.append(x)
+            means.append(mean)
+            diff = cell.get("difference") if ran else None
+            if diff and diff["n"] and diff["ci"] is not None:
+                d, dlo, dhi = (100.0 * v for v in (diff["mean"], *diff["ci"]))
+                bottom.errorbar(
+                    [x], [d], yerr=[[d - dlo], [dhi - d]], fmt="s", color=colour, capsize=3
+                )
+                bottom.annotate(
+                    f"{diff['n']}", (x, dhi), ha="center", va="bottom", fontsize="x-small"
+                )
+        top.plot(xs, means, color=colour, lw=1, alpha=0.6, label=method)
+    top.set_ylabel("rocks found [%]")
+    top.set_title("Ablation ladder: rocks found per rung (mean, 95 % bootstrap CI)")
+    top.grid(axis="y", alpha=0.3)
+    top.legend(loc="best", fontsize="small")
+    bottom.set_ylabel("vs rung before [pp]")
+    bottom.set_title(
+        "Paired difference from the rung before (mean, 95 % CI; number: seeds)", fontsize="medium"
+    )
+    bottom.grid(axis="y", alpha=0.3)
+    bottom.set_xticks([r["rung"] for r in rows], [r["arm"] for r in rows], rotation=35, ha="right")
+    return fig
+
+
+def _by_method(
+    curves: Mapping[tuple[str, str], list[np.ndarray]],
+) -> dict[str, dict[tuple[str, str], list[np.ndarray]]]:
+    out: dict[str, dict[tuple[str, str], list[np.ndarray]]] = {}
+    for (arm, method), cs in curves.items():
+        out.setdefault(method, {})[(arm, method)] = cs
+    return out
+
+
 def _groups(
     study: Mapping[str, Any], records: Sequence[Mapping[str, Any]]
 ) -> dict[tuple[str, str], list[Mapping[str, Any]]]:
@@ -163,22 +246,34 @@ def _time_plot(
     ylabel: str,
     title: str,
     several_arms: bool,
+    ordered: bool = False,
 ) -> Figure:
-    fig = Figure(figsize=(6.0, 4.0))
+    """Mean and ±1 std band per (arm, method); ``ordered`` (the rungs of one method): colours
+    from a sequential map in arm order, labels by arm, thin bands, legend beside the axes."""
+    fig = Figure(figsize=(7.5 if ordered else 6.0, 4.0))
     ax = fig.add_subplot()
     minutes = grid_s / 60.0
+    palette = colormaps["viridis"](np.linspace(0.0, 0.9, max(1, len(curves))))
     for i, ((arm, method), cs) in enumerate(curves.items()):
         mean, std = ts.band(cs)
-        colour = _colour(method, i) if not several_arms else f"C{i % 10}"
-        label = f"{method} ({arm})" if several_arms else method
+        if ordered:
+            colour, label = palette[i], arm
+        elif several_arms:
+            colour, label = f"C{i % 10}", f"{method} ({arm})"
+        else:
+            colour, label = _colour(method, i), method
         ax.plot(minutes, mean, color=colour, label=f"{label}, n={len(cs)}")
         if std is not None:
-            ax.fill_between(minutes, mean - std, mean + std, color=colour, alpha=0.2, lw=0)
+            alpha = 0.07 if ordered else 0.2
+            ax.fill_between(minutes, mean - std, mean + std, color=colour, alpha=alpha, lw=0)
     ax.set_xlabel("mission time [min]")
     ax.set_ylabel(ylabel)
     ax.set_title(title)
     ax.grid(alpha=0.3)
-    ax.legend(loc="best", fontsize="small")
+    if ordered:
+        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small")
+    else:
+        ax.legend(loc="best", fontsize="small")
     return fig
 
 
@@ -221,20 +316,41 @@ def write_plots(
     fig = _paired(table)
     if fig is not None:
         paths += _save(fig, out, "paired_differences")
+    ladder = bool(study.get("ladder"))
+    if ladder:
+        fig = _ladder(table)
+        if fig is not None:
+            paths += _save(fig, out, "ladder")
+
     groups = _groups(study, records)
     if not groups:
         return paths
     end_s = max(float(r.get("mission_time_s") or 0.0) for g in groups.values() for r in g)
     end_s = max(end_s, 60.0 * float(study.get("minutes") or 0.0))
     grid = np.linspace(0.0, end_s, GRID_POINTS)
+
+    def save_time(
+        curves: Mapping[tuple[str, str], list[np.ndarray]], ylabel: str, title: str, name: str
+    ) -> list[Path]:
+        if not ladder:
+            return _save(_time_plot(curves, grid, ylabel, title, several_arms), out, name)
+        return [
+            path
+            for method, part in _by_method(curves).items()
+            for path in _save(
+                _time_plot(part, grid, ylabel, f"{title}: {method}", True, ordered=True),
+                out,
+                f"{name}.{method}",
+            )
+        ]
+
     found = {
         k: [ts.count_at(ts.rocks_found_times(r), grid) for r in reps] for k, reps in groups.items()
     }
-    paths += _save(
-        _time_plot(
-            found, grid, "rocks found", "Rocks found over mission time (mean ± 1 std)", several_arms
-        ),
-        out,
+    paths += save_time(
+        found,
+        "rocks found",
+        "Rocks found over mission time (mean ± 1 std)",
         "rocks_found_over_time",
     )
     by_name: dict[str, dict[tuple[str, str], list[np.ndarray]]] = {}
@@ -246,11 +362,7 @@ def write_plots(
                 )
     for name, curves in sorted(by_name.items()):
         safe = re.sub(r"[^A-Za-z0-9._-]", "_", name)
-        paths += _save(
-            _time_plot(
-                curves, grid, name, f"{name} over mission time (mean ± 1 std)", several_arms
-            ),
-            out,
-            f"series_{safe}",
+        paths += save_time(
+            curves, name, f"{name} over mission time (mean ± 1 std)", f"series_{safe}"
         )
     return paths

@@ -152,3 +152,31 @@ def test_plots_are_written_for_what_the_reports_hold(tmp_path: Path, with_series
 
 def test_no_plots_without_results(tmp_path: Path) -> None:
     assert write_plots(_study(), aggregate(_study(), []), [], tmp_path) == []
+
+
+def test_a_ladder_study_gets_the_ladder_figure_and_time_figures_per_method(
+    tmp_path: Path,
+) -> None:
+    methods = ["bl-eto", "fixed"]
+    rungs = [("r0", methods), ("r1", ["bl-eto"]), ("r2", methods)]
+    study = {
+        **_study(),
+        "ladder": True,
+        "arms": [
+            {"name": a, "config": "c", "overrides": [], "sweep": {}, "methods": ms}
+            for a, ms in rungs
+        ],
+        "fingerprints": {f"{a}/{m}/seed_{s}": "fp" for a, ms in rungs for m in ms for s in (1, 2)},
+    }
+    records = [
+        {**r, "key": f"{arm}/{r['method']}/seed_{r['seed']}", "arm": arm}
+        for arm, ms in rungs
+        for r in _records(with_series=False)
+        if r["method"] in ms
+    ]
+    paths = write_plots(study, aggregate(study, records), records, tmp_path)
+    names = {p.stem for p in paths}
+    assert "ladder" in names
+    assert {"rocks_found_over_time.bl-eto", "rocks_found_over_time.fixed"} <= names
+    assert "rocks_found_over_time" not in names  # one figure per method, a curve per rung
+    assert (tmp_path / "ladder.png").stat().st_size > 1000
