@@ -163,15 +163,10 @@ def _ladder(table: Mapping[str, Any]) -> Figure | None:
         xs, means = [], []
         for row in rows:
             cell = row["methods"][method]
-            ran = cell["ran"]
-            summary = (
-                cell["summary"]
-                if ran
-                else by_arm.get(cell["same_as"], {})
-                .get("methods", {})
-                .get(method, {})
-                .get("summary")
-            )
+            ran, shown = cell["ran"], cell
+            if not ran and cell["same_as"] is not None:  # the rung whose missions stand for it
+                shown = by_arm[cell["same_as"]]["methods"][method]
+            summary = shown.get("summary")
             if not summary or not summary["n"]:
                 continue
             mean = 100.0 * summary["mean"]
