@@ -1,19 +1,24 @@
 """A study's figures (PNG and SVG, in ``<study>/plots/``), from its table and result records.
 
 - ``rocks_found``: fraction of rocks found per method (and arm), every seed a point over a box;
-  the paper's Table I mean as a diamond where it has one.
+  the paper's Table I mean as a diamond where it has one. With many arms (a ladder, or more
+  than ``MANY_ARMS``) one panel per method, the arms along it.
 - ``path_length``: the same for path length.
 - ``paired_differences``: for each paired comparison, the per-seed differences of rocks found,
-  their mean and bootstrap interval, and the Wilcoxon p-value.
+  their mean and bootstrap interval, and the Wilcoxon p-value; past ``MANY_COMPARISONS`` the
+  comparisons are rows (a forest plot), so their labels can be read.
+- ``baseline`` (studies with a ``baseline`` arm, e.g. a sensitivity screen): every other arm's
+  paired difference from it, per method, in rocks found and in path length.
 - ``rocks_found_over_time``: rocks found against mission time (`series.rocks_found_times`),
   mean over seeds with a ±1 sample-std band.
 - ``series_<name>``: every numeric series found in the reports' ``series`` (mean and ±1 std band
   over seeds per method and arm); nothing when no report has one.
 - ``ladder`` (ladder studies only): rocks found per rung for each method (mean, 95 % CI; a rung
   that does not run a method shows the rung that stands for it, hollow), and below it each
-  rung's paired difference from the rung before that ran the method. In a ladder study the
-  time figures are drawn once per method (``<name>.<method>``), a curve per rung, since ten
-  rungs of three methods on one axis cannot be read.
+  rung's paired difference from the rung before that ran the method.
+
+With many arms the time figures are drawn once per method (``<name>.<method>``), a curve per
+arm, since ten arms of three methods on one axis cannot be read.
 
 Uses matplotlib's object API (no pyplot state), so it is safe to call from any thread.
 """
@@ -35,6 +40,8 @@ from deploy.study.table import method_order, study_records
 COLOURS = {"fixed": "#1f77b4", "random": "#ff7f0e", "bl-eto": "#2ca02c"}
 FORMATS = ("png", "svg")
 GRID_POINTS = 241
+MANY_ARMS = 3  # more arms than this (or a ladder): figures per method
+MANY_COMPARISONS = 8  # more paired comparisons than this: drawn as rows
 
 
 def _colour(method: str, i: int) -> str:
@@ -54,13 +61,20 @@ def _label(row: Mapping[str, Any], several_arms: bool) -> str:
     return f"{row['method']}\n{row['arm']}" if several_arms else row["method"]
 
 
-def _strip_box(
-    table: Mapping[str, Any], field: str, scale: float, ylabel: str, title: str, paper_key: str
-) -> Figure:
-    rows = [r for r in table["rows"] if r["fields"][field]["per_seed"]]
-    several_arms = len({r["arm"] for r in table["rows"]}) > 1
-    fig = Figure(figsize=(max(4.0, 1.3 * len(rows) + 1.5), 4.0))
-    ax = fig.add_subplot()
+def _many_arms(study: Mapping[str, Any]) -> bool:
+    return bool(study.get("ladder")) or len(study["arms"]) > MANY_ARMS
+
+
+def _strip_axis(
+    ax: Any,
+    table: Mapping[str, Any],
+    rows: Sequence[Mapping[str, Any]],
+    field: str,
+    scale: float,
+    paper_key: str,
+    labels: Sequence[str],
+) -> bool:
+    """Box and seeds per row on one axis; True if a paper mean was drawn."""
     rng = np.random.default_rng(0)  # jitter only
     labelled = False
     for i, r in enumerate(rows):
@@ -92,12 +106,47 @@ def _strip_box(
                 label=None if labelled else "paper, Table I mean",
             )
             labelled = True
-    ax.set_xticks(range(len(rows)), [_label(r, several_arms) for r in rows])
-    ax.set_ylabel(ylabel)
-    ax.set_title(title)
+    ax.set_xticks(range(len(rows)), labels)
     ax.grid(axis="y", alpha=0.3)
-    if labelled:
-        ax.legend(loc="best", fontsize="small")
+    return labelled
+
+
+def _strip_box(
+    table: Mapping[str, Any],
+    field: str,
+    scale: float,
+    ylabel: str,
+    title: str,
+    paper_key: str,
+    per_method: bool = False,
+) -> Figure:
+    """One axis of (method, arm) boxes, or with ``per_method`` one panel per method with its
+    arms along it (labels turned so that long arm names stay apart)."""
+    rows = [r for r in table["rows"] if r["fields"][field]["per_seed"]]
+    if not per_method:
+        several_arms = len({r["arm"] for r in table["rows"]}) > 1
+        fig = Figure(figsize=(max(4.0, 1.3 * len(rows) + 1.5), 4.0))
+        ax = fig.add_subplot()
+        labels = [_label(r, several_arms) for r in rows]
+        if _strip_axis(ax, table, rows, field, scale, paper_key, labels):
+            ax.legend(loc="best", fontsize="small")
+        ax.set_ylabel(ylabel)
+        ax.set_title(title)
+        return fig
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    widest = max(sum(r["method"] == m for r in rows) for m in methods)
+    fig = Figure(figsize=(max(5.0, 0.6 * widest + 2.0), 3.4 * len(methods)), layout="constrained")
+    axes = fig.subplots(len(methods), 1, sharey=True, squeeze=False)[:, 0]
+    for ax, method in zip(axes, methods, strict=True):
+        part = [r for r in rows if r["method"] == method]
+        if _strip_axis(ax, table, part, field, scale, paper_key, [r["arm"] for r in part]):
+            ax.legend(loc="best", fontsize="small")
+        ax.tick_params(axis="x", labelrotation=35)
+        for label in ax.get_xticklabels():
+            label.set_horizontalalignment("right")
+        ax.set_ylabel(ylabel)
+        ax.set_title(method, fontsize="medium")
+    fig.suptitle(title)
     return fig
 
 
@@ -105,6 +154,8 @@ def _paired(table: Mapping[str, Any]) -> Figure | None:
     comps = [c for c in table["comparisons"] if c["field"] == "fraction_found" and c["n"]]
     if not comps:
         return None
+    if len(comps) > MANY_COMPARISONS:
+        return _paired_rows(comps)
     fig = Figure(figsize=(max(4.0, 1.6 * len(comps) + 1.5), 4.0))
     ax = fig.add_subplot()
     ax.axhline(0.0, color="grey", lw=1)
@@ -141,6 +192,106 @@ def _paired(table: Mapping[str, Any]) -> Figure | None:
     ax.set_ylabel("difference in rocks found [percentage points]")
     ax.set_title("Paired differences per seed (mean, 95 % bootstrap CI)", pad=16)
     ax.grid(axis="y", alpha=0.3)
+    return fig
+
+
+def _paired_rows(comps: Sequence[Mapping[str, Any]]) -> Figure:
+    """`_paired` as a forest plot: a row per comparison, in the table's order, top to bottom."""
+    fig = Figure(figsize=(7.5, 0.32 * len(comps) + 1.4))
+    ax = fig.add_subplot()
+    ax.axvline(0.0, color="grey", lw=1)
+    rng = np.random.default_rng(0)
+    for i, c in enumerate(comps):
+        d = 100.0 * np.asarray(c["differences"], float)
+        ax.scatter(d, i + rng.uniform(-0.12, 0.12, len(d)), s=10, alpha=0.5, color="C0", zorder=3)
+        if c["ci"] is not None:
+            mean, lo, hi = (100.0 * v for v in (c["mean"], *c["ci"]))
+            ax.errorbar(
+                [mean], [i], xerr=[[mean - lo], [hi - mean]], fmt="o", color="black", capsize=3
+            )
+        p = c["wilcoxon_p"]
+        ax.annotate(
+            f"p={p:.3g}, n={c['n']}" if p is not None else f"n={c['n']}",
+            (1.01, i),
+            xycoords=("axes fraction", "data"),
+            va="center",
+            fontsize="x-small",
+        )
+    ax.set_yticks(
+        range(len(comps)), [f"{c['a']} − {c['b']} ({c['within']})" for c in comps], fontsize="small"
+    )
+    ax.set_ylim(len(comps) - 0.5, -0.5)
+    ax.set_xlabel("difference in rocks found [percentage points]")
+    ax.set_title("Paired differences per seed (mean, 95 % bootstrap CI)")
+    ax.grid(axis="x", alpha=0.3)
+    return fig
+
+
+def _baseline(table: Mapping[str, Any]) -> Figure | None:
+    """Each arm's paired difference from the study's ``baseline`` arm, per method: rocks found
+    and path length, seed by seed (dots) with the mean and its 95 % interval."""
+    base = table["study"].get("baseline")
+    comps = {
+        (c["a"], c["within"], c["field"]): c
+        for c in table["comparisons"]
+        if c["kind"] == "arm" and c["b"] == base and c["n"]
+    }
+    if base is None or not comps:
+        return None
+    arms = [a["name"] for a in table["study"]["arms"] if a["name"] != base]
+    methods = method_order(table["study"]["methods"])
+    base_mean = {
+        r["method"]: r["fields"]["fraction_found"]["mean"]
+        for r in table["rows"]
+        if r["arm"] == base and r["fields"]["fraction_found"]["n"]
+    }
+    fig = Figure(figsize=(10.0, 0.25 * len(arms) * len(methods) + 1.8), layout="constrained")
+    panels = fig.subplots(1, 2, sharey=True)
+    fields = (
+        ("fraction_found", 100.0, f"rocks found, arm − {base} [pp]"),
+        ("path_length_m", 1.0, f"path length, arm − {base} [m]"),
+    )
+    height = 0.6 / max(1, len(methods))
+    for ax, (field, scale, xlabel) in zip(panels, fields, strict=True):
+        ax.axvline(0.0, color="grey", lw=1)
+        for j, method in enumerate(methods):
+            colour = _colour(method, j)
+            dy = (j - (len(methods) - 1) / 2) * height
+            labelled = False
+            for i, arm in enumerate(arms):
+                c = comps.get((arm, method, field))
+                if c is None:
+                    continue
+                d = scale * np.asarray(c["differences"], float)
+                ax.scatter(d, np.full(len(d), i + dy), s=9, color=colour, alpha=0.45, lw=0)
+                if c["ci"] is None:
+                    continue
+                mean, lo, hi = (scale * v for v in (c["mean"], *c["ci"]))
+                share = base_mean.get(method)
+                label = None
+                if not labelled and field == "fraction_found":
+                    label = method if share is None else f"{method} (base {100 * share:.1f} %)"
+                ax.errorbar(
+                    [mean],
+                    [i + dy],
+                    xerr=[[mean - lo], [hi - mean]],
+                    fmt="o",
+                    ms=5,
+                    color=colour,
+                    capsize=2,
+                    label=label,
+                    zorder=3,
+                )
+                labelled = True
+        ax.set_xlabel(xlabel)
+        ax.grid(axis="x", alpha=0.3)
+    left = panels[0]
+    left.set_yticks(range(len(arms)), arms)
+    left.set_ylim(len(arms) - 0.5, -0.5)
+    left.legend(loc="lower left", bbox_to_anchor=(0.0, 1.01), ncol=len(methods), fontsize="small")
+    n = sorted({c["n"] for c in comps.values()})
+    seeds = f"{n[0]}" if len(n) == 1 else f"{n[0]}–{n[-1]}"
+    fig.suptitle(f"Each arm against `{base}`, paired by seed ({seeds} seeds; mean, 95 % CI)")
     return fig
 
 
@@ -241,31 +392,41 @@ def _time_plot(
     ylabel: str,
     title: str,
     several_arms: bool,
+    per_method: bool = False,
     ordered: bool = False,
+    baseline: str | None = None,
 ) -> Figure:
-    """Mean and ±1 std band per (arm, method); ``ordered`` (the rungs of one method): colours
-    from a sequential map in arm order, labels by arm, thin bands, legend beside the axes."""
-    fig = Figure(figsize=(7.5 if ordered else 6.0, 4.0))
+    """Mean and ±1 std band per (arm, method). ``per_method`` (the arms of one method): labels
+    by arm, thin bands, legend beside the axes; colours from a sequential map in arm order if
+    ``ordered`` (a ladder's rungs), else the colour cycle with the ``baseline`` arm in black."""
+    fig = Figure(figsize=(7.5 if per_method else 6.0, 4.0))
     ax = fig.add_subplot()
     minutes = grid_s / 60.0
     palette = colormaps["viridis"](np.linspace(0.0, 0.9, max(1, len(curves))))
     for i, ((arm, method), cs) in enumerate(curves.items()):
         mean, std = ts.band(cs)
-        if ordered:
-            colour, label = palette[i], arm
+        width = 1.5
+        if per_method:
+            label = arm
+            if ordered:
+                colour = palette[i]
+            elif arm == baseline:
+                colour, width = "black", 2.5
+            else:
+                colour = f"C{i % 10}"
         elif several_arms:
             colour, label = f"C{i % 10}", f"{method} ({arm})"
         else:
             colour, label = _colour(method, i), method
-        ax.plot(minutes, mean, color=colour, label=f"{label}, n={len(cs)}")
+        ax.plot(minutes, mean, color=colour, lw=width, label=f"{label}, n={len(cs)}")
         if std is not None:
-            alpha = 0.07 if ordered else 0.2
+            alpha = 0.07 if per_method else 0.2
             ax.fill_between(minutes, mean - std, mean + std, color=colour, alpha=alpha, lw=0)
     ax.set_xlabel("mission time [min]")
     ax.set_ylabel(ylabel)
     ax.set_title(title)
     ax.grid(alpha=0.3)
-    if ordered:
+    if per_method:
         ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small")
     else:
         ax.legend(loc="best", fontsize="small")
@@ -282,6 +443,7 @@ def write_plots(
     out.mkdir(parents=True, exist_ok=True)
     paths: list[Path] = []
     several_arms = len(study["arms"]) > 1
+    per_method = _many_arms(study)
     if any(r["fields"]["fraction_found"]["per_seed"] for r in table["rows"]):
         paths += _save(
             _strip_box(
@@ -291,6 +453,7 @@ def write_plots(
                 "rocks found [%]",
                 "Rocks found per seed",
                 "fraction_found_mean",
+                per_method=per_method,
             ),
             out,
             "rocks_found",
@@ -304,6 +467,7 @@ def write_plots(
                 "path length [m]",
                 "Path length per seed",
                 "path_length_m_mean",
+                per_method=per_method,
             ),
             out,
             "path_length",
@@ -311,11 +475,13 @@ def write_plots(
     fig = _paired(table)
     if fig is not None:
         paths += _save(fig, out, "paired_differences")
-    ladder = bool(study.get("ladder"))
-    if ladder:
+    if study.get("ladder"):
         fig = _ladder(table)
         if fig is not None:
             paths += _save(fig, out, "ladder")
+    fig = _baseline(table)
+    if fig is not None:
+        paths += _save(fig, out, "baseline")
 
     groups = _groups(study, records)
     if not groups:
@@ -327,13 +493,22 @@ def write_plots(
     def save_time(
         curves: Mapping[tuple[str, str], list[np.ndarray]], ylabel: str, title: str, name: str
     ) -> list[Path]:
-        if not ladder:
+        if not per_method:
             return _save(_time_plot(curves, grid, ylabel, title, several_arms), out, name)
         return [
             path
             for method, part in _by_method(curves).items()
             for path in _save(
-                _time_plot(part, grid, ylabel, f"{title}: {method}", True, ordered=True),
+                _time_plot(
+                    part,
+                    grid,
+                    ylabel,
+                    f"{title}: {method}",
+                    True,
+                    per_method=True,
+                    ordered=bool(study.get("ladder")),
+                    baseline=study.get("baseline"),
+                ),
                 out,
                 f"{name}.{method}",
             )

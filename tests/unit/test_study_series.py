@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from deploy.study import series
+from deploy.study import plots, series
 from deploy.study.plots import write_plots
 from deploy.study.table import aggregate
 
@@ -180,3 +180,63 @@ def test_a_ladder_study_gets_the_ladder_figure_and_time_figures_per_method(
     assert {"rocks_found_over_time.bl-eto", "rocks_found_over_time.fixed"} <= names
     assert "rocks_found_over_time" not in names  # one figure per method, a curve per rung
     assert (tmp_path / "ladder.png").stat().st_size > 1000
+
+
+def _arm_study(arms: list[str], baseline: str | None) -> tuple[dict, list[dict]]:
+    """A study of ``arms`` over `_records`' methods and seeds; arm i finds i more rocks on seed 2
+    than the first arm (so each arm's paired difference from it is i/3 on one seed, 0 on the
+    other) and drives 10 m more per arm on both seeds."""
+    study = {
+        **_study(),
+        "arms": [{"name": a, "config": "c", "overrides": [], "sweep": {}} for a in arms],
+        "fingerprints": {
+            f"{a}/{m}/seed_{s}": "fp" for a in arms for m in ("bl-eto", "fixed") for s in (1, 2)
+        },
+    }
+    if baseline is not None:
+        study["baseline"] = baseline
+    records = []
+    for i, arm in enumerate(arms):
+        for r in _records(with_series=False):
+            report = dict(r["report"])
+            if r["seed"] == 2:
+                report["fraction_found"] = (report["rocks_found"] + i) / 3
+            report["path_length_m"] += 10.0 * i
+            records.append(
+                {**r, "key": f"{arm}/{r['method']}/seed_{r['seed']}", "arm": arm, "report": report}
+            )
+    return study, records
+
+
+def test_a_baseline_study_gets_each_arm_against_the_baseline_and_figures_per_method(
+    tmp_path: Path,
+) -> None:
+    arms = ["base", "a1", "a2", "a3", "a4"]
+    study, records = _arm_study(arms, baseline="base")
+    table = aggregate(study, records)
+    fig = plots._baseline(table)
+    assert fig is not None
+    found, path = fig.axes[:2]
+    assert [t.get_text() for t in found.get_yticklabels()] == arms[1:]
+
+    # each errorbar's centre is the mean paired difference: arm i is +100*i/3/2 pp and +10 i m
+    def centres(ax: object) -> list[float]:
+        return sorted(round(float(c.lines[0].get_xdata()[0]), 6) for c in ax.containers)
+
+    centres_found, centres_path = centres(found), centres(path)
+    assert centres_found == sorted(round(100.0 * i / 6, 6) for i in range(1, 5) for _ in range(2))
+    assert centres_path == sorted(10.0 * i for i in range(1, 5) for _ in range(2))
+
+    names = {p.stem for p in write_plots(study, table, records, tmp_path)}
+    assert {"baseline", "rocks_found", "paired_differences"} <= names
+    assert {"rocks_found_over_time.bl-eto", "rocks_found_over_time.fixed"} <= names
+    assert "rocks_found_over_time" not in names
+
+
+def test_few_arms_keep_one_axis_and_no_baseline_figure_without_a_baseline(tmp_path: Path) -> None:
+    study, records = _arm_study(["base", "a1"], baseline=None)
+    table = aggregate(study, records)
+    assert plots._baseline(table) is None
+    names = {p.stem for p in write_plots(study, table, records, tmp_path)}
+    assert "rocks_found_over_time" in names and "baseline" not in names
+    assert len(plots._paired(table).axes[0].get_xticks()) == 4  # columns: 2 methods x 2 arms
