@@ -288,10 +288,14 @@ def _baseline(table: Mapping[str, Any]) -> Figure | None:
     left = panels[0]
     left.set_yticks(range(len(arms)), arms)
     left.set_ylim(len(arms) - 0.5, -0.5)
-    left.legend(loc="lower left", bbox_to_anchor=(0.0, 1.01), ncol=len(methods), fontsize="small")
+    if left.get_legend_handles_labels()[0]:
+        left.legend(
+            loc="lower left", bbox_to_anchor=(0.0, 1.01), ncol=len(methods), fontsize="small"
+        )
     n = sorted({c["n"] for c in comps.values()})
     seeds = f"{n[0]}" if len(n) == 1 else f"{n[0]}–{n[-1]}"
-    fig.suptitle(f"Each arm against `{base}`, paired by seed ({seeds} seeds; mean, 95 % CI)")
+    plural = "s" if n[-1] > 1 else ""
+    fig.suptitle(f"Each arm against `{base}`, paired by seed ({seeds} seed{plural}; mean, 95 % CI)")
     return fig
 
 
