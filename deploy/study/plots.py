@@ -61,6 +61,15 @@ def _label(row: Mapping[str, Any], several_arms: bool) -> str:
     return f"{row['method']}\n{row['arm']}" if several_arms else row["method"]
 
 
+def _mean_ci(c: Mapping[str, Any], scale: float) -> tuple[float, float, float] | None:
+    """``(mean, lo, hi)`` of a summary or paired comparison, times ``scale``; None without an
+    interval."""
+    if c["ci"] is None:
+        return None
+    lo, hi = c["ci"]
+    return scale * c["mean"], scale * lo, scale * hi
+
+
 def _many_arms(study: Mapping[str, Any]) -> bool:
     return bool(study.get("ladder")) or len(study["arms"]) > MANY_ARMS
 
@@ -163,9 +172,9 @@ def _paired(table: Mapping[str, Any]) -> Figure | None:
     for i, c in enumerate(comps):
         d = 100.0 * np.asarray(c["differences"], float)
         ax.scatter(i + rng.uniform(-0.1, 0.1, len(d)), d, s=20, alpha=0.7, color="C0", zorder=3)
-        if c["ci"] is not None:
-            lo, hi = 100.0 * c["ci"][0], 100.0 * c["ci"][1]
-            mean = 100.0 * c["mean"]
+        interval = _mean_ci(c, 100.0)
+        if interval is not None:
+            mean, lo, hi = interval
             ax.errorbar(
                 [i + 0.25],
                 [mean],
@@ -204,8 +213,9 @@ def _paired_rows(comps: Sequence[Mapping[str, Any]]) -> Figure:
     for i, c in enumerate(comps):
         d = 100.0 * np.asarray(c["differences"], float)
         ax.scatter(d, i + rng.uniform(-0.12, 0.12, len(d)), s=10, alpha=0.5, color="C0", zorder=3)
-        if c["ci"] is not None:
-            mean, lo, hi = (100.0 * v for v in (c["mean"], *c["ci"]))
+        interval = _mean_ci(c, 100.0)
+        if interval is not None:
+            mean, lo, hi = interval
             ax.errorbar(
                 [mean], [i], xerr=[[mean - lo], [hi - mean]], fmt="o", color="black", capsize=3
             )
@@ -257,6 +267,7 @@ def _baseline(table: Mapping[str, Any]) -> Figure | None:
         for j, method in enumerate(methods):
             colour = _colour(method, j)
             dy = (j - (len(methods) - 1) / 2) * height
+            share = base_mean.get(method)
             labelled = False
             for i, arm in enumerate(arms):
                 c = comps.get((arm, method, field))
@@ -264,10 +275,10 @@ def _baseline(table: Mapping[str, Any]) -> Figure | None:
                     continue
                 d = scale * np.asarray(c["differences"], float)
                 ax.scatter(d, np.full(len(d), i + dy), s=9, color=colour, alpha=0.45, lw=0)
-                if c["ci"] is None:
+                interval = _mean_ci(c, scale)
+                if interval is None:
                     continue
-                mean, lo, hi = (scale * v for v in (c["mean"], *c["ci"]))
-                share = base_mean.get(method)
+                mean, lo, hi = interval
                 label = None
                 if not labelled and field == "fraction_found":
                     label = method if share is None else f"{method} (base {100 * share:.1f} %)"
@@ -340,8 +351,8 @@ def _ladder(table: Mapping[str, Any]) -> Figure | None:
             xs.append(x)
             means.append(mean)
             diff = cell.get("difference") if ran else None
-            if diff and diff["n"] and diff["ci"] is not None:
-                d, dlo, dhi = (100.0 * v for v in (diff["mean"], *diff["ci"]))
+            if diff and diff["n"] and (step := _mean_ci(diff, 100.0)) is not None:
+                d, dlo, dhi = step
                 bottom.errorbar(
                     [x], [d], yerr=[[d - dlo], [dhi - d]], fmt="s", color=colour, capsize=3
                 )
@@ -447,6 +458,7 @@ def write_plots(
     out.mkdir(parents=True, exist_ok=True)
     paths: list[Path] = []
     several_arms = len(study["arms"]) > 1
+    ladder = bool(study.get("ladder"))
     per_method = _many_arms(study)
     if any(r["fields"]["fraction_found"]["per_seed"] for r in table["rows"]):
         paths += _save(
@@ -479,7 +491,7 @@ def write_plots(
     fig = _paired(table)
     if fig is not None:
         paths += _save(fig, out, "paired_differences")
-    if study.get("ladder"):
+    if ladder:
         fig = _ladder(table)
         if fig is not None:
             paths += _save(fig, out, "ladder")
@@ -510,7 +522,7 @@ def write_plots(
                     f"{title}: {method}",
                     True,
                     per_method=True,
-                    ordered=bool(study.get("ladder")),
+                    ordered=ladder,
                     baseline=study.get("baseline"),
                 ),
                 out,
