@@ -400,6 +400,22 @@ def _scripted_mission(keys: RoverKeys) -> list[list[tuple[str, Message] | float]
     ]
 
 
+async def _ticking_until(clock: ClockSource, asked: asyncio.Queue) -> float | None:
+    """Republish the current mission time every 0.2 s until the evaluator asks for Phi_c
+    (returns the time it asked at), or None after `WAIT`. A declared publisher sends only to
+    the subscribers its session has heard of (Zenoh's writer-side filtering), and nothing
+    orders a newcomer's subscription ahead of its liveliness token on that path, so a single
+    tick right after the token can go unheard (it did once in CI, in about 20 full runs). The
+    simulator's clock ticks on, and so does this one."""
+    for _ in range(int(WAIT / 0.2)):
+        clock.set(clock.now)
+        try:
+            return await asyncio.wait_for(asked.get(), 0.2)
+        except TimeoutError:
+            continue
+    return None
+
+
 async def _evaluate(bus: Bus, start_service, tmp_path: Path, rover_id: str, kill: bool) -> dict:
     keys = RoverKeys(rover_id)
     out = tmp_path / rover_id
@@ -453,8 +469,11 @@ async def _evaluate(bus: Bus, start_service, tmp_path: Path, rover_id: str, kill
         if kill and n == 2:
             proc = start_service("services.evaluator", *args, rover_id=rover_id)
             assert not await bus.wait_alive([keys.alive("evaluator")], timeout=WAIT), proc.log()
-            pubs.clock.set(pubs.clock.now)  # tell the newcomer the time: past the 2-min mark
-            assert await asyncio.wait_for(phi_asked.get(), WAIT) >= 120.0
+            # tell the newcomer the time, past the 2-min mark, as the simulator does: it ticks
+            # whenever time advances, so a late subscription hears the next tick
+            asked = await _ticking_until(pubs.clock, phi_asked)
+            assert asked is not None, f"no Phi_c asked for after the restart\n{proc.log()}"
+            assert asked >= 120.0
         for item in part:
             if isinstance(item, float):
                 pubs.clock.set(item)
