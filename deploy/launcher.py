@@ -476,24 +476,24 @@ class Supervisor:
     async def stop_all(self, grace_s: float = 5.0) -> None:
         """SIGTERM every process group (reverse start order), SIGKILL what is left."""
         self.stopping = True
-        children = [
-            c
+        running = [
+            (c.spec.name, c.proc)
             for c in reversed(list(self.children.values()))
             if c.proc is not None and c.proc.returncode is None
         ]
-        for child in children:
+        for _, proc in running:
             with contextlib.suppress(ProcessLookupError):
-                os.killpg(child.proc.pid, signal.SIGCONT)  # a stopped one must hear the TERM
-                os.killpg(child.proc.pid, signal.SIGTERM)
+                os.killpg(proc.pid, signal.SIGCONT)  # a stopped one must hear the TERM
+                os.killpg(proc.pid, signal.SIGTERM)
         deadline = time.monotonic() + grace_s
-        for child in children:
+        for name, proc in running:
             try:
-                await asyncio.wait_for(child.proc.wait(), max(0.1, deadline - time.monotonic()))
+                await asyncio.wait_for(proc.wait(), max(0.1, deadline - time.monotonic()))
             except TimeoutError:
-                log.warning("%s ignored SIGTERM: killing it", child.spec.name)
+                log.warning("%s ignored SIGTERM: killing it", name)
                 with contextlib.suppress(ProcessLookupError):
-                    os.killpg(child.proc.pid, signal.SIGKILL)
-                await child.proc.wait()
+                    os.killpg(proc.pid, signal.SIGKILL)
+                await proc.wait()
         for task in self._watchers:
             with contextlib.suppress(Exception):
                 await asyncio.wait_for(task, 2.0)

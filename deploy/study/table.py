@@ -162,7 +162,8 @@ def aggregate(
             fields = {}
             for f in FIELDS:
                 seeds = sorted(values[f])
-                summary = stats.summarise([values[f][s] for s in seeds], **boot)
+                column = [values[f][s] for s in seeds]
+                summary = stats.summarise(column, confidence, resamples, seed)
                 fields[f] = summary.as_dict() | {"per_seed": {str(s): values[f][s] for s in seeds}}
             rows.append(
                 {
@@ -190,7 +191,9 @@ def aggregate(
     ]
     for kind, within, left, right in pairs:
         for f in COMPARED:
-            paired = stats.compare_paired(per_seed[left][f], per_seed[right][f], **boot)
+            paired = stats.compare_paired(
+                per_seed[left][f], per_seed[right][f], confidence, resamples, seed
+            )
             comparisons.append(
                 {
                     "kind": kind,
