@@ -154,6 +154,8 @@ def render_keys() -> str:
         server = [p for _, p in exact if p.kind == "serve"]
         if server or any(p.kind == "call" for _, p in exact):
             reply = (server or [p for _, p in exact])[0].reply
+            if reply is None:
+                raise ValueError(f"wiring: the query key {name!r} declares no reply type")
             kind, msgs = "query", f"{_names(types)} -> `{reply.__name__}`"
             users = f"{who('call', exact)} -> {who('serve', exact)}"
         else:

@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+from typing import TypedDict
 
 import numpy as np
 import pybullet as pb
@@ -56,9 +57,18 @@ def line_of_sight_blocked(pixels: np.ndarray) -> bool:
     return bool(pixels[h // 2 - 1 : h // 2 + 1, w // 2 - 1 : w // 2 + 1].all())
 
 
+class OcclusionTable(TypedDict):
+    """`occlusion_table`'s result (printed, or dumped as JSON)."""
+
+    seed: int
+    highest_blocked_pitch_deg: dict[float, int | None]  # per yaw [deg]
+    rover_share: dict[float, dict[int, float]]  # per yaw [deg], per pitch [deg]
+    floor_deg: int | None
+
+
 def occlusion_table(
     seed: int, yaw_step_deg: float = 5.0, pitches_deg: range = range(-90, -39)
-) -> dict[str, object]:
+) -> OcclusionTable:
     """Per yaw [deg]: the highest pitch [deg] whose line of sight meets the rover (None if none)
     and the rover's share of the image at each pitch; the floor of the non-occluded box."""
     world = World.generate(WorldConfig(seed=seed))
@@ -94,8 +104,8 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(table, indent=1))
         return 0
     print("yaw [deg]  highest pitch with the line of sight on the rover [deg]  rover in image")
-    for yaw, pitch in table["highest_blocked_pitch_deg"].items():  # type: ignore[union-attr]
-        at = table["rover_share"][yaw].get(pitch) if pitch is not None else None  # type: ignore[index]
+    for yaw, pitch in table["highest_blocked_pitch_deg"].items():
+        at = table["rover_share"][yaw].get(pitch) if pitch is not None else None
         where = f"{100 * at:.0f} % at that pitch" if at is not None else ""
         print(f"{yaw:8.0f}  {pitch if pitch is not None else '-':>8}  {where}")
     print(

@@ -340,14 +340,11 @@ async def run(args: argparse.Namespace) -> int:
     code = 0
     try:
         async with Bus(_bus_config(endpoint, args)) as bus:
-            for name, handler, request in (
-                ("truth", stand_in.truth, Empty),
-                ("pose", stand_in.pose_reply, Empty),
-                ("dem", stand_in.dem, Empty),
-                ("orbital", stand_in.orbital, Empty),
-                ("phi_c", stand_in.phi_c_reply, PhiCRequest),
-            ):
-                bus.serve(keys.key(name), handler, request)
+            bus.serve(keys.key("truth"), stand_in.truth, Empty)
+            bus.serve(keys.key("pose"), stand_in.pose_reply, Empty)
+            bus.serve(keys.key("dem"), stand_in.dem, Empty)
+            bus.serve(keys.key("orbital"), stand_in.orbital, Empty)
+            bus.serve(keys.key("phi_c"), stand_in.phi_c_reply, PhiCRequest)
             for port in replay_role().ports:
                 if port.kind == "pub" and "*" not in keys.key(port.key):
                     bus.declare_publisher(keys.key(port.key))

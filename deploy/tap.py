@@ -26,10 +26,12 @@ from common.service import add_security_arguments
 async def tap(config: BusConfig, key: str, count: int | None) -> None:
     async with Bus(config) as bus:
         inbox: asyncio.Queue[tuple[str, bytes]] = asyncio.Queue()
+        loop, session = bus.loop, bus.session
+        assert loop is not None and session is not None, "the bus is not open"
         # raw subscription: the tap shows undecodable payloads too
-        sub = bus.session.declare_subscriber(
+        sub = session.declare_subscriber(
             key,
-            lambda s: bus.loop.call_soon_threadsafe(
+            lambda s: loop.call_soon_threadsafe(
                 inbox.put_nowait, (str(s.key_expr), s.payload.to_bytes())
             ),
         )

@@ -96,6 +96,7 @@ async def _peer(endpoint: str, pki: str | None) -> None:
     async with Bus(_config(endpoint, pki, PEER_ROLE)) as bus:
         stop = asyncio.Event()
         session = bus.session
+        assert session is not None, "the bus is not open"
 
         async def echo(req: Blob) -> Blob:
             return req
@@ -200,16 +201,22 @@ async def _facade_flood(bus: Bus, size: int, count: int) -> float:
 
 async def _refusal_ms(bus: Bus, payload: bytes, n: int = 200) -> float:
     """p50 [ms] of a request the server refuses (the reply is an error)."""
+    loop, session = bus.loop, bus.session
+    assert loop is not None and session is not None, "the bus is not open"
     lat = []
     for _ in range(n):
         t0 = time.perf_counter()
         fut = asyncio.get_running_loop().create_future()
 
         def on_reply(_r: Any, f: asyncio.Future = fut) -> None:
-            bus.loop.call_soon_threadsafe(lambda: f.done() or f.set_result(None))
+            def resolve() -> None:
+                if not f.done():
+                    f.set_result(None)
 
-        bus.session.get("bench/echo", reply_handler(on_reply, lambda: None),
-                        payload=payload, timeout=5.0)
+            loop.call_soon_threadsafe(resolve)
+
+        session.get("bench/echo", reply_handler(on_reply, lambda: None),
+                    payload=payload, timeout=5.0)
         await asyncio.wait_for(fut, 10.0)
         lat.append((time.perf_counter() - t0) * 1e3)
     return statistics.median(lat)
@@ -219,12 +226,14 @@ async def _measure(endpoint: str, pki: str | None, quick: bool = False) -> dict[
     requests = REQUESTS // 4 if quick else REQUESTS
     floods = [(size, count // 5 if quick else count, name) for size, count, name in FLOODS]
     async with Bus(_config(endpoint, pki, CLIENT_ROLE)) as bus:
+        loop, session = bus.loop, bus.session
+        assert loop is not None and session is not None, "the bus is not open"
         if await bus.wait_alive(["bench/alive/peer"], timeout=30):
             raise RuntimeError("benchmark peer did not come up")
         blob = Blob(seq=0, data=b"y" * 1024)
         for _ in range(100):
             await bus.request("bench/echo", blob, Blob)
-            list(bus.session.get("bench/raw/echo", payload=b"y" * 1024, timeout=5.0))
+            list(session.get("bench/raw/echo", payload=b"y" * 1024, timeout=5.0))
         # interleaved, one of each in turn: a busy machine slows both alike (in two blocks,
         # one could get a quieter slice than the other)
         facade, raw = [], []
@@ -232,7 +241,7 @@ async def _measure(endpoint: str, pki: str | None, quick: bool = False) -> dict[
             t0 = time.perf_counter()
             await bus.request("bench/echo", Blob(seq=i, data=blob.data), Blob)
             facade.append((time.perf_counter() - t0) * 1e3)
-            raw += _raw_latency(bus.session, b"y" * 1040, 1)  # blocks the loop: nothing else runs
+            raw += _raw_latency(session, b"y" * 1040, 1)  # blocks the loop: nothing else runs
         out: dict[str, Any] = {
             "facade": {
                 "request_reply_ms_p50": statistics.median(facade),
@@ -254,18 +263,20 @@ async def _measure(endpoint: str, pki: str | None, quick: bool = False) -> dict[
                         Ack,
                         timeout=120,
                     ),
-                    bus.loop,
+                    loop,
                 )
 
             out["raw"][f"pubsub_{name}_msgs_per_s"] = await asyncio.to_thread(
-                _raw_flood, bus.session, start_raw_flood, count
+                _raw_flood, session, start_raw_flood, count
             )
         too_large = b"z" * (64 * 1024 + 1)
         not_a_blob = pack({"schema": "Blob", "v": 1, "body": {"seq": "1", "data": b"y" * 1024}})
         out["facade"]["too_large_reply_ms_p50"] = await _refusal_ms(bus, too_large)
         out["facade"]["schema_rejection_ms_p50"] = await _refusal_ms(bus, not_a_blob)
         try:  # the rejection is the contract's, not a crash
-            await bus.request("bench/echo", Blob.model_construct(seq="1", data=b""), Blob)
+            # model_construct skips validation: a str seq, which the server's schema refuses
+            bad: dict[str, Any] = {"seq": "1", "data": b""}
+            await bus.request("bench/echo", Blob.model_construct(**bad), Blob)
         except RemoteError as exc:
             out["facade"]["schema_rejection_code"] = exc.code
         await bus.request("bench/quit", Ack(), Ack)

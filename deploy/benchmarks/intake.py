@@ -32,7 +32,7 @@ from typing import Any
 from common.bus import Bus, BusConfig, BusSecurity, RequestMeta, Router, RouterSecurity
 from common.codec import DecodeError, pack
 from common.keys import RoverKeys
-from common.messages import MapUpdateReply, PriorUpdate, Region, decode, encode
+from common.messages import ErrorReply, MapUpdateReply, PriorUpdate, Region, decode, encode
 from common.security import ensure_pki
 from common.wiring import NODES
 
@@ -111,18 +111,22 @@ async def _measure(endpoint: str, pki: Path) -> dict[str, Any]:
             raise RuntimeError("the map server did not come up")
         first = decode(payloads["normal"], PriorUpdate)
         await bus.request(keys.map_update, first, MapUpdateReply)  # applied once, here
+        session = bus.session
+        assert session is not None, "the bus is not open"
 
         def query(payload: bytes) -> tuple[float, str]:
             meta = RequestMeta(f"b{time.perf_counter_ns()}", time.time() + 10.0)
             t0 = time.perf_counter()
-            replies = list(bus.session.get(keys.map_update, payload=payload,
-                                           attachment=meta.pack(), timeout=10.0))
+            replies = list(session.get(keys.map_update, payload=payload,
+                                       attachment=meta.pack(), timeout=10.0))
             ms = (time.perf_counter() - t0) * 1e3
             if not replies:
                 return ms, "none"
             if replies[0].ok is not None:
                 return ms, "ok"
-            return ms, decode(replies[0].err.payload.to_bytes()).code
+            err = replies[0].err
+            assert err is not None, "a reply is ok or an error"
+            return ms, decode(err.payload.to_bytes(), ErrorReply).code
 
         lat: dict[str, list[float]] = {k: [] for k in payloads}
         codes: dict[str, set[str]] = {k: set() for k in payloads}

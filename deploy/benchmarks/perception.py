@@ -56,13 +56,15 @@ def _export(net: Any, path: Path) -> str:
     warnings.filterwarnings("ignore", category=DeprecationWarning)
 
     x = torch.zeros(1, 3, 128, 128).contiguous(memory_format=torch.channels_last)
-    names = {"input_names": ["x"], "output_names": ["mask", "cls"]}
+    inputs, outputs = ["x"], ["mask", "cls"]
     try:
         import onnxscript  # noqa: F401  (the torch.export-based exporter needs it)
     except ModuleNotFoundError:
-        torch.onnx.export(net, (x,), str(path), dynamo=False, **names)
+        torch.onnx.export(net, (x,), str(path), dynamo=False, input_names=inputs,
+                          output_names=outputs)
         return "torchscript (legacy; onnxscript not installed)"
-    torch.onnx.export(net, (x,), str(path), dynamo=True, verbose=False, **names)
+    torch.onnx.export(net, (x,), str(path), dynamo=True, verbose=False, input_names=inputs,
+                      output_names=outputs)
     return f"torch.export (torch {torch.__version__})"
 
 
@@ -73,10 +75,13 @@ def compare(images: np.ndarray) -> dict[str, Any]:
 
     from services.perception.model import to_tensor
     from services.perception.registry import load_classifier
-    from services.perception.rockseg import blob_count, decide
+    from services.perception.rockseg import SegClassifier, blob_count, decide
 
     torch.set_num_threads(1)
     clf = load_classifier()
+    if not isinstance(clf, SegClassifier):  # its fused net, decision settings and forward pass
+        raise TypeError("the perception benchmark measures a SegClassifier (rockseg); the "
+                        f"weights load a {type(clf).__name__}")
     with tempfile.TemporaryDirectory(prefix="bl_eto_onnx_") as tmp:
         path = Path(tmp) / "rockseg.onnx"
         exporter = _export(clf.net, path)

@@ -269,10 +269,10 @@ def measure(seed: int = 0, repeats: int = 2, quick: bool = False) -> dict:
     for _ in range(repeats):
         for phi in f_maps:
             for yaw, pitch in f_starts:
-                plan = fine.plan(yaw, pitch, phi)
-                f_ms.append(plan.solve_ms)
-                f_e.append(plan.ergodic_metric)
-                f_re.append(fine.replan(plan, 2, phi).solve_ms)
+                fine_plan = fine.plan(yaw, pitch, phi)
+                f_ms.append(fine_plan.solve_ms)
+                f_e.append(fine_plan.ergodic_metric)
+                f_re.append(fine.replan(fine_plan, 2, phi).solve_ms)
     out.update(
         fine_ms_p50=_p(f_ms, 50),
         fine_ms_p90=_p(f_ms, 90),
@@ -284,15 +284,15 @@ def measure(seed: int = 0, repeats: int = 2, quick: bool = False) -> dict:
     horizon = fine.config.horizon
     for phi in f_maps:
         for yaw, pitch in f_starts[: 2 if quick else 4]:
-            plan = fine.plan(yaw, pitch, phi)
-            fo_ms.append(plan.solve_ms)
-            fo_e.append(plan.ergodic_metric)
+            fine_plan = fine.plan(yaw, pitch, phi)
+            fo_ms.append(fine_plan.solve_ms)
+            fo_e.append(fine_plan.ergodic_metric)
             p_k = map_coefficients(fine.basis, validate_map(phi, fine.config.map_shape))
             start = np.array([yaw, pitch])
             lower, upper = fine._bounds(start)
-            guess = fine._guesses(start, p_k, np.zeros_like(p_k), 1.0 / horizon, horizon,
-                                  lower, upper)[0]
-            ms, e, it, _ = fine_opti_baseline(phi, (yaw, pitch), fine, guess)
+            fine_guess = fine._guesses(start, p_k, np.zeros_like(p_k), 1.0 / horizon, horizon,
+                                       lower, upper)[0]
+            ms, e, it, _ = fine_opti_baseline(phi, (yaw, pitch), fine, fine_guess)
             fb_ms.append(ms)
             fb_e.append(e)
             fb_it.append(it)

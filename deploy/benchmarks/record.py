@@ -61,7 +61,10 @@ def _mission(out: Path, minutes: float, record: bool) -> dict:
         from mcap.reader import make_reader
 
         with open(mcap, "rb") as fh:
-            stats = make_reader(fh).get_summary().statistics
+            summary = make_reader(fh).get_summary()
+        stats = summary.statistics if summary is not None else None
+        if stats is None:
+            raise RuntimeError(f"{mcap}: no summary statistics (the recording was not closed)")
         result["mcap_mb"] = mcap.stat().st_size / 1e6
         result["mcap_messages"] = stats.message_count
         result["mcap_channels"] = stats.channel_count

@@ -64,7 +64,9 @@ async def _measure(endpoint: str, pki: str, n_captures: int, bare: Simulation
             raise RuntimeError("sim_bridge did not come up")
         out: dict[str, float] = {}
         angles = sim_core.capture_angles(n_captures + 2)
-        ms, bare_ms, raw_ms = [], [], []
+        ms: list[float] = []
+        bare_ms: list[float] = []
+        raw_ms: list[float] = []
         for k, (yaw, pitch) in enumerate(angles):
             await bus.request(KEYS.point_camera, PointCameraRequest(yaw=yaw, pitch=pitch),
                               PointCameraReply)

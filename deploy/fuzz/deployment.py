@@ -12,11 +12,11 @@ from ``deploy/mission.toml`` as in ``deploy/up.py``, with what a fuzz run change
 
 from __future__ import annotations
 
+import argparse
 import json
 import logging
 from dataclasses import dataclass
 from pathlib import Path
-from types import SimpleNamespace
 
 from common.bus import Bus, BusConfig, BusSecurity
 from common.keys import RoverKeys
@@ -83,7 +83,7 @@ async def bring_up(
     config = resolve_config(
         DEFAULT_CONFIG, [*FUZZ_OVERRIDES, *(overrides or [])], names, out, security
     )
-    args = SimpleNamespace(rover_id=rover_id, seed=seed, method="bl-eto", minutes=90.0)
+    args = argparse.Namespace(rover_id=rover_id, seed=seed, method="bl-eto", minutes=90.0)
     subs = substitutions(args, out, endpoint, config)
     sup = Supervisor(out, echo=False)
     router = ServiceSpec(

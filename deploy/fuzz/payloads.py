@@ -74,9 +74,9 @@ class ArrayRecipe:
                 self.shape
             ).copy()
         if self.fill == "columns":
-            lo = np.array([c[0] for c in self.columns])
-            hi = np.array([c[1] for c in self.columns])
-            return (lo + rng.uniform(0.0, 1.0, self.shape) * (hi - lo)).astype(dtype)
+            lows = np.array([c[0] for c in self.columns])
+            highs = np.array([c[1] for c in self.columns])
+            return (lows + rng.uniform(0.0, 1.0, self.shape) * (highs - lows)).astype(dtype)
         if self.fill == "scaled":  # as large (or small) as the dtype holds finitely
             scale = min(self.value, float(np.finfo(dtype).max) / 2.0)
             return (rng.uniform(0.0, 1.0, self.shape) * scale).astype(dtype)

@@ -181,6 +181,7 @@ class Fuzzer:
     ) -> tuple[str, str, bytes | None, float]:
         """(code, reason, reply bytes, latency [ms]) of one raw query."""
         session = self.buses[role].session
+        assert session is not None, "the bus is not open"
         timeout = self.cfg.timeout_s
 
         def blocking() -> list[tuple[str, bytes]]:
@@ -190,6 +191,7 @@ class Fuzzer:
                 if reply.ok is not None:
                     out.append(("ok", reply.ok.payload.to_bytes()))
                 else:
+                    assert reply.err is not None, "a reply is ok or an error"
                     out.append(("err", reply.err.payload.to_bytes()))
             return out
 

@@ -13,7 +13,7 @@ import functools
 import types
 import typing
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any, Literal, SupportsFloat
 
 import annotated_types as at
 import numpy as np
@@ -62,6 +62,13 @@ def _flat(metadata: list[Any]) -> list[Any]:
     return out
 
 
+def _bound(value: object) -> float:
+    """A ``Ge``/``Gt``/``Le``/``Lt`` bound as a float (annotated-types admits any comparable)."""
+    if not isinstance(value, SupportsFloat):
+        raise TypeError(f"bound {value!r} is not a number: the fuzzer's bounds are numeric")
+    return float(value)
+
+
 def _constraints(metadata: list[Any]) -> dict[str, Any]:
     """Bounds and lengths from annotated-types / pydantic metadata, intersected when repeated
     (``Count`` with ``Field(ge=1, le=1024)`` on top keeps the tighter of each)."""
@@ -77,13 +84,13 @@ def _constraints(metadata: list[Any]) -> dict[str, Any]:
 
     for item in _flat(metadata):
         if isinstance(item, at.Ge):
-            lower(float(item.ge), False)
+            lower(_bound(item.ge), False)
         elif isinstance(item, at.Gt):
-            lower(float(item.gt), True)
+            lower(_bound(item.gt), True)
         elif isinstance(item, at.Le):
-            upper(float(item.le), False)
+            upper(_bound(item.le), False)
         elif isinstance(item, at.Lt):
-            upper(float(item.lt), True)
+            upper(_bound(item.lt), True)
         elif isinstance(item, at.MinLen):
             out["min_len"] = max(out.get("min_len", 0), item.min_length)
         elif isinstance(item, at.MaxLen):

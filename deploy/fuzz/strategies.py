@@ -873,6 +873,7 @@ def draw_cases(
     bodies: dict[str, dict[str, Any]] = {}  # the first drawn body the contract accepts
     for case in drawn:
         if case.category == "valid" and case.schema not in bodies:
+            assert case.schema is not None, "a valid case names the schema it was drawn for"
             try:
                 decode(case.payload(), REGISTRY[case.schema])
             except DecodeError:
