@@ -35,6 +35,7 @@ from pathlib import Path
 from typing import Any
 
 import zenoh
+from pydantic import StrictInt
 
 from common.bus import (
     Bus,
@@ -69,7 +70,7 @@ class Blob(Message):
 
     MAX_BYTES = 256 * 1024
 
-    seq: int
+    seq: StrictInt  # strict, as the contracts' fields are: a str seq is a schema rejection
     data: bytes
 
 
