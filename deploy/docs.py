@@ -95,6 +95,8 @@ def render() -> str:
         "",
     ]
     for name, cls in REGISTRY.items():
+        if cls.__module__ != "common.messages":  # e.g. a benchmark's own payload, once imported
+            continue
         doc = (cls.__doc__ or "").strip().splitlines()
         lines += [f"## {name} (v{cls.VERSION}, max bytes {cls.MAX_BYTES})", ""]
         if doc and not doc[0].startswith("Usage docs"):
