@@ -61,10 +61,20 @@ def _priors(tmp_path: Path, rid: str) -> list[dict]:
 
 
 async def _map_server(bus: Bus, start_service, rid: str, *args: str):
+    """The map server, up and reachable. Its liveliness token can be seen before the router
+    routes queries to its queryable (one CI run's 31 requests right after the token got no
+    reply at all), so an oversized probe is sent until it is answered ``too_large``: refused
+    on the zenoh thread, before any decode, queue or state."""
     proc = start_service("services.map_server", *args, rover_id=rid)
-    missing = await bus.wait_alive([RoverKeys(rid).alive("map_server")], timeout=60)
+    keys = RoverKeys(rid)
+    missing = await bus.wait_alive([keys.alive("map_server")], timeout=60)
     assert not missing, proc.log()
-    return proc
+    probe = b"\0" * (_limit("map_server", "map_update") + 1)
+    for _ in range(100):
+        if await _raw(bus, keys.map_update, probe, timeout=2.0) == ("err", "too_large"):
+            return proc
+        await asyncio.sleep(0.1)
+    raise AssertionError(f"the map server's map_update is never answered\n{proc.log()}")
 
 
 async def _raw(bus: Bus, key: str, payload: bytes, timeout: float = 10.0) -> tuple[str, str]:
