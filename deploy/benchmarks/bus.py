@@ -74,6 +74,13 @@ class Blob(Message):
     data: bytes
 
 
+#: A well-formed Blob envelope of 1 KB whose ``seq`` is a string: the echo server's schema
+#: refuses it, and `_measure` times that refusal.
+NOT_A_BLOB = pack(
+    {"schema": Blob.SCHEMA, "v": Blob.VERSION, "body": {"seq": "1", "data": b"y" * 1024}}
+)
+
+
 class FloodRequest(Message):
     count: int
     size: int
@@ -271,9 +278,8 @@ async def _measure(endpoint: str, pki: str | None, quick: bool = False) -> dict[
                 _raw_flood, session, start_raw_flood, count
             )
         too_large = b"z" * (64 * 1024 + 1)
-        not_a_blob = pack({"schema": "Blob", "v": 1, "body": {"seq": "1", "data": b"y" * 1024}})
         out["facade"]["too_large_reply_ms_p50"] = await _refusal_ms(bus, too_large)
-        out["facade"]["schema_rejection_ms_p50"] = await _refusal_ms(bus, not_a_blob)
+        out["facade"]["schema_rejection_ms_p50"] = await _refusal_ms(bus, NOT_A_BLOB)
         try:  # the rejection is the contract's, not a crash
             # model_construct skips validation: a str seq, which the server's schema refuses
             bad: dict[str, Any] = {"seq": "1", "data": b""}

@@ -5,14 +5,13 @@ from __future__ import annotations
 
 import pytest
 
-from common.codec import DecodeError, pack
+from common.codec import DecodeError
 from common.messages import decode, encode
-from deploy.benchmarks.bus import Blob
+from deploy.benchmarks.bus import NOT_A_BLOB, Blob
 
 
 def test_the_schema_rejection_payload_is_refused_and_a_good_blob_is_not() -> None:
     good = Blob(seq=1, data=b"y" * 1024)
     assert decode(encode(good), Blob) == good
-    not_a_blob = pack({"schema": "Blob", "v": 1, "body": {"seq": "1", "data": b"y" * 1024}})
     with pytest.raises(DecodeError, match="seq"):
-        decode(not_a_blob, Blob)
+        decode(NOT_A_BLOB, Blob)
