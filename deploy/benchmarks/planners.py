@@ -40,6 +40,7 @@ import casadi as ca
 import numpy as np
 
 from common.ergodic import Basis, ergodic_metric, map_coefficients, validate_map
+from common.mast import FINE_PITCH, FINE_SHAPE
 from deploy.benchmarks.report import ratio, report
 from services.coarse_planner.planner import CoarsePlanner, CoarsePlannerConfig
 from services.fine_planner.planner import FinePlanner, FinePlannerConfig
@@ -73,8 +74,8 @@ def add_spikes(phi: np.ndarray, rng: np.random.Generator, n: int, scale: float) 
 
 def fine_prior() -> np.ndarray:
     """Paper's initial Phi_f over (yaw, pitch), 1 deg cells (Sec. IV-C) [-]."""
-    phi = np.ones((270, 180))
-    pitch = np.arange(180) - 90 + 0.5
+    phi = np.ones(FINE_SHAPE)
+    pitch = np.degrees(FINE_PITCH)  # cell centres [deg]
     phi[:, (pitch > -30) & (pitch < 0)] *= 500.0
     phi[:, (pitch > -50) & (pitch < -30)] *= 2000.0
     return phi

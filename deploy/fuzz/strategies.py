@@ -42,6 +42,7 @@ from hypothesis import seed as hypothesis_seed
 from hypothesis import strategies as st
 
 from common.codec import NDARRAY_EXT, DecodeError, pack
+from common.mast import FINE_SHAPE
 from common.messages import REGISTRY, Detection, Message, MissionStatus, PriorUpdate, decode
 from deploy.fuzz.payloads import ArrayRecipe, Attachment, Case, envelope, materialize
 from deploy.fuzz.schema import Spec, spec_of_model
@@ -50,7 +51,7 @@ from deploy.fuzz.schema import Spec, spec_of_model
 TYPICAL_SHAPES: dict[tuple[str, str], tuple[int, ...]] = {
     ("CoarsePlanRequest", "phi"): (100, 100),
     ("CoarsePlanRequest", "visited"): (12, 2),
-    ("FinePlanRequest", "phi"): (270, 180),
+    ("FinePlanRequest", "phi"): FINE_SHAPE,
     ("FinePlanRequest", "visited"): (2, 2),
     ("Image", "rgb"): (128, 128, 3),
     ("PlanEvent", "states"): (49, 3),
