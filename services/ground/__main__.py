@@ -1,4 +1,4 @@
-"""``python -m services.ground``: the ground station (the link is ``services.ground.link``)."""
+"""``python -m services.ground``: the ground station (the link is ``services.link``)."""
 
 import sys
 

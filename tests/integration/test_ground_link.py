@@ -49,7 +49,7 @@ async def test_light_time_both_ways(bus: Bus, start_service) -> None:
     rover_cmd = bus.subscribe(keys.uplinked("cmd"), Ack)
     ground_status = bus.subscribe(keys.ground_received("status"))
     proc = start_service(
-        "services.ground.link",
+        "services.link",
         "--set",
         "workspace.light_time_s=600.0",
         "--set",
@@ -106,7 +106,7 @@ async def test_ground_prior_on_board_at_start_and_status_logged(bus: Bus, start_
 
     bus.serve(keys.orbital, orbital, Empty)
     prior = bus.subscribe(keys.uplink_prior, PriorUpdate)
-    link = start_service("services.ground.link", rover_id="gl2")  # mission.toml: 12 min
+    link = start_service("services.link", rover_id="gl2")  # mission.toml: 12 min
     ground = start_service("services.ground", rover_id="gl2")
     assert not await wait_ready(bus, keys, ["link", "ground"], 20), (
         link.log() + ground.log()
@@ -190,7 +190,7 @@ async def test_a_killed_link_delivers_what_was_in_flight_and_what_it_missed(
         "--set", 'mission_id="gl3"',
         "--log-level", "DEBUG",  # downlink deliveries are logged at DEBUG
     )
-    link = start_service("services.ground.link", *args, rover_id="gl3")
+    link = start_service("services.link", *args, rover_id="gl3")
     assert not await wait_ready(bus, keys, ["link"], 20), link.log()
 
     s1 = MissionStatus(time_s=0.0, method="bl-eto", phase="exploring", coarse_step=1)
@@ -212,7 +212,7 @@ async def test_a_killed_link_delivers_what_was_in_flight_and_what_it_missed(
     await _kill(bus, keys, link, "link")
     clock.set(100.0)
     downlink(s2)  # nobody hears it: the link is down
-    link = start_service("services.ground.link", *args, rover_id="gl3")
+    link = start_service("services.link", *args, rover_id="gl3")
     assert not await wait_ready(bus, keys, ["link"], 20), link.log()
     assert "restored from the journal: 4 messages taken, 2 in flight" in link.log()
     downlink(s1)  # the executive redoing a step publishes it again: taken once
@@ -258,7 +258,7 @@ async def test_a_restarted_ground_station_uplinks_once_and_remembers(
     for name in ("map_server", "evaluator"):  # the link delivers once both are up
         bus.declare_token(keys.alive(name))
     mission = ("--set", 'mission_id="gl4"')
-    link = start_service("services.ground.link", *mission, rover_id="gl4")
+    link = start_service("services.link", *mission, rover_id="gl4")
     ground = start_service("services.ground", *mission, rover_id="gl4")
     assert not await wait_ready(bus, keys, ["link", "ground"], 20), (
         link.log() + ground.log()

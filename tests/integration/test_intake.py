@@ -207,7 +207,7 @@ async def test_a_prior_the_ground_station_sends_again_is_applied_once(
 
     bus.serve(keys.orbital, orbital, Empty)
     await _map_server(bus, start_service, rid, "--set", "dem_wait_s=0")
-    link = start_service("services.ground.link", "--set", 'wait_for=["map_server"]',
+    link = start_service("services.link", "--set", 'wait_for=["map_server"]',
                          rover_id=rid)
     ground = start_service("services.ground", rover_id=rid)
 

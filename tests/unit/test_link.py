@@ -6,7 +6,7 @@ import random
 
 import pytest
 
-from services.ground.lighttime import LightTimeQueue, LinkError, merge_windows
+from services.link.lighttime import LightTimeQueue, LinkError, merge_windows
 
 
 def test_message_arrives_one_light_time_later() -> None:

@@ -127,7 +127,7 @@ def test_code_defaults_are_the_missions_and_paper_departs_in_nothing() -> None:
         ("services.coarse_planner", "coarse_planner", {"planner": {"workspace_m": [90, 90]}}),
         ("services.executive", "executive", {"minutes": 30.0}),
         ("services.evaluator", "evaluator", {"identification_range_m": 3.0}),
-        ("services.ground", "link", {"light_time_s": 600.0}),
+        ("services.link", "link", {"light_time_s": 600.0}),
     ],
 )
 def test_a_second_source_that_disagrees_is_refused(

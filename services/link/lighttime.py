@@ -17,8 +17,8 @@ Delivery is never before mission start: a message sent before t = 0 (e.g. the sc
 uplinked one light time ahead of the mission) arrives at ``max(0, t_sent + light_time)``.
 Messages are released in order of arrival time; equal arrival times keep their push order.
 
-No bus, no asyncio: `services.ground.service.LinkService` (run by ``python -m
-services.ground.link``) is the service shell around this.
+No bus, no asyncio: `services.link.service.LinkService` (run by ``python -m
+services.link``) is the service shell around this.
 """
 
 from __future__ import annotations

@@ -1,9 +1,0 @@
-"""``python -m services.ground.link``: the Earth-Mars link (`service.LinkService`)."""
-
-import sys
-
-from common.service import run_service
-from services.ground.service import LinkService
-
-if __name__ == "__main__":
-    sys.exit(run_service(LinkService))
