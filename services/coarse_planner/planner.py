@@ -92,11 +92,11 @@ class CoarsePlannerConfig(BaseModel):
     n_modes: int = Field(10, ge=1, description="Fourier modes per axis K [-]")
     max_step_m: float = Field(5.5, gt=0, description="maximum step length v_max [m/step]")
     min_step_m: float = Field(
-        0.0,
+        3.0,
         ge=0,
         description="minimum step length v_min [m/step]; > 0 makes every coarse step move the "
         "rover (the paper's first draft asked for equal steps), so a camera sweep per step "
-        "never re-images the same spot",
+        "never re-images the same spot (paper.toml: 0, Eq. 4's largest step only)",
     )
     max_turn_rad: float = Field(1.0, gt=0, description="maximum turn per step [rad/step]")
     memory_steps: int = Field(
