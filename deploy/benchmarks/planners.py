@@ -5,7 +5,8 @@ scaled by 50 (Sec. IV-B), alone and with a few detection spikes; Phi_f is the pa
 bands (x500 for -30 < pitch < 0, x2000 for -50 < pitch < -30, Sec. IV-C), alone and with
 detection spikes. Figures (wall clock, planners already built):
 
-- ``coarse_cold_ms_p50`` / ``_p90``: `CoarsePlanner.plan` (default config, 1 start);
+- ``coarse_cold_ms_p50`` / ``_p90``: `CoarsePlanner.plan` (default config, the default
+  mission's: min_step_m = 3 m since issue 31, 0 in records made before; 1 start);
 - ``coarse_warm_ms_p50`` / ``_p90``: `CoarsePlanner.replan` after advancing one step;
 - ``coarse_warm_map_update_ms_p50``: the same after a detection spike was added to the map;
 - ``coarse_ergodic_metric``: mean E of the cold plans on the baseline cases;

@@ -57,8 +57,9 @@ class LinkConfig(ServiceConfig):
     )
     max_in_flight: int = Field(100_000, gt=0, description="bound on queued messages [count]")
     wait_for: list[str] = Field(
-        default_factory=lambda: ["map_server"],
-        description="rover services that must be alive before anything is delivered on board",
+        default_factory=lambda: ["map_server", "evaluator"],
+        description="rover services that must be alive before anything is delivered on board "
+        "(the prior at t = 0: the map applies it, the evaluator scores against it)",
     )
     wait_for_timeout_s: float = Field(
         120.0, ge=0.0, description="wall time to wait for them before delivering anyway [s]"

@@ -78,7 +78,13 @@ class PitchBand(BaseModel):
 
 
 class MapConfig(BaseModel):
-    """Parameters of Phi_c and Phi_f (paper Sec. IV-B, IV-C)."""
+    """Parameters of Phi_c and Phi_f (paper Sec. IV-B, IV-C).
+
+    The defaults are what the default mission runs (deploy/mission.toml's ``[map_server.maps]``;
+    tests/unit/test_config_defaults.py holds them equal): Phi_f by this camera's geometry
+    (``fine_projection = "area"``, out to 5 m, no pitch bands) and imaged ground lowered
+    (``miss_factor = 0.5``). The paper's values where they differ are deploy/paper.toml's.
+    """
 
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
@@ -113,12 +119,13 @@ class MapConfig(BaseModel):
         description="A detection closer than this to an applied one is not applied again [m]",
     )
     miss_factor: float = Field(
-        1.0,
+        0.5,
         gt=0.0,
         le=1.0,
         description=(
             "Phi_c multiplier of the ground an image shows within miss_range_m, before its "
-            "detection is applied (information collected; 1 = off, the Phi_c of Sec. IV-B) [-]"
+            "detection is applied (information collected; 1 = off, the Phi_c of Sec. IV-B, "
+            "paper.toml) [-]"
         ),
     )
     miss_range_m: float = Field(
@@ -157,20 +164,22 @@ class MapConfig(BaseModel):
         ),
     )
     pitch_bands: tuple[PitchBand, ...] = Field(
-        (
-            PitchBand(lo_deg=-30.0, hi_deg=0.0, factor=500.0),
-            PitchBand(lo_deg=-50.0, hi_deg=-30.0, factor=2000.0),
-        ),
-        description="Visibility prior of Phi_f by pitch band [deg, deg, -] (paper Sec. IV-C)",
+        (),
+        description="Visibility prior of Phi_f by pitch band [deg, deg, -] (none; the paper's "
+        "Sec. IV-C x500 for -30..0 deg and x2000 for -50..-30 deg: paper.toml)",
     )
     fine_max_range_m: float = Field(
-        30.0, gt=0.0, description="Range beyond which a Phi_f ray counts as a miss [m]"
+        5.0,
+        gt=0.0,
+        description="Range beyond which a Phi_f ray counts as a miss [m] (the 5 m within which "
+        "the paper found rocks identifiable; paper.toml: 30)",
     )
     fine_projection: Literal["point", "area"] = Field(
-        "point",
+        "area",
         description=(
             "How Phi_c is carried into Phi_f: 'point' samples Phi_c at each ray's hit; 'area' "
-            "pushes the density forward, Phi_c(hit) x horizontal ground area per steradian"
+            "pushes the density forward, Phi_c(hit) x horizontal ground area per steradian "
+            "(the paper's Phi_f is 'point': paper.toml)"
         ),
     )
     fine_floor_ratio: float = Field(
@@ -675,8 +684,8 @@ def build_fine_map(
     Each (yaw, pitch) cell-centre ray from the camera is cast onto the terrain (gamma^-1);
     the cell takes Phi_c at the hit (``fine_projection = "area"``: times the horizontal ground
     area the cell's solid angle covers there, see :func:`ground_area_per_sr`), times the pitch
-    visibility prior (x500 for -30 < pitch < 0,
-    x2000 for -50 < pitch < -30 by default). A ray with no hit within ``fine_max_range_m``
+    visibility prior ``pitch_bands`` (none by default; the paper's x500 for -30 < pitch < 0,
+    x2000 for -50 < pitch < -30 in deploy/paper.toml). A ray with no hit within ``fine_max_range_m``
     (sky, beyond range, off the map) gets the floor fine_floor_ratio * min(Phi_c), without the
     pitch prior. The paper starts Phi_f uniform and applies the pitch prior only; projecting
     Phi_c through the terrain is its Sec. IV-C "project the information map from the field of

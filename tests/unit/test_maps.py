@@ -24,6 +24,7 @@ from services.map_server.maps import (
     MapConfig,
     MapState,
     MapUpdateError,
+    PitchBand,
     PriorRecord,
     apply_fine_detection,
     build_fine_map,
@@ -34,6 +35,16 @@ from services.map_server.maps import (
 )
 
 PRIOR = [(20.0, 40.0, 60.0, 80.0), (60.0, 80.0, 20.0, 40.0)]
+#: The paper's Phi_f (Sec. IV-C, as deploy/paper.toml sets it; the defaults are mission.toml's):
+#: Phi_c sampled at each ray's hit out to 30 m, x500 for -30..0 deg and x2000 for -50..-30 deg.
+PAPER_FINE = MapConfig(
+    fine_projection="point",
+    fine_max_range_m=30.0,
+    pitch_bands=(
+        PitchBand(lo_deg=-30.0, hi_deg=0.0, factor=500.0),
+        PitchBand(lo_deg=-50.0, hi_deg=-30.0, factor=2000.0),
+    ),
+)
 
 
 def _integral(phi: np.ndarray) -> float:
@@ -209,7 +220,7 @@ def test_imaged_ground_loses_information_to_the_rest():
 
 
 def test_imaged_update_off_out_of_grid_and_replay():
-    off = CoarseMap(MapConfig())  # miss_factor 1: the paper's Phi_c
+    off = CoarseMap(MapConfig(miss_factor=1.0))  # the paper's Phi_c
     before = off.phi_c.copy()
     assert not off.apply_imaged([(1, 2)]) and np.array_equal(off.phi_c, before)
     on = CoarseMap(MapConfig(miss_factor=0.3))
@@ -313,7 +324,7 @@ def _hilly_dem(n: int = 101) -> DEM:
 
 
 def test_pitch_weights_follow_paper_bands():
-    w = pitch_weights(MapConfig())
+    w = pitch_weights(PAPER_FINE)
     deg = np.degrees(FINE_PITCH)
     assert np.all(w[(deg > -30) & (deg < 0)] == 500.0)
     assert np.all(w[(deg > -50) & (deg < -30)] == 2000.0)
@@ -324,7 +335,7 @@ def test_fine_map_flat_terrain_zero_free_and_below_horizon_brighter():
     dem = DEM.flat(100.0, 101, 0.0)
     st = MapState()
     st.apply(PriorRecord(regions=tuple(PRIOR)))
-    phi_f = build_fine_map(st.phi_c, dem, [50.0, 50.0, 1.5], 0.3)
+    phi_f = build_fine_map(st.phi_c, dem, [50.0, 50.0, 1.5], 0.3, PAPER_FINE)
     assert phi_f.shape == FINE_SHAPE
     assert np.all(phi_f > 0) and np.all(np.isfinite(phi_f))
     assert _fine_integral(phi_f) == pytest.approx(1.0)
@@ -344,7 +355,7 @@ def test_fine_map_reads_phi_c_where_the_ray_lands():
     st = MapState()
     st.apply(DetectionRecord(x=54.0, y=50.0, label="igneous"))
     cam = np.array([50.0, 50.0, 1.5])
-    phi_f = build_fine_map(st.phi_c, dem, cam, 0.0)
+    phi_f = build_fine_map(st.phi_c, dem, cam, 0.0, PAPER_FINE)
     jp = int(np.searchsorted(np.degrees(FINE_PITCH), -20.0)) - 1  # centre -20.5 deg
     i0 = int(np.searchsorted(np.degrees(FINE_YAW), 0.0))  # centre 0.5 deg
     i90 = int(np.searchsorted(np.degrees(FINE_YAW), 90.0))
@@ -360,15 +371,15 @@ def test_fine_map_reads_phi_c_where_the_ray_lands():
     assert phi_f[i0, jp] == phi_f[:, jp].max()
     # Rotating the body by +90 deg moves the bright spot to yaw -90 deg (world directions are
     # the same; the normalisation differs since the +-135 deg window sees other ground).
-    phi_f2 = build_fine_map(st.phi_c, dem, [50.0, 50.0, 1.5], math.pi / 2)
+    phi_f2 = build_fine_map(st.phi_c, dem, [50.0, 50.0, 1.5], math.pi / 2, PAPER_FINE)
     im90 = int(np.searchsorted(np.degrees(FINE_YAW), -90.0))
     assert phi_f2[im90, jp] / phi_f2[i0, jp] == pytest.approx(expect)
     # A rotation matrix for the body gives the same map as the heading.
     c, s = math.cos(0.4), math.sin(0.4)
     R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     np.testing.assert_allclose(
-        build_fine_map(st.phi_c, dem, [50.0, 50.0, 1.5], R),
-        build_fine_map(st.phi_c, dem, [50.0, 50.0, 1.5], 0.4),
+        build_fine_map(st.phi_c, dem, [50.0, 50.0, 1.5], R, PAPER_FINE),
+        build_fine_map(st.phi_c, dem, [50.0, 50.0, 1.5], 0.4, PAPER_FINE),
     )
 
 
@@ -410,7 +421,8 @@ def test_area_projection_weights_far_ground_by_its_area():
     assert phi_f[135, np.searchsorted(deg, -10.0)] == floor
     assert phi_f[135, j15] > 100 * floor
     # 'point' (the paper) ignores the area: uniform Phi_c gives the same value at both pitches.
-    plain = build_fine_map(phi_c, dem, cam, 0.0, MapConfig(pitch_bands=()))
+    point = MapConfig(fine_projection="point", fine_max_range_m=30.0, pitch_bands=())
+    plain = build_fine_map(phi_c, dem, cam, 0.0, point)
     assert plain[135, j15] == pytest.approx(plain[135, j40])
 
 
