@@ -110,6 +110,9 @@ Name = Annotated[
 ]
 """An identifier (image, sweep, region, request): 1 to 64 of A-Z a-z 0-9 _ . : + -."""
 
+Digest = Annotated[str, BeforeValidator(_text), Field(pattern=r"^[0-9a-f]{64}$")]
+"""A SHA-256 digest: 64 lowercase hex digits (`image_sha256`)."""
+
 
 def array(
     shape: tuple[int | None, ...] | None,
@@ -465,6 +468,17 @@ class Image(Message):
         return self
 
 
+def image_sha256(rgb: np.ndarray) -> str:
+    """The content hash of an image as sent: SHA-256 of ``b"<H>x<W>x<C>:"`` followed by the
+    pixel bytes in row-major order (the `Image.rgb` the simulator sends and perception
+    receives; evidence-bound scoring, docs/security.md)."""
+    import hashlib
+
+    a = np.ascontiguousarray(rgb)
+    head = "x".join(str(n) for n in a.shape).encode() + b":"
+    return hashlib.sha256(head + a.tobytes()).hexdigest()
+
+
 class DemReply(Message):
     """Terrain elevation model (as from orbit): heights[i, j] at x=i*size/(n-1), y=j*size/(n-1)."""
 
@@ -523,12 +537,30 @@ class GroundTruth(Message):
     size_m: Finite = Field(gt=0.0, le=1.0e4)
 
 
+class RockInView(Message):
+    """EVALUATOR ONLY. A rock the true camera of an image saw: some of its silhouette visible."""
+
+    id: Count
+    pixels: Count = Field(ge=1, le=MAX_IMAGE_SIDE**2, description="visible pixels [px]")
+    range_m: Finite = Field(
+        ge=0.0, le=1.0e4, description="ground-plane distance camera centre -> rock centre [m]"
+    )
+
+
+#: Rocks one image's record may list (a world holds tens; `ImageTruth` stays under 64 KiB).
+MAX_IN_VIEW = 1000
+
+
 class ImageTruth(Message):
-    """EVALUATOR ONLY. An image's true label (perception's labelling rule) and camera pose.
+    """EVALUATOR ONLY. An image's true label (perception's labelling rule) and camera pose,
+    and the simulator's sealed record of the capture: the content hash of the image it sent
+    and the rocks its true camera saw. A detection scores only with this evidence
+    (`services.evaluator.evidence`).
 
     The pose and intrinsics let the evaluator map the ground each image showed."""
 
-    VERSION: ClassVar[int] = 2  # v2: time_s, pose, intrinsics
+    VERSION: ClassVar[int] = 3  # v2: time_s, pose, intrinsics; v3: sha256, in_view
+
 
     image_id: Name
     label: Label
@@ -537,6 +569,14 @@ class ImageTruth(Message):
     time_s: MissionTime = Field(description="mission time of the capture [s]")
     pose: CameraPose = Field(description="camera pose at capture (as in the `Image`)")
     intrinsics: Intrinsics = Field(description="pinhole intrinsics of the image [px]")
+    sha256: Digest | None = Field(
+        None, description="`image_sha256` of the image as sent (None: not recorded)"
+    )
+    in_view: list[RockInView] | None = Field(
+        None,
+        max_length=MAX_IN_VIEW,
+        description="every rock with a visible pixel in the true view (None: not recorded)",
+    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -546,7 +586,12 @@ class ImageTruth(Message):
 class Detection(Message):
     """A rock seen in an image, projected onto the terrain (the paper's gamma^-1)."""
 
+    VERSION: ClassVar[int] = 2  # v2: image_sha256
+
     image_id: Name
+    image_sha256: Digest | None = Field(
+        None, description="`image_sha256` of the image as perception received it"
+    )
     time_s: MissionTime
     label: Literal["igneous", "sedimentary"]
     confidence: Probability
@@ -560,7 +605,12 @@ class Detection(Message):
 
 
 class Classification(Message):
+    VERSION: ClassVar[int] = 2  # v2: image_sha256
+
     image_id: Name
+    image_sha256: Digest | None = Field(
+        None, description="`image_sha256` of the image as perception received it"
+    )
     label: Label
     confidence: Probability
     probabilities: list[Probability] = Field(
@@ -896,7 +946,12 @@ class ImageLabel(Message):
     """Perception's label for one classified image, published for EVERY image (the evaluator
     scores image-label accuracy against `ImageTruth`; `Classification` is only a reply)."""
 
+    VERSION: ClassVar[int] = 2  # v2: image_sha256
+
     image_id: Name
+    image_sha256: Digest | None = Field(
+        None, description="`image_sha256` of the image as perception received it"
+    )
     label: Label
     confidence: Probability
     time_s: MissionTime = Field(description="mission time of the capture [s]")

@@ -9,6 +9,10 @@ joiners). Odometry is published during drives and after every request, every cap
 on ``images`` (for observers: tap, recorder).
 
 Ground truth is served only on the truth keys (`truth`, `image_truth`) for the evaluator.
+Every capture's `ImageTruth` is also the simulator's sealed record of it: the image's id, the
+content hash of the image as sent (`common.messages.image_sha256`), the true camera pose and
+the rocks that camera saw (`sim_bridge.truth.rocks_in_view`); the evaluator scores a
+detection only with this evidence (`services.evaluator.evidence`).
 
 Durable (issue #14): after every request that changes the world (drive, point, capture,
 advance) its messages are published, then the state is checkpointed (`sim_bridge.checkpoint`,
@@ -315,7 +319,9 @@ class SimBridge(Service):
         pose, intrinsics = capture_pose(cap)
         self._publish_logged(
             "image_truth",
-            image_truth(self.world, image_id, cap.time_s, cap.segmentation, pose, intrinsics),
+            image_truth(
+                self.world, image_id, cap.time_s, cap.segmentation, pose, intrinsics, cap.rgb
+            ),
         )
         image = Image(
             image_id=image_id,

@@ -17,9 +17,11 @@ from common.messages import (
     ImageTruth,
     Intrinsics,
     Region,
+    RockInView,
     RockTruth,
+    image_sha256,
 )
-from sim_bridge.labels import label_from_segmentation
+from sim_bridge.labels import label_from_segmentation, visible_pixels
 from sim_bridge.simulation import Capture, Simulation
 from sim_bridge.world import World
 
@@ -59,6 +61,18 @@ def ground_truth(world: World) -> GroundTruth:
     return GroundTruth(rocks=rocks, regions=regions(world), size_m=world.size_m)
 
 
+def rocks_in_view(world: World, segmentation: np.ndarray, camera: np.ndarray) -> list[RockInView]:
+    """Every rock with at least one visible pixel in ``segmentation`` (occlusion and the frame
+    already applied), with its ground-plane distance from the camera centre ``camera`` (3,)
+    [m]: which rocks the true camera saw (the evaluator applies the identification range)."""
+    where = {r.id: r for r in world.rocks}
+    cx, cy = float(camera[0]), float(camera[1])
+    return [
+        RockInView(id=rid, pixels=n, range_m=float(np.hypot(where[rid].x - cx, where[rid].y - cy)))
+        for rid, n in sorted(visible_pixels(segmentation).items())
+    ]
+
+
 def image_truth(
     world: World,
     image_id: str,
@@ -66,9 +80,12 @@ def image_truth(
     segmentation: np.ndarray,
     pose: CameraPose,
     intrinsics: Intrinsics,
+    rgb: np.ndarray | None = None,
 ) -> ImageTruth:
     """An image's true label by the labelling rule (`sim_bridge.labels`) from its
-    segmentation, with the capture's time, pose and intrinsics."""
+    segmentation, with the capture's time, pose and intrinsics, and the sealed record of the
+    capture: the content hash of ``rgb`` (the image as sent; None: not recorded) and the rocks
+    in the true view (`rocks_in_view`)."""
     label, rock_id, visible = label_from_segmentation(segmentation, world.rock_kinds())
     return ImageTruth(
         image_id=image_id,
@@ -78,6 +95,8 @@ def image_truth(
         time_s=time_s,
         pose=pose,
         intrinsics=intrinsics,
+        sha256=None if rgb is None else image_sha256(rgb),
+        in_view=rocks_in_view(world, segmentation, np.asarray(pose.position, dtype=float)),
     )
 
 
@@ -89,5 +108,5 @@ def recorded_image_truth(sim: Simulation, image: Image) -> ImageTruth:
         pose.R_world_body, pose.yaw, pose.pitch, pose.position, pose.R_world_cam
     )
     return image_truth(
-        sim.world, image.image_id, image.time_s, segmentation, pose, image.intrinsics
+        sim.world, image.image_id, image.time_s, segmentation, pose, image.intrinsics, image.rgb
     )

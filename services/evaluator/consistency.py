@@ -1,10 +1,13 @@
 """Does the executive's `MissionDone` agree with what the evaluator observed itself?
 
-Defence in depth behind the access rules (only the executive may publish `MissionDone`): the
-evaluator counts images (the simulator's `ImageTruth`, one per capture), detections
-(perception's), follows the mission clock, and knows the configured method and length. A
-summary that disagrees beyond what messages in flight at the end can explain is not
-reported as a complete mission.
+Defence in depth behind the access rules (only the executive may publish `MissionDone`, but
+zenoh does not tell a subscriber which session sent a sample, so a process holding the
+executive's key can publish one too): the evaluator counts images (the simulator's
+`ImageTruth`, one per capture), detections with provenance (`services.evaluator.evidence`:
+forged ones do not count), follows the mission clock, and knows the configured method and
+length. The counts must agree exactly once the messages in flight have landed
+(`may_still_land` says when waiting can still help); there is no tolerance a forger could
+fill. A summary that disagrees is rejected (report.json ``rejected``).
 """
 
 from __future__ import annotations
@@ -13,8 +16,6 @@ from dataclasses import dataclass
 
 from common.messages import END_OF_MISSION, MissionDone
 
-#: Messages that may still be in flight when the summary is sent (the last camera step).
-IN_FLIGHT = 2
 #: Mission time the summary may lead the evaluator's clock by (the last tick in flight) [s].
 CLOCK_SLACK_S = 30.0
 
@@ -24,7 +25,7 @@ class Observed:
     """What the evaluator heard itself by the time `MissionDone` arrived."""
 
     images: int
-    detections: int
+    detections: int  # with provenance (`services.evaluator.evidence.Verdict.admitted`)
     clock_s: float
     method: str
     minutes: float
@@ -35,10 +36,12 @@ def disagreements(done: MissionDone, seen: Observed) -> list[str]:
     problems = []
     if done.method != seen.method:
         problems.append(f"method {done.method!r}, but this mission runs {seen.method!r}")
-    if abs(done.images - seen.images) > IN_FLIGHT:
+    if done.images != seen.images:
         problems.append(f"{done.images} images reported, {seen.images} captured")
-    if abs(done.detections - seen.detections) > IN_FLIGHT:
-        problems.append(f"{done.detections} detections reported, {seen.detections} published")
+    if done.detections != seen.detections:
+        problems.append(
+            f"{done.detections} detections reported, {seen.detections} published with evidence"
+        )
     if done.time_s > seen.clock_s + CLOCK_SLACK_S:
         problems.append(
             f"ends at {done.time_s:.1f} s mission time, the clock is at {seen.clock_s:.1f} s"
@@ -48,3 +51,13 @@ def disagreements(done: MissionDone, seen: Observed) -> list[str]:
             f"'end of mission' at {done.time_s:.1f} s, before the end ({seen.minutes:g} min)"
         )
     return problems
+
+
+def may_still_land(done: MissionDone, seen: Observed) -> bool:
+    """Whether messages still in flight could make ``seen`` agree with ``done``: the
+    evaluator has heard fewer images or detections than reported, or its clock is behind."""
+    return (
+        seen.images < done.images
+        or seen.detections < done.detections
+        or seen.clock_s + CLOCK_SLACK_S < done.time_s
+    )

@@ -40,6 +40,7 @@ from __future__ import annotations
 import bisect
 import math
 from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Set as AbstractSet
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -187,14 +188,25 @@ def _max_matching(adjacency: Sequence[Sequence[int]], n_right: int) -> int:
     return sum(augment(i, [False] * n_right) for i in range(len(adjacency)))
 
 
+def _may_find(seen: Mapping[str, AbstractSet[int]] | None, det: DetectionPoint, rock: Rock) -> bool:
+    """Whether ``det`` may find ``rock``: always without ``seen``; else only a rock its
+    image's true camera saw (image id -> rock ids; `services.evaluator.evidence`)."""
+    return seen is None or rock.id in seen.get(det.image_id, ())
+
+
 def score_rocks(
-    rocks: Sequence[Rock], detections: Iterable[DetectionPoint], radius_m: float = 5.0
+    rocks: Sequence[Rock],
+    detections: Iterable[DetectionPoint],
+    radius_m: float = 5.0,
+    seen: Mapping[str, AbstractSet[int]] | None = None,
 ) -> RockScore:
     """Found rocks, false and unlocalised detections (rule in the module docstring).
 
     :param rocks: true rocks
     :param detections: localised or unlocalised detections, any order
     :param radius_m: found radius around each rock [m] (paper: 5 m)
+    :param seen: image id -> the rocks its true camera saw: a detection finds only those
+        (evidence-bound scoring); None: any rock
     """
     if radius_m <= 0.0:
         raise ValueError(f"radius_m = {radius_m} must be > 0")
@@ -207,7 +219,7 @@ def score_rocks(
             scored.append(DetectionScore(det, "unlocalised"))
             continue
         near = [(math.hypot(det.x - r.x, det.y - r.y), r) for r in rocks]
-        inside = [(d, r) for d, r in near if d <= radius_m + _EPS_M]
+        inside = [(d, r) for d, r in near if d <= radius_m + _EPS_M and _may_find(seen, det, r)]
         adjacency.append([index[r.id] for _, r in inside])
         if not inside:
             d_min = min((d for d, _ in near), default=None)
@@ -328,6 +340,7 @@ def score_strict(
     rocks: Sequence[Rock],
     detections: Iterable[DetectionPoint],
     radius_m: float = STRICT_RADIUS_M,
+    seen: Mapping[str, AbstractSet[int]] | None = None,
 ) -> StrictScore:
     """The strict score (module docstring): rocks matched one-to-one to detections of their
     class localised within ``radius_m`` of them in the ground plane.
@@ -336,6 +349,8 @@ def score_strict(
     :param detections: localised or unlocalised detections, any order
     :param radius_m: strict radius [m]; the default 1 m is about 4x the p90 localisation
         error of a true detection (0.23 m; median 0.09 m)
+    :param seen: image id -> the rocks its true camera saw: a detection matches only those
+        (evidence-bound scoring); None: any rock
     :return: the matched rocks with the time each counts from, the position-only one-to-one
         count, and a verdict per detection (views are left to `classify_false_views`)
     """
@@ -351,7 +366,7 @@ def score_strict(
             scored.append(StrictDetection(det, "unlocalised"))
             continue
         near = [(math.hypot(det.x - r.x, det.y - r.y), r) for r in rocks]
-        inside = [(d, r) for d, r in near if d <= radius_m + _EPS_M]
+        inside = [(d, r) for d, r in near if d <= radius_m + _EPS_M and _may_find(seen, det, r)]
         right = [(d, r) for d, r in inside if r.kind == det.label]
         d_min = min((d for d, _ in near), default=None)
         any_class.append([index[r.id] for _, r in inside])

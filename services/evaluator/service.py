@@ -27,9 +27,10 @@ from __future__ import annotations
 import asyncio
 import json
 import time
+from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from pydantic import Field, model_validator
@@ -64,7 +65,16 @@ from common.service import Service, ServiceConfig
 from common.wiring import server_of
 from common.workspace import WORKSPACE, adopt
 from services.evaluator import figures
-from services.evaluator.consistency import Observed, disagreements
+from services.evaluator.consistency import Observed, disagreements, may_still_land
+from services.evaluator.evidence import (
+    ALREADY_ACCEPTED,
+    DISAGREES,
+    REASONS,
+    ImageRecord,
+    Verdict,
+    judge,
+    valid_labels,
+)
 from services.evaluator.metrics import (
     ImagedGround,
     downsample_indices,
@@ -76,7 +86,6 @@ from services.evaluator.scoring import (
     BODY_MARGIN_M,
     BODY_NEAR_M,
     HORIZON_PITCH_DEG,
-    DetectionPoint,
     PathIntegrator,
     RockScore,
     StrictScore,
@@ -123,6 +132,23 @@ class EvaluatorConfig(ServiceConfig):
         description="ground counts as imaged within this of the camera [m] ([common.workspace] "
         "identification_range_m)",
     )
+    evidence_range_m: float = Field(
+        60.0,
+        gt=0.0,
+        description="a detection may find only a rock its image's true camera saw within this "
+        "(perception's reach, its max_range_m; clean detections reach beyond the 5 m "
+        "identification range) [m]",
+    )
+    evidence_min_pixels: int = Field(
+        1, ge=1, description="... with at least this much of it visible in that view [px]"
+    )
+    evidence_view: Literal["admit", "match"] = Field(
+        "admit",
+        description="the paper's 5 m score: 'admit' counts a detection if a rock within the "
+        "found radius was in its view, then finds every rock within it (the paper's rule, "
+        "clean missions unchanged); 'match' lets it find only rocks in its view. The strict "
+        "score always matches only rocks in the view",
+    )
     footprint_cell_m: float = Field(
         0.25, gt=0.0, description="cell of the imaged-ground grid (must divide the world) [m]"
     )
@@ -147,6 +173,18 @@ class EvaluatorConfig(ServiceConfig):
     )
     settle_s: float = Field(
         0.5, ge=0.0, description="wall time to let in-flight messages land after MissionDone [s]"
+    )
+    in_flight_wait_s: float = Field(
+        10.0,
+        ge=0.0,
+        description="after settle_s, wall time to keep waiting for messages in flight while a "
+        "summary reports more than was heard [s]",
+    )
+    summary_wait_s: float = Field(
+        30.0,
+        ge=0.0,
+        description="after a rejected MissionDone, wall time the mission clock may stand "
+        "still with no summary that agrees before the mission is reported as not scored [s]",
     )
     footprint_wait_s: float = Field(
         60.0, gt=0.0, description="wall time to wait for the last image footprints at the end [s]"
@@ -245,16 +283,19 @@ class EvaluatorService(Service):
         self.out = Path(self.cfg.out)
         self.path = PathIntegrator()
         self.odometer_m = 0.0
-        self.detections: list[DetectionPoint] = []
+        self.detections: list[Detection] = []  # every one heard; scored by evidence (judge)
         self.image_truth: dict[str, str] = {}
-        self.image_labels: dict[str, str] = {}
+        self.records: dict[str, ImageRecord] = {}  # the simulator's sealed record per image
+        self.labels: list[ImageLabel] = []  # every one heard, in order
         self.status: MissionStatus | None = None
         self.plan_events: list[str] = []
         self.map_events: dict[str, int] = {}
         self.prior: PriorUpdate | None = None
         self.truth: GroundTruth | None = None
-        self.done: MissionDone | None = None
-        self._done = asyncio.Event()
+        self.done: MissionDone | None = None  # the accepted summary
+        # heard (with the monotonic time it was heard), to be judged
+        self._summaries: asyncio.Queue[tuple[MissionDone, float]] = asyncio.Queue()
+        self.rejected_summaries: list[dict[str, Any]] = []
         self.snapshots: list[Snapshot] = []
         self.figures: list[str] = []
         self._snap_lock = asyncio.Lock()  # a mark's snapshot completes before the final one
@@ -379,15 +420,16 @@ class EvaluatorService(Service):
         self.odometer_m = max(self.odometer_m, s.odometer_m)
 
     def _on_detection(self, d: Detection) -> None:
-        self.detections.append(detection_point(d))
+        self.detections.append(d)
 
     def _on_image_truth(self, m: ImageTruth) -> None:
         self.image_truth[m.image_id] = m.label
+        self.records[m.image_id] = ImageRecord.of(m)
         intr = PinholeIntrinsics.from_dict(m.intrinsics.model_dump())
         self._pending.put_nowait(PendingImage(m.time_s, m.pose.position, m.pose.R_world_cam, intr))
 
     def _on_image_label(self, m: ImageLabel) -> None:
-        self.image_labels[m.image_id] = m.label
+        self.labels.append(m)
 
     def _on_status(self, m: MissionStatus) -> None:
         self.status = m
@@ -403,10 +445,93 @@ class EvaluatorService(Service):
             self.prior = m
 
     def _on_done(self, m: MissionDone) -> None:
-        if self.done is None:
-            self.done = m
-            self.log.info("mission done at %.1f min (%s)", m.time_s / 60.0, m.reason)
-            self._done.set()
+        """Judged in the order heard (`_deliberate`); once one is accepted, the rest are not."""
+        if self.done is not None:
+            self._reject_summary(m, ALREADY_ACCEPTED, [])
+            return
+        self.log.info("MissionDone heard: %.1f min (%s)", m.time_s / 60.0, m.reason)
+        self._summaries.put_nowait((m, time.monotonic()))
+
+    def _reject_summary(self, m: MissionDone, reason: str, problems: list[str]) -> None:
+        self.log.error("MissionDone rejected (%s): %s", reason, "; ".join(problems) or "-")
+        self.rejected_summaries.append(
+            {"reason": reason, "problems": problems, "summary": m.model_dump(mode="json")}
+        )
+
+    # -- evidence ----------------------------------------------------------------------------
+    def _verdict(self) -> Verdict:
+        """Which detections count (`services.evaluator.evidence`); no view rule without
+        ground truth (no rock positions)."""
+        rocks = [(r.id, r.x, r.y) for r in self.truth.rocks] if self.truth else []
+        return judge(
+            self.detections,
+            self.records,
+            self.labels,
+            rocks,
+            self.cfg.found_radius_m,
+            self.cfg.evidence_range_m,
+            self.cfg.evidence_min_pixels,
+        )
+
+    def _observed(self) -> Observed:
+        return Observed(
+            images=len(self.image_truth),
+            detections=len(self._verdict().admitted),
+            clock_s=self.clock.now,
+            method=self.cfg.method,
+            minutes=self.cfg.minutes,
+        )
+
+    async def _deliberate(self) -> list[str]:
+        """Accept the first summary heard that agrees with the observations (`self.done`);
+        returns []. Zenoh does not tell which session sent one, so any holder of the
+        executive's key could: summaries are judged in the order heard, each once
+        ``settle_s`` has passed and, while it reports more than was heard, until that has
+        landed or ``in_flight_wait_s`` more has passed (a flood of forged ones costs that
+        once, not once each, since their waits run at the same time). One that disagrees is
+        rejected and the next judged, for as long as the mission clock still moves (a forged
+        summary in a live mission is no end). If none agrees and the clock stood still for
+        ``summary_wait_s``, the first one heard stands, with its contradictions (the mission
+        is not scored)."""
+        cfg = self.cfg
+        first: tuple[MissionDone, list[str]] | None = None
+        pending: deque[tuple[MissionDone, float]] = deque()
+        clock, moved = self.clock.now, time.monotonic()
+        while True:
+            while not self._summaries.empty():
+                pending.append(self._summaries.get_nowait())
+            if not pending:
+                try:
+                    wait = None if first is None else 0.5
+                    pending.append(await asyncio.wait_for(self._summaries.get(), wait))
+                except TimeoutError:
+                    assert first is not None
+                    if self.clock.now != clock:
+                        clock, moved = self.clock.now, time.monotonic()
+                    elif time.monotonic() - moved > cfg.summary_wait_s:
+                        self.done = first[0]
+                        return first[1]
+                continue
+            m, heard = pending[0]
+            now = time.monotonic()
+            if now < heard + cfg.settle_s:
+                await asyncio.sleep(heard + cfg.settle_s - now)
+                continue
+            seen = self._observed()
+            problems = disagreements(m, seen)
+            if not problems:
+                self.done = m
+                self.log.info("mission done at %.1f min (%s)", m.time_s / 60.0, m.reason)
+                for late, _ in list(pending)[1:]:
+                    self._reject_summary(late, ALREADY_ACCEPTED, [])
+                return []
+            if may_still_land(m, seen) and now < heard + cfg.settle_s + cfg.in_flight_wait_s:
+                await asyncio.sleep(0.1)
+                continue
+            pending.popleft()
+            self._reject_summary(m, DISAGREES, problems)
+            first = first or (m, problems)
+            clock, moved = self.clock.now, time.monotonic()
 
     # -- queries -----------------------------------------------------------------------------
     async def _call_until(self, key: str, what: str) -> Message | None:
@@ -534,7 +659,10 @@ class EvaluatorService(Service):
     def _score(self) -> RockScore | None:
         if self.truth is None:
             return None
-        return score_rocks(rocks_from_truth(self.truth), self.detections, self.cfg.found_radius_m)
+        v = self._verdict()
+        points = [detection_point(d) for d in v.scored]
+        seen = v.seen if self.cfg.evidence_view == "match" else None
+        return score_rocks(rocks_from_truth(self.truth), points, self.cfg.found_radius_m, seen)
 
     def _strict(self) -> tuple[StrictScore | None, ViewCounts]:
         """The strict score (`scoring.score_strict`) with the view of every strict-false
@@ -542,8 +670,12 @@ class EvaluatorService(Service):
         detection's payload does not give it); None without ground truth."""
         if self.truth is None:
             return None, ViewCounts()
+        v = self._verdict()
         strict = score_strict(
-            rocks_from_truth(self.truth), self.detections, self.cfg.strict_radius_m
+            rocks_from_truth(self.truth),
+            [detection_point(d) for d in v.scored],
+            self.cfg.strict_radius_m,
+            v.seen,
         )
         views = classify_false_views(strict, self.cfg.identification_range_m, self.path)
         return strict, views
@@ -719,10 +851,14 @@ class EvaluatorService(Service):
             self.log.warning(
                 "executive ran %s, evaluator configured for %s", done.method, cfg.method
             )
-        if self.image_labels:
-            predicted, label_source = self.image_labels, "image_labels"
+        verdict = self._verdict()
+        image_labels, refused_labels = valid_labels(self.labels, self.records)
+        if image_labels:
+            predicted, label_source = image_labels, "image_labels"
         else:
-            predicted = labels_from_detections(self.image_truth, self.detections)
+            predicted = labels_from_detections(
+                self.image_truth, [detection_point(d) for d in verdict.scored]
+            )
             label_source = "detections-fallback"
         labels = image_label_accuracy(self.image_truth, predicted)
         images = len(self.image_truth) or (done.images if done else 0)
@@ -776,7 +912,7 @@ class EvaluatorService(Service):
                 "body_unknown": views.unknown,
                 "no_camera": views.no_camera,
             },
-            "detections_total": len(self.detections),
+            "detections_total": len(verdict.admitted),
             "detection_label_correct": (
                 sum(1 for d in score.detections if d.label_correct) if score else None
             ),
@@ -822,8 +958,32 @@ class EvaluatorService(Service):
             "series_info": series_info,
             "history_missing": list(self.history_missing),
             "run": self._run_info(),
+            "rejected": self._rejected(verdict, refused_labels),
         }
         return rep
+
+    def _rejected(
+        self, verdict: Verdict, labels: list[tuple[ImageLabel, str]]
+    ) -> dict[str, Any]:
+        """What did not count, each with its reason (`evidence.REASONS`)."""
+        return {
+            "detections": [
+                {
+                    "image_id": d.image_id,
+                    "time_s": d.time_s,
+                    "label": d.label,
+                    "position": None if d.position is None else list(d.position),
+                    "reason": reason,
+                }
+                for d, reason in verdict.rejected
+            ],
+            "image_labels": [
+                {"image_id": m.image_id, "time_s": m.time_s, "label": m.label, "reason": reason}
+                for m, reason in labels
+            ],
+            "summaries": list(self.rejected_summaries),
+            "reasons": dict(REASONS),
+        }
 
     def _write_json(self, name: str, data: dict[str, Any]) -> Path:
         path = self.out / name
@@ -833,8 +993,7 @@ class EvaluatorService(Service):
         return path
 
     async def run(self) -> None:
-        await self._done.wait()
-        await asyncio.sleep(self.cfg.settle_s)
+        problems = await self._deliberate()
         truth = self.truth or await self._fetch_truth()
         if truth is None:
             self._write_json("report_partial.json", self.report(None, complete=False))
@@ -845,16 +1004,6 @@ class EvaluatorService(Service):
         await self._footprints_done()
         score = self._score()
         assert score is not None and self.done is not None
-        problems = disagreements(
-            self.done,
-            Observed(
-                images=len(self.image_truth),
-                detections=len(self.detections),
-                clock_s=self.clock.now,
-                method=self.cfg.method,
-                minutes=self.cfg.minutes,
-            ),
-        )
         ran_length = self.done.reason == END_OF_MISSION
         complete = ran_length and not problems and not self.history_missing
         report = self.report(score, complete=complete)

@@ -7,7 +7,9 @@ For a rock classified with confidence at or above ``confidence_threshold`` the r
 ``detections``. The terrain DEM is fetched once from the simulator bridge at start (``dem``),
 retried until it answers; the service only declares itself alive once it has the DEM or
 ``dem_wait_s`` passed (then it logs a warning, keeps retrying in the background and publishes
-detections with position None meanwhile).
+detections with position None meanwhile). Every label, reply and detection carries the
+SHA-256 of the image bytes it was computed from (`common.messages.image_sha256`): the
+evaluator scores a detection only if that hash is the simulator's record of the image.
 
 Bad input (wrong shape or dtype, empty image, invalid pose) raises ValueError naming the
 problem, which the bus turns into an "invalid" error reply; the service keeps running. Weights
@@ -39,6 +41,7 @@ from common.messages import (
     Image,
     ImageLabel,
     Message,
+    image_sha256,
 )
 from common.service import Service, ServiceConfig
 from services.perception.registry import WEIGHTS_DIR
@@ -180,11 +183,17 @@ class PerceptionService(Service):
             cfg.rotation_tolerance,
             cfg.self_view_margin_m if cfg.self_view_filter else None,
         )
+        digest = image_sha256(msg.rgb)  # the evidence this answer is of this image's bytes
+        detection = reply.detection
+        if detection is not None:
+            detection = detection.model_copy(update={"image_sha256": digest})
+        reply = reply.model_copy(update={"image_sha256": digest, "detection": detection})
         self.images += 1
         self._publish_logged(
             "image_labels",
             ImageLabel(
                 image_id=msg.image_id,
+                image_sha256=digest,
                 label=reply.label,
                 confidence=reply.confidence,
                 time_s=msg.time_s,

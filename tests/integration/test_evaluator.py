@@ -4,6 +4,7 @@ bus; the report's scores, metric series, path, run metadata and figures."""
 from __future__ import annotations
 
 import asyncio
+import hashlib
 import json
 import math
 import signal
@@ -39,6 +40,7 @@ from common.messages import (
     PlanEvent,
     PriorUpdate,
     Region,
+    RockInView,
     RockTruth,
     RoverState,
 )
@@ -47,6 +49,15 @@ from services.evaluator import figures
 from tests.support.patience import patient
 
 WAIT = patient(20.0)
+
+
+def sha(image_id: str) -> str:
+    """The content hash the scripted simulator and perception agree on for ``image_id``."""
+    return hashlib.sha256(image_id.encode()).hexdigest()
+
+
+#: The scripted images saw every rock of the tests (ids 0-2) from 3 m: the view rule holds.
+SAW_ALL = [RockInView(id=k, pixels=200, range_m=3.0) for k in range(3)]
 
 
 def detection(
@@ -68,6 +79,7 @@ def detection(
     )
     return Detection(
         image_id=image_id,
+        image_sha256=sha(image_id),
         time_s=t,
         label="igneous",
         confidence=0.9,
@@ -100,7 +112,10 @@ def image_truth(image_id: str, label: str, t: float, xy: tuple[float, float]) ->
         pitch=-math.pi / 2,
         body_heading=0.0,
     )
-    return ImageTruth(image_id=image_id, label=label, time_s=t, pose=pose, intrinsics=INTRINSICS)
+    return ImageTruth(
+        image_id=image_id, label=label, time_s=t, pose=pose, intrinsics=INTRINSICS,
+        sha256=sha(image_id), in_view=SAW_ALL,
+    )
 
 
 async def test_evaluator_scores_a_scripted_mission(bus: Bus, start_service, tmp_path: Path) -> None:
@@ -189,9 +204,11 @@ async def test_evaluator_scores_a_scripted_mission(bus: Bus, start_service, tmp_
             bus.publish(keys.detections, detection("img2", t, (40.0, 40.0), cam))  # false, 31 m
         if t == 90.0:
             # false, 0.5 m behind the body centre (given): the rover itself
-            bus.publish(keys.detections, detection("img5", t, (36.5, 10.2), cam, (x, y, 0.3)))
+            bus.publish(keys.detections, detection("img2", t, (36.5, 10.2), cam, (x, y, 0.3)))
             # false, 2.3 m ahead on flat ground; the body from the odometry
-            bus.publish(keys.detections, detection("img6", t, (39.5, 10.0), cam))
+            bus.publish(keys.detections, detection("img3", t, (39.5, 10.0), cam))
+            # forged: an image never captured; not counted, listed as rejected
+            bus.publish(keys.detections, detection("img9", t, (60.0, 60.0), cam))
         if t == 130.0:
             bus.publish(keys.detections, detection("img3", t, None))  # unlocalised
         clock.set(t)
@@ -214,7 +231,10 @@ async def test_evaluator_scores_a_scripted_mission(bus: Bus, start_service, tmp_
     for image_id, label in predicted.items():
         bus.publish(
             keys.image_labels,
-            ImageLabel(image_id=image_id, label=label, confidence=0.8, time_s=0.0),
+            ImageLabel(
+                image_id=image_id, image_sha256=sha(image_id), label=label, confidence=0.8,
+                time_s=0.0,
+            ),
         )
     bus.publish(
         keys.mission_done,
@@ -254,7 +274,11 @@ async def test_evaluator_scores_a_scripted_mission(bus: Bus, start_service, tmp_
         3,
         0,
     )
-    # in the order heard: img1, img1b, img2, img5, img6, img3
+    assert [(d["image_id"], d["reason"]) for d in rep["rejected"]["detections"]] == [
+        ("img9", "unknown image")
+    ]
+    assert rep["rejected"]["summaries"] == [] and rep["consistency"] == []
+    # in the order heard: img1, img1b, img2, img2, img3, img3
     assert [d["strict"] for d in rep["detections"]] == [
         "false",
         "found",
@@ -351,6 +375,10 @@ async def test_evaluator_refuses_a_summary_that_contradicts_what_it_saw(
         "--set",
         "settle_s=0.1",
         "--set",
+        "in_flight_wait_s=1",
+        "--set",
+        "summary_wait_s=1",
+        "--set",
         "pose_wait_s=0",
         rover_id="ev2",
     )
@@ -376,6 +404,9 @@ async def test_evaluator_refuses_a_summary_that_contradicts_what_it_saw(
     assert rep["complete"] is False
     assert any("5 images reported, 0 captured" in p for p in rep["consistency"])
     assert rep["outcome"].startswith("not scored: the summary contradicts the observations")
+    assert [r["reason"] for r in rep["rejected"]["summaries"]] == [
+        "disagrees with the observations"
+    ]
     assert "disagrees with what was observed" in proc.log()
 
 
@@ -423,8 +454,9 @@ def _scripted_mission(keys: RoverKeys) -> list[list[tuple[str, Message] | float]
 
     def image(image_id: str, label: str, t: float, xy, seen: str | None) -> list:
         out: list = [("image_truth", image_truth(image_id, label, t, xy))]
-        out.append(("image_labels", ImageLabel(image_id=image_id, label=seen or "background",
-                                               confidence=0.8, time_s=t)))
+        out.append(("image_labels", ImageLabel(image_id=image_id, image_sha256=sha(image_id),
+                                               label=seen or "background", confidence=0.8,
+                                               time_s=t)))
         if seen is not None:
             out.append(("detections", detection(image_id, t, xy)))
             out.append(("map_events", MapEvent(version=2, kind="detection", time_s=t)))

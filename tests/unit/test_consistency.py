@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from common.messages import MissionDone
-from services.evaluator.consistency import Observed, disagreements
+from services.evaluator.consistency import Observed, disagreements, may_still_land
 
 
 def _done(**kw: object) -> MissionDone:
@@ -21,11 +21,23 @@ def _done(**kw: object) -> MissionDone:
     return MissionDone(**{**base, **kw})  # type: ignore[arg-type]
 
 
-SEEN = Observed(images=789, detections=30, clock_s=5400.2, method="bl-eto", minutes=90.0)
+SEEN = Observed(images=790, detections=30, clock_s=5400.2, method="bl-eto", minutes=90.0)
 
 
-def test_an_honest_summary_agrees_within_what_is_in_flight() -> None:
+def test_an_honest_summary_agrees_exactly() -> None:
     assert disagreements(_done(), SEEN) == []
+
+
+def test_no_tolerance_a_forger_could_fill() -> None:
+    """One image or one detection off is a contradiction (there was a tolerance of 2, which
+    2 forged detections filled); fewer heard than reported may still be in flight."""
+    assert disagreements(_done(detections=31), SEEN) == [
+        "31 detections reported, 30 published with evidence"
+    ]
+    assert disagreements(_done(images=789), SEEN) == ["789 images reported, 790 captured"]
+    assert may_still_land(_done(detections=31), SEEN)
+    assert not may_still_land(_done(detections=29), SEEN)
+    assert not may_still_land(_done(), SEEN)
 
 
 def test_the_forged_summary_of_the_attack_is_caught() -> None:

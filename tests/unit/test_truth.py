@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from common.mast import clamp_to_mast
-from common.messages import Image
+from common.messages import Image, image_sha256
 from sim_bridge.simulation import SimConfig, Simulation
 from sim_bridge.truth import capture_pose, ground_truth, image_truth, recorded_image_truth
 from sim_bridge.world import World, WorldConfig
@@ -56,8 +56,12 @@ def test_views_rendered_again_are_the_captures(sims, world: World) -> None:
             image = _image(cap, f"t-img{leg}-{yaw:+.2f}")
             truth = recorded_image_truth(again, image)
             expected = image_truth(world, image.image_id, cap.time_s, cap.segmentation,
-                                   image.pose, image.intrinsics)
+                                   image.pose, image.intrinsics, cap.rgb)
             assert truth == expected
+            # the sealed record: the hash of the image as sent, the rocks in the true view
+            assert truth.sha256 == image_sha256(image.rgb)
+            assert truth.in_view is not None
+            assert truth.rock_id is None or truth.rock_id in {r.id for r in truth.in_view}
             rock_seen += truth.label != "background"
             # the rendering itself, not only the label, is the capture's
             seg = again.segment_view(cap.rover.R_world_body, cap.yaw, cap.pitch,
