@@ -41,14 +41,20 @@ import zenoh
 from pydantic import BaseModel, Field, model_validator
 
 from common.codec import DecodeError, safe_text
+from common.keys import RoverKeys
 from common.messages import MAX_REASON, ErrorCode, ErrorReply, Message, decode, encode
 from common.security import (
+    DEFAULT_ROVER,
     ROUTER_ROLE,
     Credentials,
     SecurityError,
     acl_config,
+    claim_key,
+    claims_of,
     credentials,
+    identity_credentials,
     probe,
+    serving_identity,
     tls_connect_config,
     tls_listen_config,
 )
@@ -89,6 +95,16 @@ class BusSecurity(BaseModel):
     )
     role: str | None = Field(
         None, description="the role to authenticate as; default: the service's own name"
+    )
+    rover: str | None = Field(
+        None,
+        description="the rover of the identity (CN <role>.<rover>); default: the service's "
+        "rover_id (r1 for tools)",
+    )
+    identity_dir: str | None = Field(
+        None,
+        description="this process's own identity directory (ca.pem, cert.pem, key.pem), as "
+        "up.py passes it: the only credentials path the process gets; pki_dir is then unused",
     )
 
 
@@ -135,14 +151,18 @@ class BusConfig(BaseModel):
                 raise ValueError(f"endpoint {endpoint!r}: {hint}")
         return self
 
-    def credentials(self, role: str | None) -> Credentials | None:
-        """The role's credentials (None when insecure); `SecurityError` if they are missing."""
+    def credentials(self, role: str | None, rover: str | None = None) -> Credentials | None:
+        """The credentials of the role on the rover (None when insecure): the identity
+        directory if one is given, else the PKI's; `SecurityError` if they are missing."""
         if self.security.mode == "insecure":
             return None
+        if self.security.identity_dir:
+            return identity_credentials(self.security.identity_dir)
         who = self.security.role or role
         if not who:
             raise SecurityError("mutual TLS: no role to authenticate as (security.role)")
-        return credentials(self.security.pki_dir, who)
+        where = self.security.rover or rover or DEFAULT_ROVER
+        return credentials(self.security.pki_dir, who, where)
 
     def zenoh_config(self, cred: Credentials | None = None) -> zenoh.Config:
         conf: dict[str, Any] = {
@@ -227,6 +247,9 @@ _DEADLINE: contextvars.ContextVar[float | None] = contextvars.ContextVar("deadli
 #: timer fired); earlier, nobody serves the key.
 NO_REPLY_AS_TIMEOUT = 0.9
 
+
+#: `Bus.request`'s default holder: the service of the wiring table that serves the key.
+AUTO = "auto"
 
 _REQUEST_ID: contextvars.ContextVar[str | None] = contextvars.ContextVar(
     "request_id", default=None
@@ -439,9 +462,18 @@ Handler = Callable[[Any], Awaitable[Message]]
 class Bus:
     """One zenoh session per process, driven from one asyncio loop."""
 
-    def __init__(self, config: BusConfig | None = None, role: str | None = None) -> None:
+    def __init__(
+        self, config: BusConfig | None = None, role: str | None = None, rover: str | None = None
+    ) -> None:
         self.config = config or BusConfig()
         self.role = self.config.security.role or role
+        self.rover = rover
+        self.zid = ""  # this session's zenoh id, once open
+        #: what this session saw of another session in a role's place (a rival claim, a
+        #: reply from a session that holds no claim): ``what -> text``, for the heartbeat
+        self.alarms: dict[str, str] = {}
+        self._books: dict[str, ClaimBook] = {}
+        self._claimed: set[str] = set()
         self.session: zenoh.Session | None = None
         self.loop: asyncio.AbstractEventLoop | None = None
         self._publishers: dict[str, Any] = {}
@@ -453,11 +485,13 @@ class Bus:
     async def open(self) -> Bus:
         _init_zenoh_log()
         self.loop = asyncio.get_running_loop()
-        cred = self.config.credentials(self.role)  # SecurityError: never a silent fallback
+        cred = self.config.credentials(self.role, self.rover)  # SecurityError: no fallback
         if cred is not None:
             await wait_for_router(self.config, cred)
         conf = self.config.zenoh_config(cred)
         self.session = await asyncio.to_thread(zenoh.open, conf)
+        self.zid = str(self.session.zid())
+        log.info("session %s as %s", self.zid, cred.role if cred is not None else "(insecure)")
         return self
 
     async def close(self) -> None:
@@ -470,6 +504,8 @@ class Bus:
                 tok.undeclare()
         self._tokens.clear()
         self._closables.clear()
+        self._books.clear()
+        self._claimed.clear()
         if self.session is not None and not self.session.is_closed():
             self.session.close()
         self.session = None
@@ -585,6 +621,9 @@ class Bus:
         (``decode``), and only then does the handler run.
         """
         assert self.loop is not None and self.session is not None, "the bus is not open"
+        served = serving_identity(key)
+        if served is not None:  # serving a service's key is holding its role: claim it
+            self.declare_claim(_alive_key(*served))
         inbox = _Inbox(self.loop)
         limit = max_bytes
 
@@ -710,32 +749,64 @@ class Bus:
         reply_type: type[R],
         timeout: float = 10.0,
         request_id: str | None = None,
+        holder: str | None = AUTO,
     ) -> R:
-        """Query ``key`` and return the first reply, decoded as ``reply_type``.
+        """Query ``key`` and return the reply of the session that holds the service's claim.
 
         The request carries an id (``request_id``, or a fresh one) and its deadline (now +
         ``timeout``, wall clock): a server answers a repeated id with its first answer and
         drops work whose deadline has passed, so a retry after a timeout is safe only with
         the same id (`RequestTimeout.request_id`).
+
+        ``holder`` is the liveliness key of the role whose replies count (default: the
+        service of the wiring table serving ``key``; None: the first reply of anyone, for
+        keys no service of the table serves). Every queryable gets the query; a reply counts
+        only if zenoh says it comes from the session this bus trusts for the role
+        (`ClaimBook.trusted`): a second session holding the role's key is ignored and
+        reported in `alarms` (issue 28, item 4).
         """
+        if holder == AUTO:
+            served = serving_identity(key)
+            holder = None if served is None else _alive_key(*served)
+        trusted: str | None = None
+        if holder is not None:
+            book = await self.claims(holder)
+            trusted = await book.wait_trusted(holder, min(1.0, timeout))
+            if trusted is None:
+                role = holder.rsplit("/", 1)[-1]
+                live = book.live.get(holder, {})
+                why = (f"{len(live)} sessions claim it, none trusted ({', '.join(live)})"
+                       if live else "no session claims it")
+                raise NoResponder(f"{key}: no trusted {role} ({why})")
         loop = asyncio.get_running_loop()
         fut: asyncio.Future[list[Any]] = loop.create_future()
         replies: list[Any] = []
+        foreign: list[str] = []
         meta = RequestMeta(request_id or new_request_id(), time.time() + timeout)
 
+        def resolve(found: list[Any]) -> None:
+            if not fut.done():
+                fut.set_result(found)
+
         def on_reply(reply: Any) -> None:  # zenoh thread
-            if reply.ok is not None:
-                replies.append(("ok", reply.ok.payload.to_bytes()))
+            got = (("ok", reply.ok.payload.to_bytes()) if reply.ok is not None
+                   else ("err", reply.err.payload.to_bytes()))
+            if trusted is None:
+                replies.append(got)
+                return
+            source = reply.replier_id
+            zid = str(source.zid) if source is not None else None
+            if zid == trusted:
+                with contextlib.suppress(RuntimeError):
+                    loop.call_soon_threadsafe(resolve, [got])
+            elif zid is None and got[0] == "err":
+                replies.append(got)  # zenoh's own (a timeout): no session's answer
             else:
-                replies.append(("err", reply.err.payload.to_bytes()))
+                foreign.append(zid or "?")
 
         def on_drop() -> None:  # zenoh thread
-            def resolve() -> None:
-                if not fut.done():
-                    fut.set_result(list(replies))
-
             with contextlib.suppress(RuntimeError):
-                loop.call_soon_threadsafe(resolve)
+                loop.call_soon_threadsafe(resolve, list(replies))
 
         assert self.session is not None, "the bus is not open"
         sent = time.monotonic()
@@ -745,7 +816,8 @@ class Bus:
             payload=encode(msg),
             attachment=meta.pack(),
             timeout=timeout,
-            target=zenoh.QueryTarget.BEST_MATCHING,
+            target=zenoh.QueryTarget.BEST_MATCHING if trusted is None else zenoh.QueryTarget.ALL,
+            consolidation=None if trusted is None else zenoh.ConsolidationMode.NONE,
         )
         def timed_out() -> RequestTimeout:
             return RequestTimeout(f"{key}: no answer within {timeout:.1f} s", meta.request_id)
@@ -754,12 +826,18 @@ class Bus:
             results = await asyncio.wait_for(fut, timeout + 2.0)
         except TimeoutError as exc:
             raise timed_out() from exc
+        finally:
+            if foreign and holder is not None:
+                self._foreign_replies(key, holder, trusted, foreign)
         if not results:
             # zenoh ends a query that nobody serves at once; one it ends at its timeout
             # usually carries a "Timeout" error reply, but not always (a query queued behind
             # a busy server got none in one CI run): that is a timeout, not a missing server
             if time.monotonic() - sent >= NO_REPLY_AS_TIMEOUT * timeout:
                 raise timed_out()
+            if foreign:
+                raise NoResponder(f"{key}: no reply from the trusted session ({trusted}), only "
+                                  f"from {', '.join(sorted(set(foreign)))}")
             raise NoResponder(f"{key}: no service answers this key")
         kind, payload = results[0]
         if kind == "err":
@@ -777,6 +855,67 @@ class Bus:
             return decode(payload, reply_type)
         except DecodeError as exc:
             raise RemoteError(key, "decode", f"bad reply: {exc}") from exc
+
+    def _foreign_replies(
+        self, key: str, holder: str, trusted: str | None, zids: list[str]
+    ) -> None:
+        """Replies from sessions that do not hold the role's claim were ignored: an error in
+        the log once per session, and an alarm on this process's heartbeat."""
+        role = holder.rsplit("/", 1)[-1]
+        what = f"replies:{holder}"
+        text = (f"ignored replies on {key} from session {', '.join(sorted(set(zids)))}, not "
+                f"the {role} this process trusts ({trusted}): a second session holds "
+                f"{role}'s key")
+        if self.alarms.get(what) != text:
+            log.error("%s", text)
+            self.alarms[what] = text
+
+    # claims ----------------------------------------------------------------------------
+    async def claims(self, alive_key: str) -> ClaimBook:
+        """The claims on the role of ``alive_key`` (`ClaimBook`, one per role and bus), its
+        present state read before it returns."""
+        book = self._books.get(alive_key)
+        if book is None:
+            book = ClaimBook(self, claims_of(alive_key), own=self.zid)
+            self._books[alive_key] = book
+        await book.ready()
+        return book
+
+    def declare_claim(self, alive_key: str) -> None:
+        """Hold this session's claim on the role of ``alive_key`` (once)."""
+        if alive_key not in self._claimed:
+            self._claimed.add(alive_key)
+            self.declare_token(claim_key(alive_key, self.zid))
+
+    async def claim(self, alive_key: str, wait_s: float = 0.0) -> list[str]:
+        """Claim the role of ``alive_key`` for this session; returns the other sessions that
+        still claimed it after waiting up to ``wait_s`` for them to go (a killed
+        predecessor's session lingers until its lease ends). Those are alarmed at once, and
+        any later one as it appears (`alarms`): two live sessions in one role are an
+        impostor or a second copy."""
+        book = await self.claims(alive_key)
+        deadline = time.monotonic() + wait_s
+        while book.others(alive_key) and time.monotonic() < deadline:
+            await book.changed(deadline - time.monotonic())
+        others = book.others(alive_key)
+        book.watch_rivals(alive_key, self._rival)
+        self.declare_claim(alive_key)
+        if others:
+            self._rival(alive_key, others)
+        return others
+
+    def _rival(self, alive_key: str, zids: list[str]) -> None:
+        role = alive_key.rsplit("/", 1)[-1]
+        what = f"claim:{alive_key}"
+        text = (f"another session holds {role}'s identity: {', '.join(zids)} besides this "
+                f"one ({self.zid}): an impostor with {role}'s key, or a second copy")
+        if self.alarms.get(what) != text:
+            log.error("%s", text)
+            self.alarms[what] = text
+
+    def alarm_text(self) -> str:
+        """Every alarm of this session, one line (for the heartbeat)."""
+        return "; ".join(self.alarms[k] for k in sorted(self.alarms))
 
     # liveliness ------------------------------------------------------------------------
     def declare_token(self, key: str) -> None:
@@ -907,6 +1046,119 @@ class LivelinessWatch(AsyncIterator[tuple[str, bool]]):
                 self._sub.undeclare()
 
 
+def _alive_key(role: str, rover: str) -> str:
+    return RoverKeys(rover).alive(role)
+
+
+class ClaimBook:
+    """The sessions that claim roles (`common.security.claim_key`), from liveliness.
+
+    A caller trusts, per role, one session: the only claimant when it first looked, or the
+    one that claimed while no trusted claim was left; a session that claims while a trusted
+    one holds the role is a rival and is never trusted by this bus. Two untrusted claimants
+    at once are trusted by nobody (refused, not guessed).
+    """
+
+    def __init__(self, bus: Bus, pattern: str, own: str = "") -> None:
+        assert bus.loop is not None and bus.session is not None, "the bus is not open"
+        self._bus = bus
+        self.pattern = pattern
+        self.own = own
+        self.live: dict[str, dict[str, None]] = {}  # alive key -> claiming zids, in order
+        self.trusted: dict[str, str] = {}
+        self.rivals: dict[str, set[str]] = {}
+        self._on_rival: dict[str, Callable[[str, list[str]], None]] = {}
+        self._ready = asyncio.Event()
+        self._changed = asyncio.Event()
+        self._inbox = _Inbox(bus.loop)
+        self._sub = bus.session.liveliness().declare_subscriber(
+            pattern,
+            lambda s: self._inbox.put((str(s.key_expr), s.kind == zenoh.SampleKind.PUT)),
+            history=True,
+        )
+        self._task = bus._spawn(self._follow())
+        bus._closables.append(self)
+
+    async def ready(self) -> None:
+        """Until the present claims are known (a liveliness query, then the subscription)."""
+        if self._ready.is_set():
+            return
+        try:
+            present = await self._bus.alive(self.pattern, timeout=2.0)
+        except TimeoutError:
+            present = []
+        if not self._ready.is_set():
+            for key in present:
+                self._add(key, initial=True)
+            for alive in self.live:
+                self._settle(alive)
+            self._ready.set()
+
+    async def _follow(self) -> None:
+        async for batch in self._inbox.batches():
+            while batch:
+                key, up = batch.popleft()
+                if up:
+                    self._add(key, initial=not self._ready.is_set())
+                else:
+                    alive, _, zid = key.rpartition("/")
+                    self.live.get(alive, {}).pop(zid, None)
+                    if self.trusted.get(alive) == zid:
+                        del self.trusted[alive]
+                if self._ready.is_set():
+                    self._settle(key.rpartition("/")[0])
+                self._changed.set()
+                self._changed = asyncio.Event()
+
+    def _add(self, key: str, initial: bool) -> None:
+        alive, _, zid = key.rpartition("/")
+        claims = self.live.setdefault(alive, {})
+        if zid in claims:
+            return
+        claims[zid] = None
+        held = self.trusted.get(alive)
+        if not initial and held is not None and held != zid:
+            self.rivals.setdefault(alive, set()).add(zid)
+        callback = self._on_rival.get(alive)
+        others = self.others(alive)
+        if callback is not None and others:
+            callback(alive, others)
+
+    def _settle(self, alive: str) -> None:
+        """Trust the one claimant that is no rival when no trusted one is left."""
+        if alive in self.trusted:
+            return
+        fair = [z for z in self.live.get(alive, {}) if z not in self.rivals.get(alive, set())]
+        if len(fair) == 1:
+            self.trusted[alive] = fair[0]
+
+    def others(self, alive: str) -> list[str]:
+        """Claimants of the role other than this bus's own session."""
+        return [z for z in self.live.get(alive, {}) if z != self.own]
+
+    def watch_rivals(self, alive: str, callback: Callable[[str, list[str]], None]) -> None:
+        """Call ``callback(alive, others)`` whenever another session claims the role."""
+        self._on_rival[alive] = callback
+
+    async def changed(self, timeout: float) -> None:
+        """Until the claims change, at most ``timeout`` [s]."""
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(self._changed.wait(), max(0.0, timeout))
+
+    async def wait_trusted(self, alive: str, timeout: float) -> str | None:
+        """The trusted claimant of the role, waiting up to ``timeout`` [s] for one."""
+        deadline = time.monotonic() + timeout
+        while alive not in self.trusted and time.monotonic() < deadline:
+            await self.changed(deadline - time.monotonic())
+        return self.trusted.get(alive)
+
+    def close(self) -> None:
+        if not self._inbox.closed:
+            self._inbox.close()
+            with contextlib.suppress(Exception):
+                self._sub.undeclare()
+
+
 #: How long the router lets a query run before it ends it [ms]: longer than any request's
 #: own timeout (the executive's longest, a drive, is 120 s).
 ROUTER_QUERY_TIMEOUT_MS = 600_000
@@ -915,8 +1167,11 @@ ROUTER_QUERY_TIMEOUT_MS = 600_000
 class RouterSecurity(BaseModel):
     """The router's side of mutual TLS and the access rules it enforces."""
 
-    pki_dir: str
+    pki_dir: str = "runs/pki"
     rover_ids: list[str] = Field(default_factory=lambda: ["r1"])
+    identity_dir: str | None = Field(
+        None, description="the router's own identity directory (up.py passes it); else pki_dir's"
+    )
 
 
 class RouterLimits(BaseModel):
@@ -1010,7 +1265,8 @@ class Router:
             bad = [e for e in listen if not e.startswith("tls/")]
             if bad:
                 raise SecurityError(f"a secured router listens on tls/ endpoints, not {bad}")
-            cred = credentials(security.pki_dir, ROUTER_ROLE)
+            cred = (identity_credentials(security.identity_dir) if security.identity_dir
+                    else credentials(security.pki_dir, ROUTER_ROLE))
             conf["transport"] = {"link": {"tls": tls_listen_config(cred)}}
             conf["access_control"] = acl_config(security.rover_ids, extra_roles, extra_grants)
         conf.setdefault("transport", {})["unicast"] = limits.transport()

@@ -2,15 +2,20 @@
 
 **Authentication.** Every link is TLS with client certificates (mutual TLS). A per-deployment
 certificate authority (ECDSA P-256, made with the `cryptography` package) signs one
-certificate per role whose common name (CN) is the role: each service is a role, people and
-tools are the ``observer``, the router is ``router``. The launcher creates what is missing on
-first use (`ensure_pki`); a process only reads its own key and the CA certificate
-(`credentials`) and refuses to start without them. Layout of a PKI directory::
+certificate per process identity, whose common name (CN) names the role and the rover
+(`identity`: ``perception.r1``; the router is ``router``; ``<role>.*`` is an identity for any
+rover, which only a router carrying any rover accepts: the test suite). Certificates are
+short-lived (`CERT_DAYS`, configurable). Only the provisioning step (`ensure_pki`, run as
+``python -m deploy.pki init``) reads the CA key; `check_pki` says what it would do without
+reading it. A process reads only its own identity directory (`credentials_at`) and refuses to
+start without it. Layout of a PKI directory::
 
-    ca.pem              CA certificate (every process trusts it)
-    ca.key              CA private key (0600; only to issue certificates: keep it off rovers)
-    roles/<role>.pem    the role's certificate, CN = role
-    roles/<role>.key    its private key (0600)
+    ca.pem                    CA certificate (every process trusts it)
+    ca/ca.key                 CA private key (directory 0700, key 0600; only to issue
+                              certificates: keep it off rovers)
+    ids/<role>.<rover>/       one identity, 0700: ca.pem, cert.pem (CN = <role>.<rover>),
+                              key.pem (0600)
+    ids/router/               the router's (a server certificate naming its hosts)
 
 **Authorisation.** The router enforces Zenoh's ``access_control`` with ``default_permission:
 deny``. Its rules are generated (`acl_config`) from the roles of `common.wiring` and nothing
@@ -33,6 +38,7 @@ import fcntl
 import ipaddress
 import json
 import os
+import shutil
 import socket
 import ssl
 from collections.abc import Iterable, Iterator
@@ -46,13 +52,22 @@ from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
 from common.keys import RoverKeys
-from common.wiring import KEYS, Port, Role, chunks_intersect, roles
+from common.wiring import KEYS, Port, Role, chunks_intersect, roles, server_of
 
 ROUTER_ROLE = "router"
+#: The rover of an identity valid on every rover (CN ``<role>.*``): only a router carrying any
+#: rover (``rover_ids=["*"]``, the test suite) lists such subjects.
+ANY_ROVER = "*"
+#: The rover a process without one configured authenticates for.
+DEFAULT_ROVER = "r1"
 #: Hosts the router's certificate names by default (clients verify the name they dial).
 LOCAL_HOSTS: tuple[str, ...] = ("127.0.0.1", "localhost")
-CERT_DAYS = 365
-RENEW_BEFORE = dt.timedelta(days=14)
+#: Validity of an identity's certificate [days]: short, so a leaked key (or a certificate
+#: minted with a stolen CA key for one mission) stops working on its own; `ensure_pki` re-issues
+#: one that has less than `RENEW_FRACTION` of its life left.
+CERT_DAYS = 7
+RENEW_FRACTION = 0.3
+CA_DAYS = 3650
 #: Only the router proves itself as a server: its certificate alone is for serverAuth and names
 #: the hosts clients dial; a role certificate is for clientAuth only and names no host, so a
 #: process holding a role's key cannot pose as the router (a client's TLS refuses a server
@@ -68,12 +83,30 @@ class SecurityError(Exception):
 
 @dataclass(frozen=True)
 class Credentials:
-    """File paths of one role's credentials."""
+    """File paths of one identity's credentials (``role`` is its CN, e.g. ``perception.r1``)."""
 
     role: str
     ca: Path
     cert: Path
     key: Path
+
+
+def identity(role: str, rover: str) -> str:
+    """The CN of ``role`` on ``rover``: ``perception.r1``; the router's is ``router``."""
+    return ROUTER_ROLE if role == ROUTER_ROLE else f"{role}.{rover}"
+
+
+def identity_dir(pki: str | Path, role: str, rover: str = DEFAULT_ROVER) -> Path:
+    """The directory of ``role``'s identity on ``rover``: the only path its process is given."""
+    return Path(pki) / "ids" / identity(role, rover)
+
+
+def ca_key_path(pki: str | Path) -> Path:
+    """Where the CA's private key lives: read by `ensure_pki` (provisioning) alone. A PKI made
+    before issue 28 keeps it beside ca.pem; it is used there, not moved (processes of older
+    code may share the directory)."""
+    key, legacy = Path(pki) / "ca" / "ca.key", Path(pki) / "ca.key"
+    return legacy if legacy.exists() and not key.exists() else key
 
 
 # ------------------------------------------------------------------------------------------
@@ -124,7 +157,7 @@ def _issue_ca(pki: Path, name: str) -> tuple[x509.Certificate, ec.EllipticCurveP
         .public_key(key.public_key())
         .serial_number(x509.random_serial_number())
         .not_valid_before(now - dt.timedelta(minutes=5))
-        .not_valid_after(now + dt.timedelta(days=10 * CERT_DAYS))
+        .not_valid_after(now + dt.timedelta(days=CA_DAYS))
         .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
         .add_extension(
             x509.KeyUsage(
@@ -143,7 +176,9 @@ def _issue_ca(pki: Path, name: str) -> tuple[x509.Certificate, ec.EllipticCurveP
         .add_extension(x509.SubjectKeyIdentifier.from_public_key(key.public_key()), critical=False)
         .sign(key, hashes.SHA256())
     )
-    _write_private(pki / "ca.key", key)
+    home = pki / "ca"
+    home.mkdir(mode=0o700, parents=True, exist_ok=True)
+    _write_private(home / "ca.key", key)
     _write_public(pki / "ca.pem", cert)
     return cert, key
 
@@ -154,12 +189,17 @@ def issue_role(
     hosts: Iterable[str] = (),
     days: int = CERT_DAYS,
     server: bool | None = None,
+    rover: str = DEFAULT_ROVER,
 ) -> Credentials:
-    """(Re)issue ``role``'s key and certificate (CN = role), signed by the PKI's CA. A server
-    certificate (``server``, default: ``role in SERVER_ROLES``) is for serverAuth and names
-    ``hosts`` (at least one); any other is for clientAuth only and names none."""
+    """(Re)issue the key and certificate of ``role`` on ``rover`` (CN `identity`), signed by the
+    PKI's CA, into its own 0700 directory (with a copy of ca.pem: the process needs nothing
+    else). A server certificate (``server``, default: ``role in SERVER_ROLES``) is for
+    serverAuth and names ``hosts`` (at least one); any other is for clientAuth only and names
+    none. Reads the CA key: provisioning only."""
     if not role or not role.replace("_", "").replace("-", "").isalnum():
         raise SecurityError(f"role {role!r}: letters, digits, '_' and '-' only")
+    if rover != ANY_ROVER and (not rover or not rover.replace("_", "").replace("-", "").isalnum()):
+        raise SecurityError(f"rover {rover!r}: letters, digits, '_' and '-' only")
     server = role in SERVER_ROLES if server is None else server
     names = tuple(hosts) if server else ()
     if server and not names:
@@ -169,7 +209,9 @@ def issue_role(
     now = _now()
     builder = (
         x509.CertificateBuilder()
-        .subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, role)]))
+        .subject_name(
+            x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, identity(role, rover))])
+        )
         .issuer_name(ca_cert.subject)
         .public_key(key.public_key())
         .serial_number(x509.random_serial_number())
@@ -186,47 +228,69 @@ def issue_role(
     if names:
         builder = builder.add_extension(_san(names), critical=False)
     cert = builder.sign(ca_key, hashes.SHA256())
-    (pki / "roles").mkdir(parents=True, exist_ok=True)
-    _write_private(pki / "roles" / f"{role}.key", key)
-    _write_public(pki / "roles" / f"{role}.pem", cert)
-    return role_paths(pki, role)
+    home = identity_dir(pki, role, rover)
+    home.mkdir(mode=0o700, parents=True, exist_ok=True)
+    home.chmod(0o700)
+    _write_private(home / "key.pem", key)
+    _write_public(home / "cert.pem", cert)
+    _write_public(home / "ca.pem", ca_cert)
+    return credentials_at(home)
 
 
 def _load_ca(pki: Path) -> tuple[x509.Certificate, ec.EllipticCurvePrivateKey]:
     try:
         cert = x509.load_pem_x509_certificate((pki / "ca.pem").read_bytes())
-        key = serialization.load_pem_private_key((pki / "ca.key").read_bytes(), password=None)
+        key = serialization.load_pem_private_key(ca_key_path(pki).read_bytes(), password=None)
     except FileNotFoundError as exc:
         raise SecurityError(
-            f"{pki}: no certificate authority (ca.pem + ca.key) to issue certificates with"
+            f"{pki}: no certificate authority (ca.pem + ca/ca.key) to issue certificates with; "
+            "the CA key is kept where `python -m deploy.pki init` ran"
         ) from exc
     if not isinstance(key, ec.EllipticCurvePrivateKey):
-        raise SecurityError(f"{pki}/ca.key is not an EC private key")
+        raise SecurityError(f"{ca_key_path(pki)} is not an EC private key")
     return cert, key
 
 
-def role_paths(pki: Path, role: str) -> Credentials:
-    return Credentials(
-        role, pki / "ca.pem", pki / "roles" / f"{role}.pem", pki / "roles" / f"{role}.key"
-    )
+def credentials_at(home: str | Path) -> Credentials:
+    """The credential files of the identity directory ``home`` (not checked: `credentials`)."""
+    home = Path(home)
+    return Credentials(home.name, home / "ca.pem", home / "cert.pem", home / "key.pem")
+
+
+def role_paths(pki: Path, role: str, rover: str = DEFAULT_ROVER) -> Credentials:
+    return credentials_at(identity_dir(pki, role, rover))
 
 
 def _needs_issue(
-    pki: Path, role: str, hosts: tuple[str, ...], server: bool = False
+    pki: Path,
+    role: str,
+    hosts: tuple[str, ...],
+    server: bool = False,
+    rover: str = DEFAULT_ROVER,
 ) -> str | None:
-    """Why ``role``'s certificate must be (re)issued, or None if it is good: a server
-    certificate must name ``hosts``; a client certificate must be for clientAuth only."""
-    paths = role_paths(pki, role)
-    if not (paths.cert.exists() and paths.key.exists()):
+    """Why the identity of ``role`` on ``rover`` must be (re)issued, or None if it is good: a
+    server certificate must name ``hosts``; a client certificate must be for clientAuth only.
+    Reads certificates only, never the CA key."""
+    paths = role_paths(pki, role, rover)
+    if not (paths.cert.exists() and paths.key.exists() and paths.ca.exists()):
         return "missing"
+    if (paths.cert.parent.stat().st_mode & 0o077) or (paths.key.stat().st_mode & 0o077):
+        return "readable by others"
     cert = x509.load_pem_x509_certificate(paths.cert.read_bytes())
-    ca = x509.load_pem_x509_certificate(paths.ca.read_bytes())
+    ca_bytes = (pki / "ca.pem").read_bytes()
+    if paths.ca.read_bytes() != ca_bytes:
+        return "holds another CA certificate"
+    ca = x509.load_pem_x509_certificate(ca_bytes)
     try:
         cert.verify_directly_issued_by(ca)
     except (ValueError, TypeError, Exception):
         return "signed by another CA"
-    if cert.not_valid_after_utc - _now() < RENEW_BEFORE:
+    left = cert.not_valid_after_utc - _now()
+    if left < RENEW_FRACTION * (cert.not_valid_after_utc - cert.not_valid_before_utc):
         return "expiring"
+    cn = cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)
+    if not cn or cn[0].value != identity(role, rover):
+        return "names another identity"
     try:
         eku = set(cert.extensions.get_extension_for_class(x509.ExtendedKeyUsage).value)
     except x509.ExtensionNotFound:
@@ -257,42 +321,79 @@ def _locked(pki: Path) -> Iterator[None]:
             fcntl.flock(fh, fcntl.LOCK_UN)
 
 
+def _wanted(
+    role_names: Iterable[str] | None, rovers: Iterable[str]
+) -> list[tuple[str, str]]:
+    """(role, rover) of every identity a PKI must hold: each role on each rover, the router."""
+    names = sorted(set(role_names if role_names is not None else roles()) - {ROUTER_ROLE})
+    return [(ROUTER_ROLE, DEFAULT_ROVER)] + [(r, v) for v in rovers for r in names]
+
+
+def check_pki(
+    pki: str | Path,
+    role_names: Iterable[str] | None = None,
+    router_hosts: Iterable[str] = LOCAL_HOSTS,
+    rovers: Iterable[str] = (DEFAULT_ROVER,),
+    server_roles: Iterable[str] = SERVER_ROLES,
+) -> list[str]:
+    """What `ensure_pki` would issue (``"<identity>: <why>"``), found without reading the CA
+    key: the launcher's check before it starts anything (docs/security.md)."""
+    pki = Path(pki)
+    if not (pki / "ca.pem").exists():
+        return ["ca: missing"]
+    hosts, servers = tuple(router_hosts), set(server_roles)
+    out = []
+    for role, rover in _wanted(role_names, rovers):
+        why = _needs_issue(pki, role, hosts, role in servers, rover)
+        if why is not None:
+            out.append(f"{identity(role, rover)}: {why}")
+    return out
+
+
 def ensure_pki(
     pki: str | Path,
     role_names: Iterable[str] | None = None,
     router_hosts: Iterable[str] = LOCAL_HOSTS,
     ca_name: str = "bl-eto deployment CA",
     server_roles: Iterable[str] = SERVER_ROLES,
+    rovers: Iterable[str] = (DEFAULT_ROVER,),
+    days: int = CERT_DAYS,
 ) -> list[str]:
-    """Create the CA if there is none and every role certificate that is missing, expiring,
-    signed by another CA or of the wrong kind (`issue_role`: only ``server_roles`` hold server
-    certificates, naming ``router_hosts``); returns what was issued (``"<role>: <why>"``). Safe
-    to call from several processes at once."""
+    """The provisioning step (``python -m deploy.pki init``; the only reader of the CA key):
+    create the CA if there is none and every identity (each role on each of ``rovers``, and
+    the router) that is missing, expiring, signed by another CA or of the wrong kind
+    (`issue_role`: only ``server_roles`` hold server certificates, naming ``router_hosts``);
+    returns what was issued (``"<identity>: <why>"``). Safe to call from several processes at
+    once. Credentials of the layout before issue 28 (``roles/``) are left alone: processes of
+    older code may still use them (`deploy.pki show` names them, to be removed by hand)."""
     pki = Path(pki)
-    names = sorted(set(role_names if role_names is not None else roles()) | {ROUTER_ROLE})
     issued: list[str] = []
     with _locked(pki):
-        if not (pki / "ca.pem").exists() or not (pki / "ca.key").exists():
-            if (pki / "roles").exists():
-                for old in (pki / "roles").glob("*"):  # certificates of a lost CA are useless
-                    old.unlink()
+        if not (pki / "ca.pem").exists():
+            if ca_key_path(pki).exists():
+                raise SecurityError(f"{pki}: a CA key without ca.pem; restore it or rotate")
+            if (pki / "ids").exists():  # identities of a lost CA are useless
+                shutil.rmtree(pki / "ids")
             _issue_ca(pki, ca_name)
             issued.append("ca: missing")
         hosts = tuple(router_hosts)
         servers = set(server_roles)
-        for role in names:
+        for role, rover in _wanted(role_names, rovers):
             server = role in servers
-            why = _needs_issue(pki, role, hosts, server)
+            why = _needs_issue(pki, role, hosts, server, rover)
             if why is not None:
-                issue_role(pki, role, hosts, server=server)
-                issued.append(f"{role}: {why}")
+                issue_role(pki, role, hosts, days=days, server=server, rover=rover)
+                issued.append(f"{identity(role, rover)}: {why}")
     return issued
 
 
-def zenoh_client_file(pki: str | Path, role: str, endpoint: str) -> Path:
-    """Write ``<pki>/zenoh-<role>.json5``: a zenoh client configuration with ``role``'s
-    credentials, for tools that take a config file (e.g. the ``zenoh`` CLI's ``--config``)."""
-    cred = role_paths(Path(pki).resolve(), role)
+def zenoh_client_file(
+    pki: str | Path, role: str, endpoint: str, rover: str = DEFAULT_ROVER
+) -> Path:
+    """Write ``<pki>/zenoh-<role>.json5``: a zenoh client configuration with the credentials of
+    ``role`` on ``rover``, for tools that take a config file (e.g. the ``zenoh`` CLI's
+    ``--config``)."""
+    cred = role_paths(Path(pki).resolve(), role, rover)
     conf = {
         "mode": "client",
         "connect": {"endpoints": [endpoint]},
@@ -304,25 +405,44 @@ def zenoh_client_file(pki: str | Path, role: str, endpoint: str) -> Path:
     return path
 
 
-def credentials(pki: str | Path, role: str) -> Credentials:
-    """``role``'s credential files, checked to exist and be readable; `SecurityError` with the
-    fix otherwise (nothing here falls back to an insecure connection)."""
-    paths = role_paths(Path(pki), role)
-    for what, path in (("CA certificate", paths.ca), ("certificate", paths.cert),
-                       ("private key", paths.key)):
+def _checked(paths: Credentials, who: str, fix: str) -> Credentials:
+    for what, path in (("certificate", paths.cert), ("private key", paths.key),
+                       ("CA certificate", paths.ca)):
         if not path.is_file():
-            raise SecurityError(
-                f"mutual TLS: no {what} for role {role!r} at {path}. Start the mission with "
-                f"`python deploy/up.py` (it creates the credentials), or create them with "
-                f"`python -m deploy.pki init --pki {Path(pki)}`, or pass --insecure to run "
-                "without authentication."
-            )
+            raise SecurityError(f"mutual TLS: no {what} for {who} at {path}. {fix}")
         if not os.access(path, os.R_OK):
             raise SecurityError(f"mutual TLS: {path} is not readable by this user")
     return paths
 
 
+def credentials(pki: str | Path, role: str, rover: str = DEFAULT_ROVER) -> Credentials:
+    """The credential files of ``role`` on ``rover`` in a PKI directory (an identity for any
+    rover, ``<role>.*``, if the PKI holds that instead), checked to exist and be readable;
+    `SecurityError` with the fix otherwise (nothing here falls back to an insecure
+    connection)."""
+    home = identity_dir(pki, role, rover)
+    anywhere = identity_dir(pki, role, ANY_ROVER)
+    if not home.exists() and anywhere.exists():
+        home = anywhere
+    return _checked(
+        credentials_at(home),
+        f"role {role!r} on rover {rover} ({home.name})",
+        f"Start the mission with `python deploy/up.py` (it provisions the credentials), or "
+        f"create them with `python -m deploy.pki init --pki {Path(pki)} --rover-id {rover}`, "
+        "or pass --insecure to run without authentication.",
+    )
+
+
+def identity_credentials(home: str | Path) -> Credentials:
+    """The credentials of the identity directory ``home`` (what up.py passes a service),
+    checked to exist and be readable."""
+    return _checked(
+        credentials_at(home), f"identity {Path(home).name!r}",
+        "up.py passes each service its own identity directory.",
+    )
+
 # ------------------------------------------------------------------------------------------
+
 # zenoh configuration
 
 
@@ -405,21 +525,86 @@ def subscription_exprs(table: dict[str, Role], keys: RoverKeys) -> list[str]:
     return sorted(exprs)
 
 
+def claim_key(alive_key: str, zid: str) -> str:
+    """The token by which one session claims a role: its liveliness key and the session's
+    zid (``rover/r1/alive/map_server/<zid>``). zenoh merges tokens of one key from several
+    sessions into one, so the role's own token cannot show a second holder; claims can."""
+    return f"{alive_key}/{zid}"
+
+
+def claims_of(alive_key: str) -> str:
+    """The key expression of every claim on the role of ``alive_key``."""
+    return f"{alive_key}/*"
+
+
+_SERVERS: dict[str, tuple[str, str] | None] = {}
+
+
+def serving_identity(key: str) -> tuple[str, str] | None:
+    """(role, rover) of the service of the wiring table that serves the concrete ``key``
+    (``rover/r1/map/phi_c`` -> ``("map_server", "r1")``), None for a key no service serves
+    (a test's own keys, the admin space)."""
+    if key in _SERVERS:
+        return _SERVERS[key]
+    chunks = key.split("/")
+    found: tuple[str, str] | None = None
+    if len(chunks) > 2 and chunks[0] in ("rover", "ground"):
+        with contextlib.suppress(ValueError):
+            keys = RoverKeys(chunks[1])
+            for name, role in roles().items():
+                if any(p.kind == "serve" and chunks_intersect(keys.key(p.key), key)
+                       for p in role.ports):
+                    found = (name, chunks[1])
+                    break
+    if len(_SERVERS) < 4096:
+        _SERVERS[key] = found
+    return found
+
+
+def _watching(expr: str) -> list[Grant]:
+    return [
+        ("ingress", "declare_liveliness_subscriber", expr),
+        ("ingress", "liveliness_query", expr),
+        ("egress", "liveliness_token", expr),
+        ("egress", "reply", expr),
+    ]
+
+
 def role_grants(
     role: Role, keys: RoverKeys, table: dict[str, Role] | None = None
 ) -> list[tuple[str, str, str]]:
     """Every (flow, message, key expression) ``role`` is allowed, from the ports of the roles
-    (``table``, default: the wiring's) alone."""
+    (``table``, default: the wiring's) alone.
+
+    Claims (issue 28, item 4): a role with a token holds its own claims and watches them (a
+    second session with its key is seen); a caller watches the claims of each service it
+    calls (it accepts replies only from the claiming session); a role that watches tokens
+    watches every claim (the launcher sees a role held twice).
+    """
     subscriptions = subscription_exprs(table if table is not None else roles(), keys)
     grants = [g for port in role.ports for g in port_grants(port, keys, subscriptions)]
     if role.token:
         grants.append(("ingress", "liveliness_token", keys.alive(role.name)))
+        grants.append(("ingress", "liveliness_token", claims_of(keys.alive(role.name))))
+        grants += _watching(claims_of(keys.alive(role.name)))
         beat = keys.health(role.name)
         grants.append(("ingress", "put", beat))
         grants += [
             ("egress", "declare_subscriber", e)
             for e in sorted({beat, *(e for e in subscriptions if chunks_intersect(e, beat))})
         ]
+    servers: set[str] = set()
+    stands_in: set[str] = set()
+    for port in role.ports:
+        if port.kind in ("call", "serve"):
+            with contextlib.suppress(LookupError):
+                (servers if port.kind == "call" else stands_in).add(server_of(port.key))
+    for server in sorted(stands_in - {role.name}):  # a test role serving a service's key
+        grants.append(("ingress", "liveliness_token", claims_of(keys.alive(server))))
+    for server in sorted(servers - {role.name}):
+        grants += _watching(claims_of(keys.alive(server)))
+    if any(p.kind == "watch" for p in role.ports):
+        grants += _watching(claims_of(keys.alive_all))
     for scope, path in role.extra_subscriptions:
         grants.append(("ingress", "declare_subscriber", keys.scoped(scope, path)))
     return grants
@@ -429,36 +614,41 @@ Grant = tuple[str, str, str]  # (flow, message, key expression)
 
 
 def acl_config(
-    rover_ids: Iterable[str] = ("r1",),
+    rover_ids: Iterable[str] = (DEFAULT_ROVER,),
     extra: dict[str, Role] | None = None,
     extra_grants: dict[str, list[Grant]] | None = None,
 ) -> dict[str, Any]:
-    """The router's ``access_control`` section: default deny, one subject per role (its
-    certificate's CN) and one allow rule per (role, flow, message) with its key expressions.
+    """The router's ``access_control`` section: default deny, one subject per identity (a
+    role on a rover: its certificate's CN, `identity`) and one allow rule per (identity, flow,
+    message) with that rover's key expressions: a role's key for rover r1 grants nothing on
+    r2.
 
-    ``rover_ids`` are the rovers this router carries ("*" for any, as the test suite does);
-    ``extra`` adds roles beyond the wiring table and ``extra_grants`` raw grants (both only
-    for test support: a deployment's rules come from the wiring table alone).
+    ``rover_ids`` are the rovers this router carries ("*" for any, as the test suite does: its
+    identities are ``<role>.*``); ``extra`` adds roles beyond the wiring table and
+    ``extra_grants`` raw grants (both only for test support: a deployment's rules come from
+    the wiring table alone).
     """
     table = {**roles(), **(extra or {})}
     rules: list[dict[str, Any]] = []
     policies: list[dict[str, Any]] = []
-    for name, role in sorted(table.items()):
-        by_kind: dict[tuple[str, str], list[str]] = {}
-        for rover in rover_ids:
-            keys = RoverKeys.any_rover() if rover == "*" else RoverKeys(rover)
+    subjects: list[dict[str, Any]] = []
+    for rover in rover_ids:
+        keys = RoverKeys.any_rover() if rover == ANY_ROVER else RoverKeys(rover)
+        for name, role in sorted(table.items()):
+            who = identity(name, rover)
+            by_kind: dict[tuple[str, str], list[str]] = {}
             for flow, message, expr in role_grants(role, keys, table):
                 by_kind.setdefault((flow, message), []).append(expr)
-        for flow, message, expr in (extra_grants or {}).get(name, []):
-            by_kind.setdefault((flow, message), []).append(expr)
-        ids = []
-        for (flow, message), exprs in sorted(by_kind.items()):
-            rule_id = f"{name}:{flow}:{message}"
-            rules.append(_rule(rule_id, [flow], [message], exprs))
-            ids.append(rule_id)
-        if ids:
-            policies.append({"id": name, "rules": ids, "subjects": [name]})
-    subjects = [{"id": name, "cert_common_names": [name]} for name in sorted(table)]
+            for flow, message, expr in (extra_grants or {}).get(name, []):
+                by_kind.setdefault((flow, message), []).append(expr)
+            ids = []
+            for (flow, message), exprs in sorted(by_kind.items()):
+                rule_id = f"{who}:{flow}:{message}"
+                rules.append(_rule(rule_id, [flow], [message], exprs))
+                ids.append(rule_id)
+            subjects.append({"id": who, "cert_common_names": [who]})
+            if ids:
+                policies.append({"id": who, "rules": ids, "subjects": [who]})
     return {
         "enabled": True,
         "default_permission": "deny",
@@ -482,7 +672,15 @@ def acl_table(rover_id: str = "<id>") -> list[tuple[str, str, str, str]]:
                 rows.append((name, port.kind, keys.key(port.key), KEYS[port.key].doc))
         if role.token:
             rows.append((name, "token", keys.alive(name), "its own liveliness token"))
+            rows.append((name, "token", claims_of(keys.alive(name)),
+                         "its session's claim on the role (and sees any other's)"))
             rows.append((name, "pub", keys.health(name), "its own heartbeat"))
+        servers = sorted({server_of(p.key) for p in role.ports if p.kind == "call"} - {name})
+        for server in servers:
+            rows.append((name, "watch", claims_of(keys.alive(server)),
+                         "which session holds the service it calls"))
+        if any(p.kind == "watch" for p in role.ports):
+            rows.append((name, "watch", claims_of(keys.alive_all), "every role's claims"))
         for scope, path in role.extra_subscriptions:
             rows.append((name, "declare sub", keys.scoped(scope, path), "receives per key"))
     return rows

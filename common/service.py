@@ -204,10 +204,20 @@ class Service:
                     seq=seq,
                     loop_lag_ms=lag * 1e3,
                     uptime_s=now - t0,
-                    alarm=(self.clock.alarm or "")[:MAX_REASON],
+                    alarm=self.alarm()[:MAX_REASON],
                 ),
             )
             seq += 1
+
+    def alarm(self) -> str:
+        """What the heartbeat raises: the clock guard's alarm and the bus's (another session
+        in this service's role, replies from a session that holds no claim)."""
+        return "; ".join(a for a in (self.clock.alarm, self.bus.alarm_text()) if a)
+
+    def claim_wait_s(self) -> float:
+        """How long a starting service waits for an earlier session's claim on its role to
+        go [s]: a killed predecessor's session lingers until the router's lease ends."""
+        return 2.0 * self.config.bus.lease_ms / 1000.0 + 1.0
 
     def state_path(self, *parts: str) -> Path:
         """A file of this service's durable state: its directory is the owner's only (0700;
@@ -224,6 +234,9 @@ class Service:
         """configure -> active -> stopping -> stopped. Returns the process exit code."""
         code = 0
         try:
+            others = await self.bus.claim(self.keys.alive(self.name), self.claim_wait_s())
+            if others:
+                self.log.error("started although %s still claim(s) the role", ", ".join(others))
             if self.follows_clock():
                 self.clock.follow(self.subscribe("clock"))
             await self.start()
@@ -422,7 +435,7 @@ def config_from_args(cls: type[Service], args: argparse.Namespace) -> ServiceCon
 
 async def _amain(cls: type[Service], config: ServiceConfig) -> int:
     loop = asyncio.get_running_loop()
-    async with Bus(config.bus, role=cls.name) as bus:
+    async with Bus(config.bus, role=cls.name, rover=config.rover_id) as bus:
         service = cls(config, bus)
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, service.stopping.set)

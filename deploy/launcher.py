@@ -225,6 +225,7 @@ class Supervisor:
         self._t0 = time.monotonic()
         self._bus_ok_at = self._t0
         self._grace_until = 0.0
+        self._alarmed: dict[str, str] = {}  # the last alarm about each name
         (out / "logs").mkdir(parents=True, exist_ok=True)
 
     def add(self, spec: ServiceSpec, argv: list[str], env: dict[str, str] | None = None) -> Child:
@@ -338,10 +339,24 @@ class Supervisor:
         child = self.children.get(name)
         if child is not None and child.proc is not None and child.proc.returncode is None:
             child.last_beat = time.monotonic()
-        if child is not None and alarm and alarm != child.alarm:
-            child.alarm = alarm
-            self._event(child, "alarm", alarm=alarm)
-            log.error("%s: %s", name, alarm)
+        if alarm:
+            self.alarm(name, alarm)
+
+    def alarm(self, name: str, text: str) -> None:
+        """An alarm about ``name`` (its heartbeat's, or the launcher's own: two sessions in
+        its role): an error in the log and, once per text, an event and the service's
+        ``alarm`` in health.json (the status view marks it)."""
+        if self._alarmed.get(name) == text:
+            return
+        self._alarmed[name] = text
+        child = self.children.get(name)
+        if child is not None:
+            child.alarm = text
+        self.events.append(
+            {"t_wall_s": round(time.monotonic() - self._t0, 3), "service": name,
+             "event": "alarm", "alarm": text}
+        )
+        log.error("%s: %s", name, text)
 
     def silent(self, child: Child, now: float) -> float | None:
         """Seconds since ``child``'s last heartbeat if it counts as hung, else None."""

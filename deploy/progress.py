@@ -190,6 +190,8 @@ class Progress:
                      (record.get("watchdog_kills", 0), "watchdog kills")) if n]
             if record.get("failed_for_good"):
                 marks.append("failed for good")
+            if record.get("alarm"):
+                marks.append("alarm: see the log")
             health.append(f" ({', '.join(marks)})" if marks else "", style="yellow")
             health.append("  ")
         table.add_row("services", health)

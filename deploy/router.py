@@ -2,8 +2,10 @@
 
 zenohd is on neither PyPI nor Debian here, so a Python session in router mode is the router.
 By default it is secured (docs/security.md): it listens on tls/ endpoints with the ``router``
-certificate of ``--pki``, accepts only clients with a certificate of the same CA, and
-enforces the access rules generated from the wiring table for ``--rover-id`` (default deny).
+certificate of ``--pki`` (or of ``--identity DIR``, the router's own identity directory),
+accepts only clients with a certificate of the same CA, and
+enforces the access rules generated from the wiring table for ``--rover-id`` (default deny):
+one subject per role and rover, certificate CN ``<role>.<rover>``.
 ``--insecure`` listens on plain tcp with no rules. Multicast and gossip scouting are off; the
 admin space is on, so ``@/<zid>/router`` shows its locators and sessions. ``--audit-log FILE``
 writes every refused TLS handshake and every denied operation (subject, key, action) to FILE,
@@ -50,6 +52,12 @@ def main(argv: list[str] | None = None) -> int:
         metavar="ID",
         help="rover whose keys the access rules cover (repeatable; default r1)",
     )
+    parser.add_argument(
+        "--identity",
+        metavar="DIR",
+        help="the router's own identity directory (ca.pem, cert.pem, key.pem; up.py passes "
+        "<pki>/ids/router): then nothing else of --pki is read",
+    )
     add_security_arguments(parser)
     args = parser.parse_args(argv)
     stop = threading.Event()
@@ -58,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
     proto = "tcp" if args.insecure else "tls"
     listen = args.listen or [f"{proto}/127.0.0.1:7447"]
     security = None if args.insecure else RouterSecurity(
-        pki_dir=args.pki, rover_ids=args.rover_id or ["r1"]
+        pki_dir=args.pki, rover_ids=args.rover_id or ["r1"], identity_dir=args.identity
     )
     audit = None
     if args.audit_log is not None:

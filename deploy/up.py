@@ -24,6 +24,7 @@ import json
 import logging
 import os
 import signal
+import subprocess
 import sys
 import time
 import tomllib
@@ -37,7 +38,14 @@ from common import runinfo
 from common.bus import Bus, BusConfig, BusSecurity
 from common.keys import RoverKeys
 from common.messages import Heartbeat, Method
-from common.security import SecurityError, ensure_pki, zenoh_client_file
+from common.security import (
+    ROUTER_ROLE,
+    SecurityError,
+    check_pki,
+    claims_of,
+    identity_dir,
+    zenoh_client_file,
+)
 from common.service import apply_overrides, read_config_file
 from common.workspace import Workspace
 from deploy.launcher import (
@@ -289,9 +297,8 @@ async def run(args: argparse.Namespace, console: Console | None = None) -> int:
     endpoint = f"{'tcp' if args.insecure else 'tls'}/127.0.0.1:{args.port}"
     keys = RoverKeys(args.rover_id)
     pki = args.pki.resolve()
-    launch = [
+    launch = [  # no pki_dir: each service gets its own identity directory alone (`identity`)
         f"common.bus.security.mode={json.dumps('insecure' if args.insecure else 'mtls')}",
-        f"common.bus.security.pki_dir={json.dumps(str(pki))}",
         f"common.mission_id={json.dumps(mission_id)}",
         mission_length(args.minutes),
     ]
@@ -309,9 +316,8 @@ async def run(args: argparse.Namespace, console: Console | None = None) -> int:
         if args.insecure:
             log.warning("insecure: no authentication, no access control (--insecure)")
         else:
-            for what in ensure_pki(pki):
-                log.info("credentials in %s: issued %s", pki, what)
-            observer = zenoh_client_file(pki, "observer", endpoint)
+            provision(pki, args.rover_id)
+            observer = zenoh_client_file(pki, "observer", endpoint, args.rover_id)
             (out / observer.name).write_text(observer.read_text())  # this run's port
     except (ValueError, OSError, tomllib.TOMLDecodeError, SecurityError) as exc:
         log.error("configuration: %s", exc)
@@ -331,7 +337,7 @@ async def run(args: argparse.Namespace, console: Console | None = None) -> int:
     sup = Supervisor(out, echo=args.logs and not args.quiet)
     if deployment.router.start:
         secured = ["--insecure"] if args.insecure else [
-            "--pki", str(pki), "--rover-id", args.rover_id
+            "--identity", str(identity_dir(pki, ROUTER_ROLE)), "--rover-id", args.rover_id
         ]
         router = ServiceSpec(
             name="router",
@@ -344,7 +350,8 @@ async def run(args: argparse.Namespace, console: Console | None = None) -> int:
         )
         sup.add(router, python_argv(router.module, router.args))
     for spec in specs:
-        sup.add(spec, python_argv(spec.module, expand(spec, subs)))
+        own = [] if args.insecure else identity(pki, spec.name, args.rover_id)
+        sup.add(spec, python_argv(spec.module, [*expand(spec, subs), *own]))
 
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
@@ -359,12 +366,15 @@ async def run(args: argparse.Namespace, console: Console | None = None) -> int:
             connect=[endpoint],
             connect_timeout_ms=20_000,
             security=BusSecurity(
-                mode="insecure" if args.insecure else "mtls", pki_dir=str(pki), role="observer"
+                mode="insecure" if args.insecure else "mtls",
+                role="observer",
+                identity_dir=str(identity_dir(pki, "observer", args.rover_id)),
             ),
         )
-        async with Bus(bus_config) as bus:
+        async with Bus(bus_config, rover=args.rover_id) as bus:
             guards = [
                 asyncio.ensure_future(follow_health(bus, keys, sup)),
+                asyncio.ensure_future(follow_claims(bus, keys, sup)),
                 asyncio.ensure_future(sup.watchdog()),
             ]
             if "router" in sup.children:
@@ -454,6 +464,56 @@ async def run(args: argparse.Namespace, console: Console | None = None) -> int:
             code = EXIT_ABORTED
     log.info("outputs in %s (%.1f s wall)", out, time.monotonic() - t0)
     return code
+
+
+def identity(pki: Path, service: str, rover: str) -> list[str]:
+    """The arguments that give a service its own identity directory and nothing else of the
+    PKI (`common.security.identity_dir`)."""
+    home = json.dumps(str(identity_dir(pki, service, rover)))
+    return ["--set", f"bus.security.identity_dir={home}"]
+
+
+def provision(pki: Path, rover: str) -> list[str]:
+    """Make sure this run's identities are there and valid, by a check that reads
+    certificates, never the CA key (`common.security.check_pki`). When it finds something to
+    issue (a fresh machine, expiring certificates), the provisioning step ``python -m
+    deploy.pki init`` runs as a process of its own, the only one that reads the CA key, and
+    its output is logged. Returns what the check found; `SecurityError` if provisioning fails
+    (e.g. the CA key is kept elsewhere) or leaves something to issue."""
+    needed = check_pki(pki, rovers=[rover])
+    if not needed:
+        return []
+    argv = [sys.executable, "-m", "deploy.pki", "init", "--pki", str(pki), "--rover-id", rover]
+    log.info("credentials in %s: %s", pki, "; ".join(needed))
+    log.info("provisioning, a separate step: %s", " ".join(argv[1:]))
+    done = subprocess.run(argv, cwd=REPO, capture_output=True, text=True, check=False)
+    for line in (done.stdout + done.stderr).splitlines():
+        log.info("provisioning: %s", line)
+    if done.returncode != 0:
+        raise SecurityError(f"provisioning failed (exit {done.returncode}); run it by hand with "
+                            "the CA key: " + " ".join(argv[1:]))
+    left = check_pki(pki, rovers=[rover])
+    if left:
+        raise SecurityError(f"still to issue after provisioning: {'; '.join(left)}")
+    return needed
+
+
+async def follow_claims(bus: Bus, keys: RoverKeys, sup: Supervisor) -> None:
+    """Two live sessions claiming one role at once (`common.security.claim_key`) are an
+    impostor with its key or a second copy: an alarm for that service (log, health.json, the
+    status view). A restarted service waits for its predecessor's claim to go first."""
+    live: dict[str, set[str]] = {}
+    async for key, up in bus.watch_alive(claims_of(keys.alive_all)):
+        alive, _, zid = key.rpartition("/")
+        role = alive.rsplit("/", 1)[-1]
+        zids = live.setdefault(role, set())
+        if up:
+            zids.add(zid)
+        else:
+            zids.discard(zid)
+        if len(zids) > 1:
+            sup.alarm(role, f"{len(zids)} sessions hold {role}'s identity at once: "
+                      f"{', '.join(sorted(zids))} (an impostor with its key, or a second copy)")
 
 
 async def follow_health(bus: Bus, keys: RoverKeys, sup: Supervisor) -> None:

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from common.bus import Bus, BusConfig, BusSecurity, Router, RouterSecurity
-from common.security import ensure_pki
+from common.security import ANY_ROVER, ensure_pki
 from common.wiring import roles
 from tests.support.roles import TEST_GRANTS, TEST_ROLES
 
@@ -50,16 +50,17 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
 @pytest.fixture(scope="session")
 def pki(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The test deployment's CA and credentials: every role of the wiring table plus the
-    test roles (tests/support/roles.py)."""
+    test roles (tests/support/roles.py), each an identity for any rover (``<role>.*``: the
+    tests use many rover ids on one router)."""
     path = tmp_path_factory.mktemp("pki")
-    ensure_pki(path, [*roles(), *TEST_ROLES])
+    ensure_pki(path, [*roles(), *TEST_ROLES], rovers=[ANY_ROVER])
     return path
 
 
 @pytest.fixture(scope="session")
 def router(pki: Path) -> Iterator[Router]:
     """The secured router every test shares: mutual TLS, access rules for any rover id."""
-    security = RouterSecurity(pki_dir=str(pki), rover_ids=["*"])
+    security = RouterSecurity(pki_dir=str(pki), rover_ids=[ANY_ROVER])
     with Router(
         ["tls/127.0.0.1:0"], security=security, extra_roles=TEST_ROLES, extra_grants=TEST_GRANTS
     ) as r:

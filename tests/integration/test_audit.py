@@ -40,6 +40,8 @@ async def test_a_denied_put_and_a_refused_handshake_are_in_audit_log(
 ) -> None:
     endpoint = f"tls/127.0.0.1:{_free_port()}"
     audit = tmp_path / "logs" / "audit.log"
+    pki = tmp_path / "pki"  # identities of rover r1, the rover this router carries
+    ensure_pki(pki, ["perception"], rovers=["r1"])
     router = ServiceProcess(
         "deploy.router",
         ["--listen", endpoint, "--pki", str(pki), "--rover-id", "r1", "--audit-log", str(audit)],
@@ -62,7 +64,7 @@ async def test_a_denied_put_and_a_refused_handshake_are_in_audit_log(
         router.stop()
     denied = [r for r in got if r["event"] == "denied"]
     assert [(r["subject"], r["action"], r["key"]) for r in denied] == [
-        ("perception", "put", K.clock)
+        ("perception.r1", "put", K.clock)
     ], router.log_path.read_text()
     assert any(r["event"] == "handshake refused" for r in got), got
     assert "router listening on" in router.log_path.read_text()  # stdout still reaches the log

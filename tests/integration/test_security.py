@@ -56,8 +56,17 @@ from common.messages import (
     encode,
 )
 from common.readiness import wait_ready
-from common.security import SecurityError, acl_config, ensure_pki, role_grants
-from common.wiring import KEYS, NODES, chunks_intersect, roles
+from common.security import (
+    ANY_ROVER,
+    SecurityError,
+    acl_config,
+    claims_of,
+    ensure_pki,
+    identity,
+    identity_dir,
+    role_grants,
+)
+from common.wiring import KEYS, NODES, chunks_intersect, roles, server_of
 from tests.conftest import ServiceProcess, config_as
 from tests.support.patience import patient
 
@@ -163,7 +172,7 @@ async def test_a_client_without_credentials_cannot_even_connect(endpoint: str, t
     missing = BusConfig(
         connect=[endpoint], connect_timeout_ms=1500, security=BusSecurity(pki_dir=str(tmp_path))
     )
-    with pytest.raises(SecurityError, match="no CA certificate for role 'executive'"):
+    with pytest.raises(SecurityError, match="no certificate for role 'executive'"):
         async with Bus(missing, role="executive"):
             pass
 
@@ -185,10 +194,8 @@ async def test_a_router_posing_with_a_role_key_is_refused(pki: Path, tmp_path: P
     observer's key (the one handed to people and tools) who starts a router with it is
     refused by every client of the deployment, before any data flows."""
     rogue = tmp_path / "rogue-router"
-    (rogue / "roles").mkdir(parents=True)
-    shutil.copy(pki / "ca.pem", rogue / "ca.pem")
-    for ext in ("pem", "key"):
-        shutil.copy(pki / "roles" / f"observer.{ext}", rogue / "roles" / f"router.{ext}")
+    shutil.copy(pki / "ca.pem", (rogue.mkdir(), rogue / "ca.pem")[1])
+    shutil.copytree(identity_dir(pki, "observer", ANY_ROVER), identity_dir(rogue, "router"))
     listen = [f"tls/127.0.0.1:{_free_port()}"]
     with Router(listen, security=RouterSecurity(pki_dir=str(rogue))) as r:
         where = next(loc for loc in r.locators if loc.startswith("tls/127.0.0.1:"))
@@ -199,7 +206,8 @@ async def test_a_router_posing_with_a_role_key_is_refused(pki: Path, tmp_path: P
 
 def test_only_the_router_holds_a_server_certificate(pki: Path) -> None:
     def usages(role: str) -> set[str]:
-        cert = x509.load_pem_x509_certificate((pki / "roles" / f"{role}.pem").read_bytes())
+        home = identity_dir(pki, role, ANY_ROVER)
+        cert = x509.load_pem_x509_certificate((home / "cert.pem").read_bytes())
         eku = cert.extensions.get_extension_for_class(x509.ExtendedKeyUsage).value
         return {u.dotted_string for u in eku}
 
@@ -444,15 +452,22 @@ def test_rules_cover_every_declared_port_and_nothing_else() -> None:
     config = acl_config([RID])
     assert config["default_permission"] == "deny" and config["enabled"]
     assert all(r["permission"] == "allow" for r in config["rules"])
-    assert {s["id"]: s["cert_common_names"] for s in config["subjects"]} == {r: [r] for r in ROLES}
+    assert {s["id"]: s["cert_common_names"] for s in config["subjects"]} == {
+        f"{r}.{RID}": [f"{r}.{RID}"] for r in ROLES
+    }
     for name, role in roles().items():
-        granted = _granted(config, name)
+        granted = _granted(config, identity(name, RID))
         assert granted == set(role_grants(role, K)), name
         for port in role.ports:  # every port is granted ...
             key = K.alive_all if port.kind == "watch" else K.key(port.key)
             assert any(expr == key for _f, _m, expr in granted), (name, port)
         allowed_keys = {K.alive_all if p.kind == "watch" else K.key(p.key) for p in role.ports}
         allowed_keys |= {K.alive(name), K.health(name), K.all, K.ground_root + "/**"}
+        allowed_keys |= {claims_of(K.alive(name))} if role.token else set()  # its claim
+        allowed_keys |= {claims_of(K.alive(server_of(p.key))) for p in role.ports
+                         if p.kind == "call"}  # who holds what it calls
+        if any(p.kind == "watch" for p in role.ports):
+            allowed_keys.add(claims_of(K.alive_all))
         published = [K.key(p.key) for p in role.ports if p.kind == "pub"]
         published += [K.health(name)] if role.token else []
         for flow, message, expr in granted:  # ... and nothing else
@@ -469,7 +484,7 @@ def test_each_key_has_one_writer() -> None:
     config = acl_config([RID])
     writers: dict[tuple[str, str], set[str]] = {}
     for name in ROLES:
-        for flow, message, expr in _granted(config, name):
+        for flow, message, expr in _granted(config, identity(name, RID)):
             if flow == "ingress" and message in ("put", "reply", "declare_queryable"):
                 writers.setdefault((message, expr), set()).add(name)
     for (message, expr), who in writers.items():
@@ -479,7 +494,7 @@ def test_each_key_has_one_writer() -> None:
         assert writers[("reply", expr)] == {server}
     truth = {K.key(name) for name, spec in KEYS.items() if spec.sealed}
     for name in ROLES:
-        grants = _granted(config, name)
+        grants = _granted(config, identity(name, RID))
         receives = {e for f, m, e in grants if f == "egress" and m in ("put", "reply")}
         if receives & truth:
             assert name == "evaluator", f"{name} receives ground truth"

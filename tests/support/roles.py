@@ -51,5 +51,6 @@ TEST_GRANTS: dict[str, list[Grant]] = {
     "tester": [
         *((flow, message, "test/**") for message in MESSAGES for flow in ("ingress", "egress")),
         ("ingress", "liveliness_token", "rover/*/alive/*"),  # stands in for absent services
+        ("ingress", "liveliness_token", "rover/*/alive/*/*"),  # and claims their roles
     ],
 }
