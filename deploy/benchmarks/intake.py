@@ -103,7 +103,7 @@ def _check_cost_us(payloads: dict[str, bytes], limit: int) -> dict[str, float]:
 async def _measure(endpoint: str, pki: Path) -> dict[str, Any]:
     keys = RoverKeys(RID)
     config = BusConfig(connect=[endpoint], connect_timeout_ms=20_000,
-                       security=BusSecurity(pki_dir=str(pki), role="executive"))
+                       security=BusSecurity(pki_dir=str(pki), role="executive", rover=RID))
     payloads = _payloads()
     async with Bus(config) as bus:
         missing = await bus.wait_alive([keys.alive("map_server")], timeout=60)
@@ -172,7 +172,7 @@ async def _measure(endpoint: str, pki: Path) -> dict[str, Any]:
 def run() -> dict[str, Any]:
     with tempfile.TemporaryDirectory(prefix="bl_eto_intake_") as tmp:
         pki = Path(tmp) / "pki"
-        ensure_pki(pki)
+        ensure_pki(pki, rovers=[RID])
         with Router(["tls/127.0.0.1:0"], security=RouterSecurity(pki_dir=str(pki),
                                                                  rover_ids=[RID])) as router:
             endpoint = next(loc for loc in router.locators if loc.startswith("tls/127.0.0.1:"))

@@ -58,7 +58,7 @@ async def _measure(endpoint: str, pki: str, n_captures: int, bare: Simulation
                    ) -> dict[str, float]:
     """The service's captures interleaved with the bare simulator's and raw renders of the
     same view (``bare``: the same world and configuration, in this process), then drives."""
-    security = BusSecurity(mode="mtls", pki_dir=pki, role="executive")
+    security = BusSecurity(mode="mtls", pki_dir=pki, role="executive", rover=ROVER)
     async with Bus(BusConfig(connect=[endpoint], security=security)) as bus:
         if await bus.wait_alive([KEYS.alive("sim_bridge")], timeout=60):
             raise RuntimeError("sim_bridge did not come up")
@@ -114,7 +114,7 @@ def run(argv: list[str] | None = None) -> dict:
     n_captures = 20 if "--quick" in flags else 40
     with tempfile.TemporaryDirectory(prefix="bl_eto_bench_sim_") as tmp:
         pki = str(Path(tmp) / "pki")
-        ensure_pki(pki, roles())
+        ensure_pki(pki, roles(), rovers=[ROVER])
         security = RouterSecurity(pki_dir=pki, rover_ids=[ROVER])
         with Router(["tls/127.0.0.1:0"], security=security) as router:
             endpoint = next(loc for loc in router.locators if "127.0.0.1" in loc)
