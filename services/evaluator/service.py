@@ -5,7 +5,9 @@ Outside the autonomy loop and the ONLY reader of ground truth (``truth`` queryab
 poses, status, the uplinked science prior), maps the ground each image showed on the DEM (off
 the event loop), saves Phi_c and draws a Fig. 4-style figure when mission time crosses each of
 ``figure_minutes`` (querying Phi_c from the map server at that moment), and on `MissionDone`
-writes ``<out>/report.json`` (scoring in `services.evaluator.scoring`, metrics over mission time
+(the first one that agrees exactly with what it observed; detections and labels count only
+with the simulator's evidence of their image, `services.evaluator.evidence`, and what did not
+count is listed in the report's ``rejected``) writes ``<out>/report.json`` (scoring in `services.evaluator.scoring`, metrics over mission time
 in `services.evaluator.metrics`, the run's metadata from ``<out>/run.json``), draws the final
 figures (`services.evaluator.figures`) and exits 0. If it is stopped before the mission ends it
 writes ``<out>/report_partial.json`` instead.
