@@ -1,5 +1,5 @@
 """Benchmarks: ``python -m deploy.bench PART`` (all, bus, sim, planners, perception, mission,
-scaling, study, intake, record, flood).
+scaling, study, intake, record, flood, profile).
 
 Each part prints ONE JSON object on stdout (progress and a table of its ratios go to stderr) in
 the common shape of `deploy.benchmarks.report`: the project's figures, the same work done by
@@ -37,6 +37,7 @@ BENCHES = {
     "intake": "deploy.benchmarks.intake",
     "record": "deploy.benchmarks.record",
     "flood": "deploy.benchmarks.flood",
+    "profile": "deploy.benchmarks.profile",  # py-spy of every process of one mission
 }
 ALL_PARTS = ("bus", "sim", "planners", "perception", "mission")
 REPO = Path(__file__).resolve().parents[1]
