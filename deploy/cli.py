@@ -63,6 +63,8 @@ COMMANDS: dict[str, Command] = {
     "eval-classifier": Command("services.perception.training.evaluate",
                                "the classifier on worlds it has never seen"),
     "geometry": Command("deploy.geometry", "which camera geometry can reach the paper's score"),
+    "headroom": Command("deploy.headroom",
+                        "how much more ground any camera could image from a run's stops"),
     "occlusion": Command("deploy.occlusion", "where the rover's body occludes the camera"),
     "docs": Command("deploy.docs", "write the generated parts of docs/", argv=False),
 }
