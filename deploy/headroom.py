@@ -13,6 +13,9 @@ rover's body: what some mast pose shows), on the map server's seen-ground grid; 
 - **ceiling**: the union of the ground in view from every stop: no camera, with any number of
   images per stop, images more from these stops.
 
+``ceiling / path length`` is the path's swath [m^2 per m driven]: about twice the range less
+the near field for a path that never comes back over its own ground, less when it does.
+
 ``ceiling / taken`` bounds what any camera planner can gain over the mission's on its path.
 The path is held fixed: the coverage methods' body plans on the seen ground, so another camera
 would move the path a little (second order; a new camera's missions settle it). Rocks found
@@ -211,16 +214,19 @@ def analyse(run_dir: Path, images_per_stop: int | None, pose_step_deg: float,
                        pose_grid(pose_step_deg, pitch, YAW_MAX_DEG - 1.0), progress)
     h = headroom(views, T, grid.cell_area_m2)
     images = sum(len(s.poses) for s in stops)
+    path_m = float(np.linalg.norm(np.diff([s.body[:2] for s in stops], axis=0), axis=1).sum())
     area = WORKSPACE.size_m ** 2
     return {
         "run": str(run_dir), "method": run.get("method"), "seed": run.get("seed"),
         "stops": h.stops, "images": images, "images_per_stop": T,
+        "path_m": round(path_m, 1),
         "taken_m2": round(h.taken_m2, 2), "greedy_m2": round(h.greedy_m2, 2),
         "ceiling_m2": round(h.ceiling_m2, 2),
         "taken_per_image_m2": round(h.taken_m2 / images, 3) if images else None,
         "camera_gain": round(h.camera_gain, 4),
         "greedy_over_taken": round(h.greedy_m2 / h.taken_m2, 4) if h.taken_m2 else None,
         "points_left": round(h.points_left(area), 2),
+        "ceiling_per_path_m": round(h.ceiling_m2 / path_m, 3) if path_m else None,
     }
 
 
