@@ -8,7 +8,17 @@ from pathlib import Path
 import pytest
 
 from common.bus import Router, RouterLimits, RouterSecurity
+from common.security import ensure_pki
 from deploy.benchmarks.flood import JOIN_LIMIT_S, idle_drop_s, measure
+
+
+@pytest.fixture(scope="module")
+def pki(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Identities of rover r1: the flood benchmark's router carries r1 alone (an identity
+    names its rover, issue 28 item 2)."""
+    path = tmp_path_factory.mktemp("pki-r1")
+    ensure_pki(path, rovers=["r1"])
+    return path
 
 
 def test_an_idle_connection_is_dropped_after_the_handshake_timeout(pki: Path) -> None:
