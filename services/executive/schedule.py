@@ -84,6 +84,7 @@ from common.time_model import TimeModel
 from common.workspace import WORKSPACE
 from services.executive.methods import METHODS, CameraMethod
 from services.executive.rover import Rover, RoverError, ServiceGone
+from services.executive.spiral import route_plan, spiral_route
 
 log = logging.getLogger("executive.schedule")
 
@@ -194,6 +195,22 @@ class MissionConfig(BaseModel):
         ge=0.0,
         le=YAW_MAX_DEG,
         description="camera fan +-yaw when no fine plan exists (pitch = fixed_pitch_deg) [deg]",
+    )
+    body: Literal["ergodic", "spiral"] = Field(
+        "ergodic",
+        description="body planner: ergodic (the coarse ETO, Algorithm 1) or spiral (a square "
+        "spiral out from the start, the body's coverage baseline: services/executive/spiral.py)",
+    )
+    spiral_spacing_m: float = Field(
+        9.0, gt=0.0, le=50.0,
+        description="spiral body: lanes this far apart [m] (two 5 m ranges less 1 m overlap)",
+    )
+    spiral_step_m: float = Field(
+        4.5, gt=0.0, le=20.0,
+        description="spiral body: a stop (and a sweep) every this far along the route [m]",
+    )
+    spiral_horizon: int = Field(
+        48, ge=1, le=MAX_HORIZON, description="spiral body: waypoints per plan (the coarse T)"
     )
     max_stalled_steps: int = Field(
         5, ge=1, description="coarse steps without mission-time progress before giving up [-]"
@@ -361,6 +378,8 @@ class Mission:
         self.next_index = 1  # next waypoint of `plan`
         self.steps_since_planner = 0  # body steps since the planner's last adopted plan
         self.body_track: list[tuple[float, float]] = []  # position at every coarse step [m]
+        self.route_origin: tuple[float, float, float] | None = None  # spiral body: its start
+        self.route_first = 0  # spiral body: route index of the plan's first waypoint
         self._stalled = 0
         self._resume = resume
 
@@ -379,6 +398,8 @@ class Mission:
             "steps_since_planner": self.steps_since_planner,
             "body_track": [list(p) for p in self.body_track],
             "stalled": self._stalled,
+            "route_origin": None if self.route_origin is None else list(self.route_origin),
+            "route_first": self.route_first,
         }
 
     def _restore(self, p: dict[str, Any]) -> None:
@@ -391,6 +412,10 @@ class Mission:
         self.steps_since_planner = int(p["steps_since_planner"])
         self.body_track = [(float(x), float(y)) for x, y in p["body_track"]]
         self._stalled = int(p["stalled"])
+        origin = p.get("route_origin")
+        self.route_origin = None if origin is None else (
+            float(origin[0]), float(origin[1]), float(origin[2]))
+        self.route_first = int(p.get("route_first", 0))
         self.rover.begin(p["step"], float(p["time_s"]))
         log.warning(
             "resuming at coarse step %d (%s), mission time %.1f s: %d images, %d detections",
@@ -576,6 +601,9 @@ class Mission:
     async def _replan(self, reason: PlanReason) -> None:
         """ergodicCoarsePlanner(p, Phi_c), charged; falls back when it fails."""
         assert self.state is not None
+        if self.config.body == "spiral":
+            self._follow_spiral(reason)
+            return
         kind: PhiCKind = getattr(self.camera, "body_map", "paper")
         if kind == "paper":  # the paper's request, as it always was
             phi = await self._attempt("phi_c", self.rover.phi_c)
@@ -632,6 +660,25 @@ class Mission:
             self.config.fallback_step_m,
         )
         self._adopt(self._straight_step(), math.nan, "failed-fallback")
+
+    def _follow_spiral(self, reason: PlanReason) -> None:
+        """The spiral body (`services.executive.spiral`): the next waypoints of the route,
+        from where the rover is; no planner, so no plan counted and nothing charged."""
+        assert self.state is not None
+        c = self.config
+        if self.route_origin is None:
+            self.route_origin = (self.state.x, self.state.y, self.state.heading)
+        x0, y0, h0 = self.route_origin
+        route = spiral_route((x0, y0), h0, c.spiral_spacing_m, c.spiral_step_m,
+                             c.workspace_m, c.spiral_spacing_m / 2.0)
+        driven = max(0, self.next_index - 2) if self.plan is not None else 0
+        states, self.route_first = route_plan(
+            route, (self.state.x, self.state.y), self.state.heading,
+            self.route_first + driven, c.spiral_horizon)
+        self._adopt(states, math.nan, reason)
+        self.steps_since_planner = 0
+        log.info("spiral body (%s): route waypoint %d of %d", reason, self.route_first,
+                 len(route))
 
     def _adopt(self, states: np.ndarray, metric: float, reason: PlanReason) -> None:
         self.plan = states
