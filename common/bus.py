@@ -126,6 +126,13 @@ class BusConfig(BaseModel):
         -1, description="how long to wait for a router at start [ms]; -1 waits forever"
     )
     security: BusSecurity = Field(default_factory=BusSecurity)
+    vouched: dict[str, str] = Field(
+        default_factory=dict,
+        max_length=256,
+        description="service -> zenoh id of its session, as the launcher that started them "
+        "knows it: a role that two sessions claim when this process first looks is trusted "
+        "to the vouched one (`ClaimBook`)",
+    )
     reply_window: int = Field(
         64,
         ge=0,
@@ -474,6 +481,7 @@ class Bus:
         self.alarms: dict[str, str] = {}
         self._books: dict[str, ClaimBook] = {}
         self._claimed: set[str] = set()
+        self._foreign: dict[str, set[str]] = {}  # holder -> sessions whose replies were ignored
         self.session: zenoh.Session | None = None
         self.loop: asyncio.AbstractEventLoop | None = None
         self._publishers: dict[str, Any] = {}
@@ -860,15 +868,17 @@ class Bus:
         self, key: str, holder: str, trusted: str | None, zids: list[str]
     ) -> None:
         """Replies from sessions that do not hold the role's claim were ignored: an error in
-        the log once per session, and an alarm on this process's heartbeat."""
+        the log and an alarm on this process's heartbeat, once per such session."""
         role = holder.rsplit("/", 1)[-1]
-        what = f"replies:{holder}"
-        text = (f"ignored replies on {key} from session {', '.join(sorted(set(zids)))}, not "
-                f"the {role} this process trusts ({trusted}): a second session holds "
-                f"{role}'s key")
-        if self.alarms.get(what) != text:
-            log.error("%s", text)
-            self.alarms[what] = text
+        seen = self._foreign.setdefault(holder, set())
+        if set(zids) <= seen:
+            return
+        seen |= set(zids)
+        text = (f"ignored replies to {role}'s keys ({key}) from session "
+                f"{', '.join(sorted(seen))}, not the {role} this process trusts ({trusted}): "
+                f"a second session holds {role}'s key")
+        log.error("%s", text)
+        self.alarms[f"replies:{holder}"] = text
 
     # claims ----------------------------------------------------------------------------
     async def claims(self, alive_key: str) -> ClaimBook:
@@ -876,7 +886,8 @@ class Bus:
         present state read before it returns."""
         book = self._books.get(alive_key)
         if book is None:
-            book = ClaimBook(self, claims_of(alive_key), own=self.zid)
+            book = ClaimBook(self, claims_of(alive_key), own=self.zid,
+                             vouched=self.config.vouched)
             self._books[alive_key] = book
         await book.ready()
         return book
@@ -1046,6 +1057,12 @@ class LivelinessWatch(AsyncIterator[tuple[str, bool]]):
                 self._sub.undeclare()
 
 
+#: A claim book's first look waits until its subscription's history has been quiet this long
+#: [s], at most `CLAIM_HISTORY_MAX_S` [s].
+CLAIM_HISTORY_QUIET_S = 0.3
+CLAIM_HISTORY_MAX_S = 2.0
+
+
 def _alive_key(role: str, rover: str) -> str:
     return RoverKeys(rover).alive(role)
 
@@ -1053,23 +1070,28 @@ def _alive_key(role: str, rover: str) -> str:
 class ClaimBook:
     """The sessions that claim roles (`common.security.claim_key`), from liveliness.
 
-    A caller trusts, per role, one session: the only claimant when it first looked, or the
-    one that claimed while no trusted claim was left; a session that claims while a trusted
+    A caller trusts, per role, one session: the one the launcher vouched for (it started it
+    and read its zid from its log), else the only claimant when it first looked, or the one
+    that claimed while no trusted claim was left; a session that claims while a trusted
     one holds the role is a rival and is never trusted by this bus. Two untrusted claimants
     at once are trusted by nobody (refused, not guessed).
     """
 
-    def __init__(self, bus: Bus, pattern: str, own: str = "") -> None:
+    def __init__(
+        self, bus: Bus, pattern: str, own: str = "", vouched: dict[str, str] | None = None
+    ) -> None:
         assert bus.loop is not None and bus.session is not None, "the bus is not open"
         self._bus = bus
         self.pattern = pattern
         self.own = own
+        self.vouched = dict(vouched or {})
         self.live: dict[str, dict[str, None]] = {}  # alive key -> claiming zids, in order
         self.trusted: dict[str, str] = {}
         self.rivals: dict[str, set[str]] = {}
         self._on_rival: dict[str, Callable[[str, list[str]], None]] = {}
         self._ready = asyncio.Event()
         self._changed = asyncio.Event()
+        self._events = 0  # claims heard by the subscription
         self._inbox = _Inbox(bus.loop)
         self._sub = bus.session.liveliness().declare_subscriber(
             pattern,
@@ -1087,9 +1109,20 @@ class ClaimBook:
             present = await self._bus.alive(self.pattern, timeout=2.0)
         except TimeoutError:
             present = []
+        if self._ready.is_set():
+            return
+        for key in present:
+            self._add(key, initial=True)
+        # right after a session opens, its liveliness query can miss tokens its subscription's
+        # history then delivers (measured: 2 of 16 fresh sessions saw 0 or 1 of 2 claims), so
+        # wait until that history is quiet before trusting anyone
+        deadline = time.monotonic() + CLAIM_HISTORY_MAX_S
+        while time.monotonic() < deadline:
+            heard = self._events
+            await self.changed(CLAIM_HISTORY_QUIET_S)
+            if self._events == heard:
+                break
         if not self._ready.is_set():
-            for key in present:
-                self._add(key, initial=True)
             for alive in self.live:
                 self._settle(alive)
             self._ready.set()
@@ -1098,6 +1131,7 @@ class ClaimBook:
         async for batch in self._inbox.batches():
             while batch:
                 key, up = batch.popleft()
+                self._events += 1
                 if up:
                     self._add(key, initial=not self._ready.is_set())
                 else:
@@ -1125,10 +1159,16 @@ class ClaimBook:
             callback(alive, others)
 
     def _settle(self, alive: str) -> None:
-        """Trust the one claimant that is no rival when no trusted one is left."""
+        """When no trusted claimant is left: trust the session the launcher vouched for if it
+        claims, else the one claimant that is no rival."""
         if alive in self.trusted:
             return
-        fair = [z for z in self.live.get(alive, {}) if z not in self.rivals.get(alive, set())]
+        live = self.live.get(alive, {})
+        vouched = self.vouched.get(alive.rsplit("/", 1)[-1])
+        if vouched is not None and vouched in live:
+            self.trusted[alive] = vouched
+            return
+        fair = [z for z in live if z not in self.rivals.get(alive, set())]
         if len(fair) == 1:
             self.trusted[alive] = fair[0]
 

@@ -37,7 +37,7 @@ from common.keys import RoverKeys
 from common.messages import MAX_REASON, Heartbeat, Message
 from common.security import SecurityError
 from common.time_model import TimeModel
-from common.wiring import NODES, Port, chunks_intersect
+from common.wiring import NODES, Port, chunks_intersect, server_of
 from common.workspace import Workspace
 
 __all__ = ["Port", "Service", "ServiceConfig", "run_service"]
@@ -214,6 +214,15 @@ class Service:
         in this service's role, replies from a session that holds no claim)."""
         return "; ".join(a for a in (self.clock.alarm, self.bus.alarm_text()) if a)
 
+    def servers(self) -> list[str]:
+        """The services of the wiring table this service calls."""
+        found = set()
+        for port in self.ports:
+            if port.kind == "call":
+                with contextlib.suppress(LookupError):
+                    found.add(server_of(port.key))
+        return sorted(found - {self.name})
+
     def claim_wait_s(self) -> float:
         """How long a starting service waits for an earlier session's claim on its role to
         go [s]: a killed predecessor's session lingers until the router's lease ends."""
@@ -237,6 +246,8 @@ class Service:
             others = await self.bus.claim(self.keys.alive(self.name), self.claim_wait_s())
             if others:
                 self.log.error("started although %s still claim(s) the role", ", ".join(others))
+            # know who holds the services it calls before any impostor comes
+            await asyncio.gather(*(self.bus.claims(self.keys.alive(s)) for s in self.servers()))
             if self.follows_clock():
                 self.clock.follow(self.subscribe("clock"))
             await self.start()

@@ -30,8 +30,10 @@ from __future__ import annotations
 import asyncio
 import collections
 import contextlib
+import json
 import logging
 import os
+import re
 import signal
 import sys
 import time
@@ -57,6 +59,10 @@ EXIT_ABORTED = 3
 STOP_LAST = ("recorder", "router")
 
 REPO = Path(__file__).resolve().parent.parent
+
+#: The line a service's bus logs when its session opens (`common.bus.Bus.open`): its zenoh id
+#: and identity. The launcher vouches for that session to the services it starts later.
+SESSION_LINE = re.compile(r" bus: session (?P<zid>[0-9a-f]{1,32}) as (?P<who>\S+)$")
 
 #: Longest log line kept [bytes]; the rest of a longer line is replaced by a marker.
 MAX_LINE = 8192
@@ -150,6 +156,7 @@ class Child:
     started_at: float = 0.0  # monotonic
     last_beat: float | None = None  # monotonic; None until the first heartbeat of this run
     alarm: str = ""  # the last alarm its heartbeat carried (e.g. refused clock ticks)
+    zid: str = ""  # its bus session of this run, from its log (`SESSION_LINE`)
     failed: bool = False
     finished: bool = False
     exits: list[int] = field(default_factory=list)
@@ -213,9 +220,10 @@ def _clean(raw: bytes, limit: int) -> str:
 class Supervisor:
     """Starts, watches, restarts and stops the processes of a deployment."""
 
-    def __init__(self, out: Path, echo: bool = True) -> None:
+    def __init__(self, out: Path, echo: bool = True, vouch: bool = False) -> None:
         self.out = out
         self.echo = echo
+        self.vouch = vouch  # tell each service started the sessions of those already up
         self.children: dict[str, Child] = {}
         self._watchers: list[asyncio.Task[None]] = []
         self.stopping = False
@@ -280,8 +288,9 @@ class Supervisor:
 
     async def _spawn(self, child: Child) -> None:
         """Start ``child`` behind `deploy.guard` (it gets SIGTERM if this process dies)."""
+        child.zid = ""
         child.proc = await asyncio.create_subprocess_exec(
-            *guarded(child.argv),
+            *guarded([*child.argv, *self.vouched_args(child)]),
             stdin=asyncio.subprocess.DEVNULL,
             stdout=asyncio.subprocess.PIPE,
             stderr=asyncio.subprocess.STDOUT,
@@ -308,6 +317,10 @@ class Supervisor:
                 chunk = await child.proc.stdout.read(65536)
                 lines = splitter.feed(chunk) if chunk else splitter.close()
                 for line in lines:
+                    if not child.zid:
+                        found = SESSION_LINE.search(line)
+                        if found:
+                            child.zid = found["zid"]
                     child.tail.append(line)
                     fh.write(line + "\n")
                     if self.echo:
@@ -315,6 +328,23 @@ class Supervisor:
                 fh.flush()
                 if not chunk:
                     return
+
+    def vouched(self) -> dict[str, str]:
+        """The bus session of every running child whose log named it: service -> zid."""
+        return {
+            name: c.zid for name, c in self.children.items()
+            if c.zid and c.proc is not None and c.proc.returncode is None
+        }
+
+    def vouched_args(self, child: Child) -> list[str]:
+        """``--set bus.vouched={...}`` for ``child``: the sessions this launcher started, so a
+        service that starts (or restarts) while an impostor claims a role beside the real one
+        knows which to trust (`common.bus.ClaimBook`)."""
+        known = {n: z for n, z in self.vouched().items() if n != child.spec.name}
+        if not self.vouch or not child.spec.liveliness or not known:
+            return []
+        table = ", ".join(f"{n} = {json.dumps(z)}" for n, z in sorted(known.items()))
+        return ["--set", f"bus.vouched={{{table}}}"]
 
     # health ---------------------------------------------------------------------------
     def bus_ok(self) -> None:

@@ -334,7 +334,7 @@ async def run(args: argparse.Namespace, console: Console | None = None) -> int:
         log.error("unknown service(s) in --only: %s", ", ".join(sorted(unknown)))
         return 2
 
-    sup = Supervisor(out, echo=args.logs and not args.quiet)
+    sup = Supervisor(out, echo=args.logs and not args.quiet, vouch=True)
     if deployment.router.start:
         secured = ["--insecure"] if args.insecure else [
             "--identity", str(identity_dir(pki, ROUTER_ROLE)), "--rover-id", args.rover_id

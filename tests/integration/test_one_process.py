@@ -72,6 +72,25 @@ async def test_replies_come_only_from_the_session_that_holds_the_claim(
         assert await _until(lambda: impostor.zid in real.alarm_text())
 
 
+async def test_a_caller_that_looked_before_the_impostor_came_trusts_the_real_server(
+    endpoint: str, pki: Path
+) -> None:
+    """A service reads the claims of every service it calls at start (`Service.servers`), so
+    its first request made after an impostor came still goes to the real server."""
+    keys = RoverKeys("one6")
+    async with (
+        Bus(config_as(endpoint, pki, "map_server"), rover="one6") as real,
+        Bus(config_as(endpoint, pki, "evaluator"), rover="one6") as caller,
+        Bus(config_as(endpoint, pki, "map_server"), rover="one6") as impostor,
+    ):
+        await _serve(real, keys, answer=1)
+        await caller.claims(keys.alive("map_server"))  # what Service.serve_forever does
+        await _serve(impostor, keys, answer=666)
+        await asyncio.sleep(0.3)
+        got = await caller.request(keys.phi_c, PhiCRequest(), PhiCReply, timeout=WAIT)
+        assert got.version == 1
+
+
 async def test_a_caller_that_meets_two_claims_trusts_neither(endpoint: str, pki: Path) -> None:
     """Joining after both: which one came first cannot be told, so no reply is taken."""
     keys = RoverKeys("one2")
@@ -85,6 +104,27 @@ async def test_a_caller_that_meets_two_claims_trusts_neither(endpoint: str, pki:
             await asyncio.sleep(0.3)  # both claims are in its first look
             with pytest.raises(NoResponder, match="none trusted"):
                 await caller.request(keys.phi_c, PhiCRequest(), PhiCReply, timeout=2.0)
+
+
+async def test_a_caller_started_by_the_launcher_trusts_the_session_it_vouches_for(
+    endpoint: str, pki: Path
+) -> None:
+    """A service (re)started while an impostor claims beside the real server: the launcher
+    read the real server's zid in its log and passes it (``bus.vouched``)."""
+    keys = RoverKeys("one7")
+    async with (
+        Bus(config_as(endpoint, pki, "map_server"), rover="one7") as real,
+        Bus(config_as(endpoint, pki, "map_server"), rover="one7") as impostor,
+    ):
+        await _serve(impostor, keys, answer=666)
+        await _serve(real, keys, answer=1)
+        config = config_as(endpoint, pki, "evaluator").model_copy(
+            update={"vouched": {"map_server": real.zid}}
+        )
+        async with Bus(config, rover="one7") as caller:
+            await asyncio.sleep(0.3)
+            got = await caller.request(keys.phi_c, PhiCRequest(), PhiCReply, timeout=WAIT)
+            assert got.version == 1
 
 
 async def test_a_restarted_server_is_trusted_and_an_impostor_stays_refused(

@@ -48,3 +48,27 @@ def test_the_ros_2_view_runs_only_when_asked_for() -> None:
     assert [s.name for s in select_services(services, ["ros_bridge"])] == ["ros_bridge"]
     bridge = next(s for s in services if s.name == "ros_bridge")
     assert not bridge.critical and not any("ros_bridge" in s.start_after for s in services)
+
+
+def test_the_launcher_vouches_for_the_sessions_it_read_in_its_children_s_logs(tmp_path) -> None:
+    """A service's bus logs ``session <zid> as <identity>``; a service started later is told
+    those sessions (``--set bus.vouched={...}``), never its own, and only while they run."""
+    import types
+
+    from deploy.launcher import SESSION_LINE, ServiceSpec, Supervisor
+
+    line = "12:09:35.558 INFO    bus: session 82d5e9014395629fc4e0a8b652aedb88 as map_server.r1"
+    found = SESSION_LINE.search(line)
+    assert found is not None and found["zid"] == "82d5e9014395629fc4e0a8b652aedb88"
+    assert SESSION_LINE.search("map_server: session is over") is None
+    sup = Supervisor(tmp_path, echo=False, vouch=True)
+    server = sup.add(ServiceSpec(name="map_server", module="m"), ["m"])
+    caller = sup.add(ServiceSpec(name="evaluator", module="e"), ["e"])
+    assert sup.vouched_args(caller) == []  # nothing known yet
+    server.zid = found["zid"]
+    server.proc = types.SimpleNamespace(returncode=None)  # type: ignore[assignment]
+    args = sup.vouched_args(caller)
+    assert args == ["--set", 'bus.vouched={map_server = "82d5e9014395629fc4e0a8b652aedb88"}']
+    assert sup.vouched_args(server) == []  # not its own
+    server.proc = types.SimpleNamespace(returncode=1)  # type: ignore[assignment]
+    assert sup.vouched_args(caller) == []  # it exited: its session is gone
