@@ -35,12 +35,10 @@ trajectories), never with per-cell or per-mode loops.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, TypeVar
+from typing import TypeVar
 
 import casadi as ca
 import numpy as np
-
-from common.messages import PlannerStatus
 
 #: Sobolev exponent -(v + 1) / 2 for v = 2 dimensions (Mathew & Mezic 2011).
 SOBOLEV_EXPONENT = -1.5
@@ -175,22 +173,6 @@ def validate_points(points: object, what: str = "visited") -> np.ndarray:
     if a.ndim != 2 or a.shape[1] != 2 or not np.all(np.isfinite(a)):
         raise ValueError(f"{what} must be finite (n, 2) points, got shape {a.shape}")
     return a
-
-
-def load_map(path: str, shape: tuple[int, int]) -> np.ndarray:
-    """Read a .npy map file (no pickles) and `validate_map` it.
-
-    Raises:
-        ValueError: one line naming the file and the reason (unreadable or invalid).
-    """
-    try:
-        arr = np.load(path, allow_pickle=False)
-    except (OSError, ValueError, EOFError) as exc:
-        raise ValueError(f"cannot read map {path}: {exc}") from exc
-    try:
-        return validate_map(arr, shape)
-    except ValueError as exc:
-        raise ValueError(f"{path}: {exc}") from exc
 
 
 def cell_centres(basis: Basis, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
@@ -482,18 +464,3 @@ class ErgodicHessianCallback(ca.Callback):
         out = np.frombuffer(res[0], dtype=float)
         out[:] = hess.ravel()[self._gather]
         return 0
-
-
-SolveStatus = PlannerStatus
-"""Outcome of an IPOPT solve as both planners report it (on the wire too)."""
-
-_IPOPT_STATUS: dict[str, SolveStatus] = {
-    "Solve_Succeeded": "solved",
-    "Solved_To_Acceptable_Level": "acceptable",
-    "Maximum_Iterations_Exceeded": "max_iter",
-}
-
-
-def solve_status(stats: dict[str, Any]) -> SolveStatus:
-    """IPOPT's ``return_status`` (from ``solver.stats()``) as a `SolveStatus`; else "failed"."""
-    return _IPOPT_STATUS.get(stats.get("return_status", ""), "failed")

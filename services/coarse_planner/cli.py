@@ -11,7 +11,7 @@ import argparse
 import json
 import sys
 
-from common.ergodic import load_map
+from common.mapfile import load_map
 from services.coarse_planner.planner import CoarsePlanner, CoarsePlannerConfig
 
 PROG = "python -m services.coarse_planner plan"

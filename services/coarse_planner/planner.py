@@ -57,15 +57,14 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from common.ergodic import (
     Basis,
     ErgodicHessianCallback,
-    SolveStatus,
     ergodic_metric,
     ergodic_metric_casadi,
     map_coefficients,
-    solve_status,
     trajectory_coefficients,
     validate_map,
     validate_points,
 )
+from common.ipopt import SolveStatus, solve_status
 from common.workspace import WORKSPACE
 
 #: Feasibility tolerance for dynamics and bounds in the scaled NLP [unit box]; IPOPT's own

@@ -13,7 +13,7 @@ import sys
 
 import numpy as np
 
-from common.ergodic import load_map
+from common.mapfile import load_map
 from services.fine_planner.planner import FinePlanner, FinePlannerConfig
 
 PROG = "python -m services.fine_planner plan"

@@ -54,15 +54,14 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from common.ergodic import (
     Basis,
-    SolveStatus,
     ergodic_metric,
     ergodic_metric_casadi,
     map_coefficients,
-    solve_status,
     trajectory_coefficients,
     validate_map,
     validate_points,
 )
+from common.ipopt import SolveStatus, solve_status
 from common.mast import FINE_SHAPE, PITCH_MAX_DEG, PITCH_MIN_DEG, YAW_MAX_DEG, YAW_MIN_DEG
 
 #: Feasibility tolerance for bounds and slew limits [rad].

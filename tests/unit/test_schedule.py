@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from common.ergodic import solve_status
+from common.ipopt import solve_status
 from common.messages import FinePlanReply, MissionDone, MissionStatus, PlannerStatus
 from common.service import ServiceConfig, load_config
 from common.time_model import TimeModel
