@@ -798,7 +798,7 @@ class CoarsePlanRequest(Message):
 
 
 PlannerStatus = Literal["solved", "acceptable", "max_iter", "failed"]
-"""Outcome of a planner's IPOPT solve (`common.ergodic.solve_status`); on "max_iter" and
+"""Outcome of a planner's IPOPT solve (`common.ipopt.solve_status`); on "max_iter" and
 "failed" the plan is the planner's best feasible one."""
 
 
