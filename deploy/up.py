@@ -131,8 +131,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         "--pki",
         type=Path,
         default=REPO / "runs" / "pki",
-        help="the deployment's credentials: CA and one certificate per role, created on "
-        "first use (default: runs/pki; docs/security.md)",
+        help="the deployment's credentials: the CA and one identity per role and rover, "
+        "made by the provisioning step (python -m deploy.pki init), which up.py runs as its "
+        "own process when something is missing or expiring; each service gets only its own "
+        "identity directory (default: runs/pki; docs/security.md)",
     )
     parser.add_argument(
         "--insecure",
