@@ -3,8 +3,8 @@
 Defence in depth behind the access rules (only the executive may publish `MissionDone`, but
 zenoh does not tell a subscriber which session sent a sample, so a process holding the
 executive's key can publish one too): the evaluator counts images (the simulator's
-`ImageTruth`, one per capture), detections with provenance (`services.evaluator.evidence`:
-forged ones do not count), follows the mission clock, and knows the configured method and
+`ImageTruth`, one per capture), the detections that count (`services.evaluator.evidence`:
+forged ones do not), follows the mission clock, and knows the configured method and
 length. The counts must agree exactly once the messages in flight have landed
 (`may_still_land` says when waiting can still help); there is no tolerance a forger could
 fill. A summary that disagrees is rejected (report.json ``rejected``).
@@ -25,7 +25,7 @@ class Observed:
     """What the evaluator heard itself by the time `MissionDone` arrived."""
 
     images: int
-    detections: int  # with provenance (`services.evaluator.evidence.Verdict.admitted`)
+    detections: int  # those that count (`services.evaluator.evidence.Verdict.scored`)
     clock_s: float
     method: str
     minutes: float

@@ -19,14 +19,18 @@ evidence that a forger cannot make up from the seed and the image ids alone:
    15 min) credited a rock 4.5 m from a true detection of its neighbour that way, 343 s
    before a detection of its own).
 
-The view bound is perception's reach, not the 5 m identification range: a clean mission
-(seed 0, 5 min) had true detections of rocks 6.5 m and 7.5 m from the camera with 107 and
-150 px visible, so the 5 m bound would take rocks a clean run finds (the evaluator's
-``evidence_range_m``, ``evidence_min_pixels``).
+The view bounds are not the 5 m identification range and the 150 px labelling rule: the 50
+true detections of two clean missions (seed 0, 5 and 15 min) saw their rock from up to
+7.5 m with at least 107 px visible, so those bounds would take rocks a clean run finds. The
+evaluator's defaults, ``evidence_range_m`` = 15 m and ``evidence_min_pixels`` = 20 px, keep
+a margin of 2x and 5x; detections forged on real images (a forger who reads the images) at
+rocks that a frame held from 20-50 m with 1-10 px visible fall outside them.
 
-Rules 1-3 are the detection's provenance (`provenance`): a detection that fails one is not
-counted at all, not even as a false detection or in the count the summary must agree with.
-Rule 4 (`NOT_IN_VIEW`) applies to detections with provenance. Labels obey rules 1-3 too: a
+Rules 1-3 are the detection's provenance (`provenance`); rule 4 (`NOT_IN_VIEW`) applies to
+detections with provenance. A rejected detection is not counted at all: not as a false
+detection, and not in the count the executive's summary must agree with (a forgery caught
+here does not also sink the mission's score; a true detection caught here would, and says
+so, as a summary that disagrees). Labels obey rules 1-3 too: a
 label without them does not count towards the image-label accuracy.
 
 Pure logic: no bus, no asyncio.
@@ -115,8 +119,9 @@ def provenance(
 class Verdict:
     """The detections that may count, and the rest with the reason."""
 
-    admitted: list[Detection]  # with provenance (rules 1-3): what the summary must agree with
-    scored: list[Detection]  # ... and not refused by the view (rule 4): what is scored
+    admitted: list[Detection]  # with provenance (rules 1-3)
+    scored: list[Detection]  # ... and in the view (rule 4): what counts, and what the summary
+    # must agree with
     rejected: list[tuple[Detection, str]]
     seen: dict[str, frozenset[int]]  # image id -> rocks seen within range (scored images)
 

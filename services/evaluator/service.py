@@ -7,9 +7,10 @@ the event loop), saves Phi_c and draws a Fig. 4-style figure when mission time c
 ``figure_minutes`` (querying Phi_c from the map server at that moment), and on `MissionDone`
 (the first one that agrees exactly with what it observed; detections and labels count only
 with the simulator's evidence of their image, `services.evaluator.evidence`, and what did not
-count is listed in the report's ``rejected``) writes ``<out>/report.json`` (scoring in `services.evaluator.scoring`, metrics over mission time
-in `services.evaluator.metrics`, the run's metadata from ``<out>/run.json``), draws the final
-figures (`services.evaluator.figures`) and exits 0. If it is stopped before the mission ends it
+count is listed in the report's ``rejected``) writes ``<out>/report.json`` (scoring in
+`services.evaluator.scoring`, metrics over mission time in `services.evaluator.metrics`, the
+run's metadata from ``<out>/run.json``), draws the final figures (`services.evaluator.figures`)
+and exits 0. If it is stopped before the mission ends it
 writes ``<out>/report_partial.json`` instead.
 
 Restartable (issue #14). What it scores from is not kept here but where it is published: every
@@ -135,14 +136,17 @@ class EvaluatorConfig(ServiceConfig):
         "identification_range_m)",
     )
     evidence_range_m: float = Field(
-        60.0,
+        15.0,
         gt=0.0,
-        description="a detection may find only a rock its image's true camera saw within this "
-        "(perception's reach, its max_range_m; clean detections reach beyond the 5 m "
+        description="a detection may find only a rock its image's true camera saw within this: "
+        "twice the farthest true detection measured (7.5 m, seed 0, 15 min; beyond the 5 m "
         "identification range) [m]",
     )
     evidence_min_pixels: int = Field(
-        1, ge=1, description="... with at least this much of it visible in that view [px]"
+        20,
+        ge=1,
+        description="... with at least this much of it visible in that view (the fewest of a "
+        "true detection measured: 107 px) [px]",
     )
     evidence_view: Literal["admit", "match"] = Field(
         "admit",
@@ -306,13 +310,21 @@ class EvaluatorService(Service):
         self.footprint_cpu_s = 0.0
         self.footprints_mapped = 0
         self.history_missing: list[str] = []  # histories a restarted evaluator could not read
+        self.reported = False  # the final report.json is written (this run or a killed one)
 
     # -- wiring ------------------------------------------------------------------------------
     async def start(self) -> None:
         self.out.mkdir(parents=True, exist_ok=True)
         self.receipts = Receipts()
-        marker = Checkpoint(self.state_path("evaluator.checkpoint"), self.cfg.mission_id)
-        restarted = marker.load() is not None
+        self.marker = marker = Checkpoint(
+            self.state_path("evaluator.checkpoint"), self.cfg.mission_id
+        )
+        state = marker.load()
+        restarted = state is not None
+        self.reported = bool(state and state.get("reported"))
+        if self.reported:  # final, and it lists what only the first run heard (rejections)
+            self.log.warning("restarted after the report was written: keeping it")
+            return
         if not restarted:
             marker.save({"started": True})
         self.inputs = {
@@ -478,7 +490,7 @@ class EvaluatorService(Service):
     def _observed(self) -> Observed:
         return Observed(
             images=len(self.image_truth),
-            detections=len(self._verdict().admitted),
+            detections=len(self._verdict().scored),
             clock_s=self.clock.now,
             method=self.cfg.method,
             minutes=self.cfg.minutes,
@@ -914,7 +926,7 @@ class EvaluatorService(Service):
                 "body_unknown": views.unknown,
                 "no_camera": views.no_camera,
             },
-            "detections_total": len(verdict.admitted),
+            "detections_total": len(verdict.scored),
             "detection_label_correct": (
                 sum(1 for d in score.detections if d.label_correct) if score else None
             ),
@@ -994,7 +1006,17 @@ class EvaluatorService(Service):
         tmp.replace(path)
         return path
 
+    def _final(self, report: dict[str, Any]) -> Path:
+        """Write the final report.json and mark it written: a restart (the process killed
+        on its way out) keeps it rather than rebuild it from the histories, which hold
+        nothing a forger sent (its rejections would be lost)."""
+        path = self._write_json("report.json", report)
+        self.marker.save({"started": True, "reported": True})
+        return path
+
     async def run(self) -> None:
+        if self.reported:
+            return
         problems = await self._deliberate()
         truth = self.truth or await self._fetch_truth()
         if truth is None:
@@ -1018,7 +1040,7 @@ class EvaluatorService(Service):
             # written, and final: a restart would only find the same contradiction (a crash
             # loop, then a mission that never ends); the outcome and the exit code say it
             report["outcome"] = NOT_SCORED + "; ".join(problems)
-            self._write_json("report.json", report)
+            self._final(report)
             self.log.error("the mission summary contradicts the observations: not scored")
             return
         drawn = [n.rsplit(".", 1)[0] for n in self.figures]
@@ -1029,7 +1051,7 @@ class EvaluatorService(Service):
         except Exception:
             self.log.exception("could not draw the figures")
         report["figures"] = list(self.figures)
-        path = self._write_json("report.json", report)
+        path = self._final(report)
         views = report["false_detections_by_view"] or {}
         self.log.info(
             "found %d/%d rocks (strict, %g m and class: %d), %d false detections (strict: %d; "
@@ -1049,6 +1071,6 @@ class EvaluatorService(Service):
         )
 
     async def shutdown(self) -> None:
-        if self.done is None:  # stopped before the end
+        if self.done is None and not self.reported:  # stopped before the end
             self._write_json("report_partial.json", self.report(self._score(), complete=False))
             self.log.info("stopped before MissionDone: wrote report_partial.json")
