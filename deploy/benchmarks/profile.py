@@ -12,7 +12,9 @@ the target to read it.
 
 Three phases, each its own py-spy per process: ``startup`` until the executive has exec'd (the
 services import, build and come up), ``mission`` while it lives (Algorithm 1's schedule), and
-``winddown`` after it (the evaluator's last figures, the stop). The evaluator's ``wall_s``, the
+``winddown`` after it (the evaluator's last figures, the stop); a restarted executive begins
+``mission#2`` (and ``health.json``'s restarts are listed: a recovered mission, whose evaluator
+counts its ``wall_s`` from its own restart). The evaluator's ``wall_s``, the
 mission wall of `deploy.benchmarks.mission`, runs from the evaluator's start to its report, so
 it holds a little of the start-up and of the wind-down.
 
@@ -62,8 +64,17 @@ from deploy.benchmarks.report import ratio, report
 
 REPO = Path(__file__).resolve().parents[2]
 CLK_TCK = os.sysconf("SC_CLK_TCK")
-PHASES = ("startup", "mission", "winddown")
 SCHEDULE = "executive"  # the process whose life is the mission phase
+
+
+def _next_phase(starts: dict[str, float], base: str) -> str:
+    """``base``, or ``base#2``... when it came before (an executive restarted mid-mission)."""
+    n = sum(1 for p in starts if p.split("#")[0] == base)
+    return f"{base}#{n + 1}" if n else base
+
+
+def is_mission(phase: str) -> bool:
+    return phase.split("#")[0] == "mission"
 
 
 def _children(pid: int) -> list[int]:
@@ -152,18 +163,17 @@ class Profiler:
         self.root, self.out, self.rate, self.period_s = root, out, rate, period_s
         self.nice = nice
         self.watched: dict[int, Watched] = {}
-        self.phase = PHASES[0]
-        self.phase_start_s: dict[str, float] = {PHASES[0]: _uptime_s()}
+        self.phase = "startup"
+        self.phase_start_s: dict[str, float] = {"startup": _uptime_s()}  # in order
         self._seen: set[int] = set()
         self._stop = threading.Event()
         self.spy = shutil.which("py-spy") or str(Path(sys.executable).parent / "py-spy")
-        for phase in PHASES:
-            (out / phase).mkdir(parents=True, exist_ok=True)
         self._thread = threading.Thread(target=self._poll, daemon=True)
         self._thread.start()
 
     def _record(self, w: Watched) -> None:
         output = self.out / self.phase / f"{w.name}.speedscope.json"
+        output.parent.mkdir(parents=True, exist_ok=True)
         log = output.with_name(f"{w.name}.py-spy.log")
         with open(log, "wb") as fh:
             proc = subprocess.Popen(
@@ -233,12 +243,12 @@ class Profiler:
                 if pid != self.root and cmd == _parent_cmdline(pid):
                     continue  # forked, not yet exec'd (its name is its parent's)
                 self._seen.add(pid)
-                if process_name(cmd) == SCHEDULE and self.phase == "startup":
-                    self._switch("mission")
+                if process_name(cmd) == SCHEDULE and not is_mission(self.phase):
+                    self._switch(_next_phase(self.phase_start_s, "mission"))
                 self._attach(pid, cmd)
-            schedule = [w for w in self.watched.values() if w.name == SCHEDULE]
-            if self.phase == "mission" and schedule and not schedule[0].alive:
-                self._switch("winddown")
+            schedule = [w for w in self.watched.values() if w.name.startswith(SCHEDULE)]
+            if is_mission(self.phase) and not any(w.alive for w in schedule):
+                self._switch(_next_phase(self.phase_start_s, "winddown"))
             if tick % 5 == 0:  # CPU every 5th scan: the scan is what must be quick
                 for w in self.watched.values():
                     self._sample_cpu(w, now_s)
@@ -322,7 +332,7 @@ def run_profiled(
             proc.kill()
         watched = profiler.stop()
     starts = profiler.phase_start_s
-    bounds = [p for p in (*PHASES, "end") if p in starts]
+    bounds = list(starts)  # the phases in order, then "end"
     result: dict[str, Any] = {
         "method": method, "seed": seed, "minutes": minutes, "exit_code": proc.returncode,
         "run_wall_s": round(time.perf_counter() - t0, 2), "rate_hz": rate, "pyspy_nice": nice,
@@ -340,13 +350,17 @@ def run_profiled(
             "cpu_s_logged": logged_cpu.get(w.name),
             "phases": {},
         }
-        for k, spy in enumerate(w.spies):
-            end = w.spies[k + 1].phase if k + 1 < len(w.spies) else "end"
+        for spy in w.spies:
+            end = bounds[bounds.index(spy.phase) + 1]
             cpu_end = w.cpu_at_phase.get(end, (w.cpu_s, w.threads_cpu_s))
-            entry["phases"][spy.phase] = _phase_entry(
-                w, spy, starts[spy.phase], starts.get(end, starts["end"]), cpu_end)
+            entry["phases"][spy.phase] = _phase_entry(w, spy, starts[spy.phase], starts[end],
+                                                      cpu_end)
         processes[w.name] = entry
     result["processes"] = processes
+    health = run_dir / "health.json"
+    events = json.loads(health.read_text()).get("events", []) if health.exists() else []
+    # a restart makes the profile one of a recovered mission (and resets the evaluator's wall)
+    result["restarts"] = [e for e in events if e.get("event") == "restarted"]
     result["pyspy_cpu_s"] = round(sum(s.cpu_s for w in watched for s in w.spies), 2)
     report_path = run_dir / "report.json"
     if not report_path.exists():
@@ -421,6 +435,9 @@ def run(argv: list[str] | None = None) -> dict[str, Any]:
     procs = mission["processes"].values()
     figures = {
         "mission_wall_s": mission["mission_wall_s"],
+        "schedule_wall_s": round(sum(
+            s for p, s in mission["phase_wall_s"].items() if is_mission(p)), 2),
+        "restarts": len(mission["restarts"]),
         "run_wall_s": mission["run_wall_s"],
         "phase_wall_s": mission["phase_wall_s"],
         "images": mission["images"],
@@ -443,8 +460,9 @@ def run(argv: list[str] | None = None) -> dict[str, Any]:
         "profiled_mission_wall_over_floor_by_sim_seconds": ratio(
             mission["mission_wall_s"], render_s + drive_rtf_s, "<= 1.25"),
     }
-    in_mission = {name: p["phases"]["mission"] for name, p in mission["processes"].items()
-                  if "mission" in p["phases"]}
+    in_mission = {name if phase == "mission" else f"{name} [{phase}]": entry
+                  for name, p in mission["processes"].items()
+                  for phase, entry in p["phases"].items() if is_mission(phase)}
     details = {
         "mission": mission,
         "core": core,
@@ -453,6 +471,9 @@ def run(argv: list[str] | None = None) -> dict[str, Any]:
         "idle_categories": sorted(stacks.IDLE),
         "out": str(out),
     }
+    if mission["restarts"]:
+        print(f"bench profile: {len(mission['restarts'])} restarts (health.json): a recovered "
+              "mission, and the evaluator's wall_s is since its last start", file=sys.stderr)
     result = report("profile", figures, raw, ratios, details)
     result["command"] = " ".join(["python -m deploy.bench profile", *(argv or [])])
     (out / "summary.json").write_text(json.dumps(result, indent=1, default=float) + "\n")

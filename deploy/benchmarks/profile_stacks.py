@@ -40,9 +40,13 @@ class Rule:
     file: str
     name: str = ""
     where: str = "any"
+    pattern: re.Pattern[str] = dataclasses.field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "pattern", re.compile(self.name))
 
     def matches(self, frame: Frame) -> bool:
-        return self.file in frame[1] and re.search(self.name, frame[0]) is not None
+        return self.file in frame[1] and self.pattern.search(frame[0]) is not None
 
 
 SIM = "sim_bridge/simulation.py"
@@ -141,14 +145,19 @@ def _largest(seconds_of: dict[str, float], top: int) -> list[tuple[str, float]]:
 
 def summarise_samples(samples: Iterable[Sample], top: int = 15) -> dict[str, Any]:
     """Seconds by category (``other Python`` also by the project file it ran in), busy (not
-    `IDLE`) seconds, and the top functions by own and by total time of weighted samples."""
+    `IDLE`) seconds, and the top functions by own and by total time of weighted samples.
+    Each distinct stack is classified once (a mission has millions of samples, mostly the
+    same few idle stacks)."""
+    weight_of: dict[tuple[Frame, ...], float] = defaultdict(float)
+    for stack, weight in samples:
+        weight_of[tuple(stack)] += weight
     by_cat: dict[str, float] = defaultdict(float)
     own: dict[str, float] = defaultdict(float)
     total: dict[str, float] = defaultdict(float)
     cat_of_own: dict[str, dict[str, float]] = defaultdict(lambda: defaultdict(float))
     other: dict[str, float] = defaultdict(float)
     seconds = 0.0
-    for stack, weight in samples:
+    for stack, weight in weight_of.items():
         seconds += weight
         cat = classify(stack)
         by_cat[cat] += weight
