@@ -32,12 +32,12 @@ def test_the_replay_role_publishes_what_the_services_publish_and_serves_their_qu
 
 def test_the_replay_role_is_known_only_to_a_replay_router() -> None:
     names = {s["id"] for s in acl_config(["r1"])["subjects"]}
-    assert "replay" not in names and "replay" not in roles()
+    assert "replay.r1" not in names and "replay" not in roles()
     config = acl_config(["r1"], extra={"replay": replay_role()})
-    rules = {r["id"]: r for r in config["rules"]}
-    assert "rover/r1/truth/images" in rules["replay:ingress:put"]["key_exprs"]
-    assert "rover/r1/truth/rocks" in rules["replay:ingress:reply"]["key_exprs"]
-    assert "rover/r1/health/*" in rules["replay:ingress:put"]["key_exprs"]  # heartbeats replayed
+    rules = {r["id"]: r for r in config["rules"]}  # one subject per role and rover (issue 28)
+    assert "rover/r1/truth/images" in rules["replay.r1:ingress:put"]["key_exprs"]
+    assert "rover/r1/truth/rocks" in rules["replay.r1:ingress:reply"]["key_exprs"]
+    assert "rover/r1/health/*" in rules["replay.r1:ingress:put"]["key_exprs"]  # heartbeats
 
 
 def test_a_recording_read_back_for_replay(tmp_path) -> None:
