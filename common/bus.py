@@ -15,7 +15,9 @@ from the loop.
   service never dies of a bad request and its state is whatever the handler left (handlers
   validate before they mutate).
 - `Bus.request` sends a query and returns the decoded reply or raises `RequestTimeout`,
-  `NoResponder` or `RemoteError` (with the remote code and reason).
+  `NoResponder` or `RemoteError` (with the remote code and reason). It takes the reply only
+  from the session that holds the serving role's claim (`ClaimBook`, issue 28 item 4): a
+  second session with the role's key is ignored and alarmed (`Bus.alarms`).
 
 Sessions are always closed (`async with Bus(...)`), since an open session's threads keep the
 interpreter from exiting.
