@@ -125,7 +125,8 @@ class MissionConfig(BaseModel):
         5, ge=1, le=50, description="camera steps T per sweep, bl-eto and random [-]"
     )
     fixed_pitch_deg: float = Field(
-        -25.0, ge=PITCH_MIN_DEG, le=PITCH_MAX_DEG, description="pitch of the fixed camera [deg]"
+        0.0, ge=PITCH_MIN_DEG, le=PITCH_MAX_DEG,
+        description="pitch of the fixed camera [deg] (paper: the default orientation (0, 0))",
     )
     random_camera: Literal["uniform", "sphere", "walk"] = Field(
         "uniform",
@@ -139,16 +140,16 @@ class MissionConfig(BaseModel):
         description="random camera yaw in (-limit, limit): the non-occluded range [deg]",
     )
     random_pitch_min_deg: float = Field(
-        PITCH_MIN_DEG,
+        -80.0,
         ge=PITCH_MIN_DEG,
         le=PITCH_MAX_DEG,
-        description="random camera pitch lower bound (default: the mast's) [deg]",
+        description="random camera pitch lower bound (default: the fine planner's) [deg]",
     )
     random_pitch_max_deg: float = Field(
-        PITCH_MAX_DEG,
+        20.0,
         ge=PITCH_MIN_DEG,
         le=PITCH_MAX_DEG,
-        description="random camera pitch upper bound (default: the mast's) [deg]",
+        description="random camera pitch upper bound (default: the fine planner's) [deg]",
     )
     random_walk_step_deg: float = Field(
         40.0,

@@ -27,6 +27,14 @@ from tests.support.fake_rover import FakeRover
 
 DIGITS = 6
 
+#: The MissionConfig defaults the traces were recorded with, before the code's defaults became
+#: deploy/mission.toml's (issue 31): a trace pins the schedule's logic, not the defaults.
+RECORDED_WITH: dict[str, Any] = {
+    "fixed_pitch_deg": -25.0,
+    "random_pitch_min_deg": -90.0,
+    "random_pitch_max_deg": 90.0,
+}
+
 #: name -> (MissionConfig fields, FakeRover arguments).
 SCENARIOS: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
     "bl-eto": (
@@ -120,7 +128,7 @@ def rounded(value: Any) -> Any:
 
 async def _run(config: dict[str, Any], fake: dict[str, Any]) -> dict[str, Any]:
     rover = FakeRover(**fake)
-    done = await Mission(rover, MissionConfig(**config), TimeModel()).run()
+    done = await Mission(rover, MissionConfig(**{**RECORDED_WITH, **config}), TimeModel()).run()
     timed = zip(rover.calls, rover.call_times, strict=True)
     return rounded(
         {

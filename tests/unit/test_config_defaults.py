@@ -27,9 +27,7 @@ MISSION, PAPER = DEPLOY / "mission.toml", DEPLOY / "paper.toml"
 #: Defaults that still differ from mission.toml's values, in services/executive/schedule.py
 #: (`MissionConfig`, another session's file; issue 31 reports them). Settling one makes
 #: `test_a_default_config_is_the_default_missions` fail until its entry goes.
-KNOWN_DEPARTURES: dict[str, set[str]] = {
-    "executive": {"fixed_pitch_deg", "random_pitch_min_deg", "random_pitch_max_deg"},
-}
+KNOWN_DEPARTURES: dict[str, set[str]] = {}
 
 
 def _service_classes() -> list[type[Service]]:

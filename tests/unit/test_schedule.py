@@ -431,7 +431,7 @@ def test_executive_config_defaults_and_overrides() -> None:
     )
     assert config.method == "random" and config.end_s == 1800.0 and config.seed == 3
     assert config.timeouts.drive == 60.0 and config.images_per_sweep == 5
-    assert config.fixed_pitch_deg == -25.0 and config.time_model.coarse_plan_s == 6.0
+    assert config.fixed_pitch_deg == 0.0 and config.time_model.coarse_plan_s == 6.0
     own = set(ExecutiveConfig.model_fields) - set(ServiceConfig.model_fields)
     for name in own:
         assert ExecutiveConfig.model_fields[name].description, f"{name} has no description"
