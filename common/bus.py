@@ -773,7 +773,9 @@ class Bus:
         keys no service of the table serves). Every queryable gets the query; a reply counts
         only if zenoh says it comes from the session this bus trusts for the role
         (`ClaimBook.trusted`): a second session holding the role's key is ignored and
-        reported in `alarms` (issue 28, item 4).
+        reported in `alarms` (issue 28, item 4). The first request to a role also waits for
+        the first look at its claims (`ClaimBook.ready`, 0.3 s to 2.3 s) before it is sent;
+        ``timeout`` runs from the sending.
         """
         if holder == AUTO:
             served = serving_identity(key)
@@ -1094,6 +1096,7 @@ class ClaimBook:
         self._ready = asyncio.Event()
         self._changed = asyncio.Event()
         self._events = 0  # claims heard by the subscription
+        self._looking: asyncio.Future[None] | None = None
         self._inbox = _Inbox(bus.loop)
         self._sub = bus.session.liveliness().declare_subscriber(
             pattern,
@@ -1104,9 +1107,16 @@ class ClaimBook:
         bus._closables.append(self)
 
     async def ready(self) -> None:
-        """Until the present claims are known (a liveliness query, then the subscription)."""
+        """Until the present claims are known (a liveliness query, then the subscription's
+        history); callers at once share one look and resume in the order they came, so
+        requests queued behind the first look are sent in the order they were made."""
         if self._ready.is_set():
             return
+        if self._looking is None:
+            self._looking = self._bus._spawn(self._look())
+        await asyncio.shield(self._looking)
+
+    async def _look(self) -> None:
         try:
             present = await self._bus.alive(self.pattern, timeout=2.0)
         except TimeoutError:
