@@ -98,7 +98,7 @@ async def test_classifies_rendered_rocks_and_publishes_detections(bus: Bus, star
         reply = await bus.request(keys.classify, _image(cap, f"img-{kind}"), Classification)
         assert reply.label == kind, (reply.probabilities, proc.log())
         assert reply.confidence >= 0.6 and sum(reply.probabilities) == pytest.approx(1.0)
-        assert reply.inference_ms > 0.0  # a measured figure; its size is a benchmark's (no timing in tests)
+        assert reply.inference_ms > 0.0  # measured; how fast is a benchmark's question
         det = reply.detection
         assert det is not None and det.label == kind and det.image_id == f"img-{kind}"
         assert det.position is not None
