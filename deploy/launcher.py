@@ -14,7 +14,8 @@ hangs zenoh sessions) in its own process group, and then keeps it alive:
   with a marker and escapes control characters before they reach a terminal;
 - **health**: each service publishes a heartbeat from its event loop (`common.service`); one
   that falls silent for ``watchdog_s`` while its process still exists (frozen with SIGSTOP,
-  or a blocked loop) is killed with SIGKILL and restarted;
+  or a blocked loop) is killed with SIGKILL and restarted; one whose log said it is stopping
+  has ``EXIT_GRACE_S`` to exit first (its beats stop on purpose);
 - **restarts** follow the policy with an exponential back-off (``restart_delay_s`` doubling up
   to ``restart_max_delay_s``); ``max_restarts`` counts the restarts since the process last ran
   for ``stable_s``, so a service that crashes once an hour is never given up;
@@ -63,6 +64,14 @@ REPO = Path(__file__).resolve().parent.parent
 #: The line a service's bus logs when its session opens (`common.bus.Bus.open`): its zenoh id
 #: and identity. The launcher vouches for that session to the services it starts later.
 SESSION_LINE = re.compile(r" bus: session (?P<zid>[0-9a-f]{1,32}) as (?P<who>\S+)$")
+
+#: The lifecycle line a service logs on its way out (`common.service.Service.serve_forever`):
+#: its heartbeats stop on purpose from then on, while it closes its session and exits.
+STOPPING_LINE = re.compile(r" (?P<name>\w+): stopping$")
+#: How long a service that said it is stopping may take to exit before the watchdog calls it
+#: hung [s] (under heavy load closing a zenoh session took longer than a watchdog period, and
+#: the watchdog killed services that had already written their results).
+EXIT_GRACE_S = 30.0
 
 #: Longest log line kept [bytes]; the rest of a longer line is replaced by a marker.
 MAX_LINE = 8192
@@ -157,6 +166,7 @@ class Child:
     last_beat: float | None = None  # monotonic; None until the first heartbeat of this run
     alarm: str = ""  # the last alarm its heartbeat carried (e.g. refused clock ticks)
     zid: str = ""  # its bus session of this run, from its log (`SESSION_LINE`)
+    stopping_at: float | None = None  # monotonic; when its log said "stopping" this run
     failed: bool = False
     finished: bool = False
     exits: list[int] = field(default_factory=list)
@@ -288,7 +298,7 @@ class Supervisor:
 
     async def _spawn(self, child: Child) -> None:
         """Start ``child`` behind `deploy.guard` (it gets SIGTERM if this process dies)."""
-        child.zid = ""
+        child.zid, child.stopping_at = "", None
         child.proc = await asyncio.create_subprocess_exec(
             *guarded([*child.argv, *self.vouched_args(child)]),
             stdin=asyncio.subprocess.DEVNULL,
@@ -321,6 +331,10 @@ class Supervisor:
                         found = SESSION_LINE.search(line)
                         if found:
                             child.zid = found["zid"]
+                    if child.stopping_at is None:
+                        going = STOPPING_LINE.search(line)
+                        if going and going["name"] == child.spec.name:
+                            child.stopping_at = time.monotonic()
                     child.tail.append(line)
                     fh.write(line + "\n")
                     if self.echo:
@@ -389,11 +403,15 @@ class Supervisor:
         log.error("%s: %s", name, text)
 
     def silent(self, child: Child, now: float) -> float | None:
-        """Seconds since ``child``'s last heartbeat if it counts as hung, else None."""
+        """Seconds since ``child``'s last heartbeat if it counts as hung, else None. A child
+        whose log said it is stopping counts only once ``EXIT_GRACE_S`` have passed since."""
         if not child.spec.heartbeat or child.last_beat is None or child.proc is None:
             return None
         if child.proc.returncode is not None:
             return None
+        if child.stopping_at is not None:
+            going = now - child.stopping_at
+            return going if going > EXIT_GRACE_S else None
         quiet = now - child.last_beat
         return quiet if quiet > child.spec.watchdog_s else None
 

@@ -72,3 +72,25 @@ def test_the_launcher_vouches_for_the_sessions_it_read_in_its_children_s_logs(tm
     assert sup.vouched_args(server) == []  # not its own
     server.proc = types.SimpleNamespace(returncode=1)  # type: ignore[assignment]
     assert sup.vouched_args(caller) == []  # it exited: its session is gone
+
+
+def test_a_service_on_its_way_out_is_not_called_hung_until_its_exit_grace_ends(tmp_path) -> None:
+    """Its heartbeats stop on purpose once it logs ``stopping``: the watchdog waits
+    ``EXIT_GRACE_S`` before calling it hung, and only its own ``stopping`` line counts."""
+    import types
+
+    from deploy.launcher import EXIT_GRACE_S, STOPPING_LINE, ServiceSpec, Supervisor
+
+    going = STOPPING_LINE.search("12:54:54.895 INFO    evaluator: stopping")
+    assert going is not None and going["name"] == "evaluator"
+    assert STOPPING_LINE.search("12:54:54.921 INFO    evaluator: stopped (1.0 s wall)") is None
+    assert STOPPING_LINE.search("evaluator: stopping the figures early") is None
+    sup = Supervisor(tmp_path, echo=False)
+    child = sup.add(ServiceSpec(name="evaluator", module="e", watchdog_s=3.0), ["e"])
+    child.proc = types.SimpleNamespace(returncode=None)  # type: ignore[assignment]
+    child.last_beat = 100.0
+    assert sup.silent(child, 104.0) == 4.0  # silent past watchdog_s: hung
+    child.stopping_at = 101.0
+    assert sup.silent(child, 104.0) is None  # said it is stopping: not hung
+    assert sup.silent(child, 101.0 + EXIT_GRACE_S) is None
+    assert sup.silent(child, 102.0 + EXIT_GRACE_S) == 1.0 + EXIT_GRACE_S  # and never exited
