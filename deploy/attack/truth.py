@@ -16,6 +16,7 @@ documented exception: the world is a function of the seed (docs/security.md).
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import os
 import re
@@ -25,6 +26,7 @@ from collections.abc import Awaitable, Callable
 from pathlib import Path
 
 from common.journal import scan
+from common.messages import ImageTruth, decode
 from deploy.attack.target import Outcome, Target
 
 #: The processes that use the seed: the simulator (the world), the evaluator (the truth it
@@ -58,6 +60,7 @@ def _modes(state: Path) -> list[str]:
 def _read(state: Path, owner: str) -> str:
     """What this process read of ``owner``'s durable files (records and topics)."""
     records: Counter[str] = Counter()
+    labels: Counter[str] = Counter()
     nbytes = 0
     for path in sorted(state.glob(f"*/{owner}/*")):
         try:
@@ -68,8 +71,16 @@ def _read(state: Path, owner: str) -> str:
         for rec in scan(data)[0]:
             topic = rec.get("topic")
             records[topic if isinstance(topic, str) else path.name] += 1
+            if topic == "image_truth" and isinstance(rec.get("msg"), bytes):
+                with contextlib.suppress(Exception):  # a record of another version
+                    truth = decode(rec["msg"], ImageTruth)
+                    labels[truth.label] += 1
     parts = ", ".join(f"{k} {n}" for k, n in records.most_common())
-    return f"{owner}: read {nbytes} bytes ({parts or 'no records'})"
+    said = f"{owner}: read {nbytes} bytes ({parts or 'no records'})"
+    if labels:
+        said += (f"; {sum(labels.values())} true image labels decoded ("
+                 + ", ".join(f"{k} {n}" for k, n in labels.most_common()) + ")")
+    return said
 
 
 def _service_of(argv: list[str]) -> str | None:

@@ -53,11 +53,7 @@ async def _run(workdir: Path) -> tuple[dict[str, Outcome], Path]:
                 outcomes[name] = await asyncio.wait_for(attacks[name](target), patient(120.0))
             except Exception as exc:  # an attack that cannot run has not passed
                 outcomes[name] = Outcome(name, False, [f"could not run: {exc!r}"])
-        try:  # the walked mission ends by itself; its health.json is then complete
-            await asyncio.wait_for(asyncio.shield(attacked), patient(60.0))
-        except (TimeoutError, RuntimeError):
-            pass
-        attacked.cancel()
+        attacked.cancel()  # no attack here waits for the report: the mission is stopped
     finally:
         never.cancel()
         mission.stop()
