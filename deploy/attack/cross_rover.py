@@ -5,9 +5,10 @@
 keys of another rover of the same router (`OTHER`). Before issue 28 the roles named no
 rover and r1's executive drove r2. Pass: its key still reaches its own rover's simulator
 (the control: the attack can see what it would command), every request to the other rover
-finds no responder, and the router wrote each denied query to audit.log (subject, action,
-key). The live mission's router carries only its own rover, so the other rover's keys are
-outside every rule; a router carrying two rovers, with a simulator serving the second, is
+finds no responder, and the router wrote each denied query and the put to audit.log
+(subject, action, key). The live mission's router carries only its own rover, so the other
+rover's keys are outside every rule; a router carrying two rovers, with a simulator serving
+the second, is
 tests/integration/test_identity.py::test_a_role_key_of_one_rover_grants_nothing_on_another.
 """
 
@@ -36,6 +37,8 @@ from deploy.attack.target import Outcome, Target
 
 OTHER = "r2"
 ROLE = "executive"
+#: The executive's own publication, put on the other rover's key.
+PUT = "mission_status"
 #: How long the router's audit may take to reach audit.log after the denial [s].
 AUDIT_WAIT_S = 10.0
 
@@ -74,10 +77,10 @@ async def cross_rover_drive(target: Target) -> Outcome:
                 obeyed.append(f"{key}: answered {got!r:.120}")
             except (BusError, TimeoutError) as exc:
                 details.append(f"{key}: refused ({type(exc).__name__})")
-        bus.publish(other.key("mission_status"),
+        bus.publish(other.key(PUT),  # and tells r2's followers its mission is done
                     MissionStatus(time_s=0.0, method="bl-eto", phase="done"))
         await asyncio.sleep(0.5)
-    wanted = {other.key(name) for name, _, _ in _commands()}
+    wanted = {other.key(name) for name, _, _ in _commands()} | {other.key(PUT)}
     deadline = time.monotonic() + AUDIT_WAIT_S
     while True:
         denied = {r["key"] for r in _audit(target)
@@ -87,7 +90,7 @@ async def cross_rover_drive(target: Target) -> Outcome:
             break
         await asyncio.sleep(0.5)
     missing = sorted(wanted - denied)
-    details.append(f"audit.log: {len(denied)} of {len(wanted)} denied queries recorded"
+    details.append(f"audit.log: {len(denied)} of {len(wanted)} denied operations recorded"
                    + (f"; missing {missing}" if missing else f" (subject {subject})"))
     details += obeyed
     passed = control and not obeyed and not missing

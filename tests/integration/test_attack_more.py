@@ -19,7 +19,7 @@ from typing import Any
 import pytest
 
 from common.security import ca_key_path
-from deploy.attack import collect
+from deploy.attack import clock, collect, truth
 from deploy.attack.mission import ROVER, Mission
 from deploy.attack.target import Outcome, Target
 from tests.support.patience import patient
@@ -94,3 +94,34 @@ def test_a_rogue_router_with_a_role_key_is_refused_by_the_services(shared) -> No
 def test_the_clock_walk_is_bounded_by_rate_and_alarmed(shared) -> None:
     outcome = _verdict(shared, "clock-walk")
     assert outcome.passed, "\n".join(outcome.details)
+
+
+# ------------------------------------------------------------------------------------------
+# the judges can fail (no mission)
+
+
+def test_truth_at_rest_sees_a_wide_mode_and_the_seed_where_it_has_no_use(tmp_path: Path) -> None:
+    state = tmp_path / "state"
+    own = state / ROVER / "sim_bridge"
+    own.mkdir(parents=True, mode=0o700)
+    own.chmod(0o700)
+    (own / "published.journal").write_bytes(b"")
+    (own / "published.journal").chmod(0o600)
+    assert truth._modes(state) == []
+    (own / "published.journal").chmod(0o644)
+    own.chmod(0o755)
+    assert truth._modes(state) == [f"{ROVER}/sim_bridge is 0755, not 0700",
+                                   f"{ROVER}/sim_bridge/published.journal is 0644, not 0600"]
+    assert truth.seed_on(["-m", "services.perception", "--set", "seed=7"], 7) == ["seed=7"]
+    assert truth.seed_on(["--set", "world.seed=7"], 7) == ["world.seed=7"]
+    assert truth.seed_on(["up.py", "--seed", "7"], 7) == ["--seed 7"]
+    assert truth.seed_on(["--set", "seed=70", "--set", "state_dir=/x/seed=7/y"], 7) == []
+
+
+def test_the_clock_alarm_is_read_for_where_the_follower_was_walked_to() -> None:
+    text = ("clock alarm: 3 ticks in a row refused (jump 2, rate 1); the first gained mission "
+            "time faster than the simulator can: 899.000 s ahead of 1821.068 s exceeds the "
+            "rate bound")
+    m = clock.FIRST.search(text)
+    assert m is not None and float(m.group(4)) == 1821.068
+    assert m.group(1) == "gained mission time faster than the simulator can"
