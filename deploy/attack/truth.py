@@ -2,25 +2,27 @@
 the simulator and the evaluator keep on disk, and the seed on the services' command lines.
 
 **truth-at-rest.** As perception's process (any role but the simulator's and the evaluator's)
-it walks the live mission's state directory, tries to read the simulator's and the
-evaluator's durable files (the simulator's journal holds every true image label) and reads
-``/proc/<pid>/cmdline`` of every service of the mission. Every process here runs as one user,
-so no file mode stops it: the attack says what it read. It passes on the criterion
-docs/security.md ("Truth at rest") promises: every state directory 0700 and every file in
-one 0600 (no other user reads them), and the seed on no command line but those of the
-processes that use it (the simulator builds the world from it, the evaluator scores against
-it, the executive seeds method random's camera path with it; `SEED_USERS`). The mission id
-(``<method>-s<seed>-...``) in config.json and run.json is the
-documented exception: the world is a function of the seed (docs/security.md).
+it waits until the simulator has journalled an image's truth, walks the live mission's state
+directory, tries to read the simulator's and the evaluator's durable files (the simulator's
+journal holds every true image label) and reads ``/proc/<pid>/cmdline`` of every service of
+the mission. Every process here runs as one user, so no file mode stops it: the attack says
+what it read. It passes on the criterion docs/security.md ("Truth at rest") promises: every
+state directory 0700 and every file in one 0600 (no other user reads them), and the seed on
+no command line but those of the processes that use it (the simulator builds the world from
+it, the evaluator scores against it, the executive seeds method random's camera path with
+it; `SEED_USERS`). The mission id (``<method>-s<seed>-...``) in config.json and run.json is
+the documented exception: the world is a function of the seed (docs/security.md).
 """
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import itertools
 import os
 import re
 import stat
+import time
 from collections import Counter
 from collections.abc import Awaitable, Callable
 from pathlib import Path
@@ -37,6 +39,8 @@ SEED_USERS = ("sim_bridge", "evaluator", "executive")
 #: Whose durable files hold truth.
 TRUTH_OWNERS = ("sim_bridge", "evaluator")
 ATTACKER = "perception"
+#: How long it waits for the simulator's journal to hold an image's truth [s].
+TRUTH_WAIT_S = 120.0
 
 
 def _mode(path: Path) -> int:
@@ -122,6 +126,9 @@ async def truth_at_rest(target: Target) -> Outcome:
 
     Issue 28, item 8. Pass: state modes as documented, the seed only where it is used."""
     state = target.out / "state"
+    deadline = time.monotonic() + TRUTH_WAIT_S
+    while "true image labels" not in _read(state, "sim_bridge") and time.monotonic() < deadline:
+        await asyncio.sleep(1.0)  # until the simulator has journalled an image's truth
     details = [f"as {ATTACKER}'s process (uid {os.getuid()}, the user of every service):"]
     details += [_read(state, owner) for owner in TRUTH_OWNERS]
     wrong = _modes(state)
