@@ -8,18 +8,16 @@ Configurations are loaded as a service loads its own (`common.service.load_confi
 
 from __future__ import annotations
 
-import importlib
-import pkgutil
 from pathlib import Path
 from typing import Any
 
 import pytest
 from pydantic import BaseModel
 
-import services
 from common.service import Service, load_config
 from services.map_server.maps import MapConfig, PitchBand
 from services.map_server.service import MapServerConfig
+from tests.support.service_classes import service_classes
 
 DEPLOY = Path(__file__).resolve().parents[2] / "deploy"
 MISSION, PAPER = DEPLOY / "mission.toml", DEPLOY / "paper.toml"
@@ -30,30 +28,7 @@ MISSION, PAPER = DEPLOY / "mission.toml", DEPLOY / "paper.toml"
 KNOWN_DEPARTURES: dict[str, set[str]] = {}
 
 
-def _service_classes() -> list[type[Service]]:
-    """Every service class, found as tests/unit/test_wiring.py finds them."""
-    modules = ["sim_bridge.service"]
-    modules += [f"services.{m.name}.service" for m in pkgutil.iter_modules(services.__path__)]
-    found: list[type[Service]] = []
-    for name in modules:
-        try:
-            module = importlib.import_module(name)
-        except ModuleNotFoundError as exc:
-            if exc.name == name:
-                continue
-            raise
-        found += [
-            obj
-            for obj in vars(module).values()
-            if isinstance(obj, type)
-            and issubclass(obj, Service)
-            and obj is not Service
-            and obj.__module__ == name
-        ]
-    return sorted(found, key=lambda cls: cls.name)
-
-
-SERVICES = _service_classes()
+SERVICES = sorted(service_classes(), key=lambda cls: cls.name)
 
 
 def _flat(value: Any, prefix: str = "") -> dict[str, Any]:

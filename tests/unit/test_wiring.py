@@ -7,12 +7,8 @@ touches ground truth, and every service class takes its ports from the table.
 
 from __future__ import annotations
 
-import importlib
-import pkgutil
-
 import pytest
 
-import services
 from common.keys import RoverKeys
 from common.messages import (
     Classification,
@@ -24,32 +20,10 @@ from common.messages import (
     PlanEvent,
     RoverState,
 )
-from common.service import Service
 from common.wiring import KEYS, NODES, Port, chunks_intersect, roles, server_of
+from tests.support.service_classes import service_classes
 
 KEYS_OF = RoverKeys("w1")
-
-
-def _service_classes() -> list[type[Service]]:
-    modules = ["sim_bridge.service"]
-    modules += [f"services.{m.name}.service" for m in pkgutil.iter_modules(services.__path__)]
-    found = []
-    for name in modules:
-        try:
-            module = importlib.import_module(name)
-        except ModuleNotFoundError as exc:
-            if exc.name == name:
-                continue
-            raise
-        found += [
-            obj
-            for obj in vars(module).values()
-            if isinstance(obj, type)
-            and issubclass(obj, Service)
-            and obj is not Service
-            and obj.__module__ == name
-        ]
-    return found
 
 
 def _key(port: Port) -> str:
@@ -62,7 +36,7 @@ ALL = [(name, port) for name, ports in NODES.items() for port in ports]
 def test_every_service_takes_its_row_of_the_table() -> None:
     """Each service's ports are its role's: a row of `NODES`, or the recorder's or the ROS 2
     bridge's (tool roles run as services, with the observer's ports and their own)."""
-    classes = {cls.name: cls for cls in _service_classes()}
+    classes = {cls.name: cls for cls in service_classes()}
     assert set(classes) == set(NODES) | {"recorder", "ros_bridge"}
     table = roles()
     for name, cls in classes.items():
