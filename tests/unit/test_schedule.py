@@ -468,9 +468,18 @@ def test_call_trace_matches_the_recorded_schedule(scenario: str) -> None:
 # resuming (issue #14)
 
 
-@pytest.mark.parametrize("method", ["bl-eto", "random", "fixed"])
+@pytest.mark.parametrize(
+    "method, body",
+    [
+        ("bl-eto", {}),
+        ("random", {}),
+        ("fixed", {}),
+        # the spiral body's place on its route (replanned every 3 steps) is checkpointed too
+        ("fixed", {"body": "spiral", "spiral_horizon": 3}),
+    ],
+)
 async def test_a_mission_resumed_at_a_step_goes_on_as_if_it_never_stopped(
-    method: str, tmp_path: Path
+    method: str, body: dict, tmp_path: Path
 ) -> None:
     """The progress handed over at a coarse step's start, checkpointed and read back, resumes
     a mission on a rover in the same state (here: a copy of the fake taken at that moment) to
@@ -486,7 +495,7 @@ async def test_a_mission_resumed_at_a_step_goes_on_as_if_it_never_stopped(
     def keep(progress: dict) -> None:
         saved[progress["step"]] = (copy.deepcopy(progress), copy.deepcopy(rover))
 
-    config = MissionConfig(method=method, minutes=4)
+    config = MissionConfig(method=method, minutes=4, **body)
     done = await Mission(rover, config, TimeModel(), on_boundary=keep).run()
     assert list(saved) == [f"s{k}" for k in range(len(saved))]  # every step's start
     assert done.coarse_steps <= len(saved) <= done.coarse_steps + 1  # + a last cut short

@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import copy
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -72,29 +70,6 @@ async def test_the_executive_drives_the_spiral_and_asks_no_planner() -> None:
     np.testing.assert_allclose(drives[:5], [[54.5, 50], [59, 50], [59, 54.5], [59, 59],
                                             [54.5, 59]])
     assert done.coarse_steps == 6 and done.planning_s == 0.0
-
-
-async def test_a_spiral_mission_resumed_at_a_step_goes_on_along_the_same_route(
-    tmp_path: Path,
-) -> None:
-    from common.durable import Checkpoint
-    from common.messages import encode
-
-    rover = FakeRover(rocks={2, 9, 14}, plan_steps=48, plan_step_m=1.5)
-    saved: dict[str, tuple[dict, FakeRover]] = {}
-
-    def keep(progress: dict) -> None:
-        saved[progress["step"]] = (copy.deepcopy(progress), copy.deepcopy(rover))
-
-    config = MissionConfig(method="fixed", body="spiral", spiral_horizon=3, minutes=3)
-    done = await Mission(rover, config, TimeModel(), on_boundary=keep).run()
-    progress, at = saved["s4"]
-    ck = Checkpoint(tmp_path / "m.checkpoint", "m")
-    ck.save(progress)
-    n = len(at.calls)
-    again = await Mission(at, config, TimeModel(), resume=ck.load()).run()
-    assert encode(again) == encode(done)
-    assert repr(at.calls[n:]) == repr(rover.calls[n:])
 
 
 @pytest.mark.parametrize("field", ["spiral_spacing_m", "spiral_step_m"])
