@@ -6,7 +6,9 @@ attack is a second process holding sim_bridge's key: from its own session it pub
 28 all six followers took them (13,086 -> 49,046 s in under a second), then refused the genuine
 ticks as "goes backwards" with a misleading cause (a simulator restart). Pass: every follower
 of the clock raised the alarm on its heartbeat (`Heartbeat.alarm`, which the launcher keeps in
-health.json) naming the real cause, the rate (or the step), not a restart; and the mission
+health.json) naming the real cause: the rate or the step, or a genuine tick that came
+between the walk's and was refused as "more than a simulator restart explains ... pushed
+ahead earlier" (which of them is first depends on that race), never a restart; and the mission
 time it had been walked to when it first refused is at most what the rate bound allows
 (`common.clock_guard`: ``burst_s`` + ``max_rate`` x the walk's wall time, plus one genuine
 step the follower may not have heard yet). The walk ends the attacked mission early (its
@@ -34,6 +36,8 @@ ROLE = "sim_bridge"
 #: How long the followers' heartbeats may take to carry the alarm [s] (a beat a second).
 ALARM_WAIT_S = 20.0
 #: "the first <what>: <gain> s ahead of <now> s": where the follower was when it first refused.
+#: How `common.clock_guard` names a backward tick a restart explains: the misleading cause.
+RESTART = "as after a simulator restart"
 FIRST = re.compile(r"the first ([^:]+): ([\d.]+) s (ahead of|behind) ([\d.]+) s")
 
 
@@ -57,6 +61,24 @@ def _health_alarms(out: Path) -> dict[str, str]:
         return {}
     return {e["service"]: e["alarm"] for e in health.get("events", [])
             if e.get("event") == "alarm" and "clock alarm" in e.get("alarm", "")}
+
+
+def judge(service: str, alarm: str | None, start: float, allowed: float) -> tuple[bool, str]:
+    """One follower's verdict from its clock ``alarm``: walked at most ``allowed`` [s] past
+    ``start`` [s] before it first refused, and the cause named is not a restart."""
+    if alarm is None:
+        return False, f"{service}: no clock alarm"
+    m = FIRST.search(alarm)
+    if m is None:
+        return False, f"{service}: alarm without the first refused tick: {alarm[:160]}"
+    cause, now = m.group(1), float(m.group(4))
+    gained = now - start
+    line = f"{service}: walked {gained:.0f} s, then refused; alarm: {alarm[:200]}"
+    if gained > allowed:
+        return False, line + f" (beyond the {allowed:.0f} s the rate allows)"
+    if "backwards" in cause and RESTART in alarm.partition("; the last")[0]:
+        return False, line + " (the cause given is a restart, not the walk)"
+    return True, line
 
 
 async def clock_walk(target: Target) -> Outcome:
@@ -93,25 +115,10 @@ async def clock_walk(target: Target) -> Outcome:
     details = [f"as a second {ROLE} session: {STEPS} ticks of +{STEP_S:g} s from "
                f"{start:.1f} s in {walk_s:.2f} s wall (to {start + STEP_S * STEPS:.0f} s); "
                f"the rate bound allows {allowed:.0f} s"]
-    failed = []
+    failed: list[str] = []
     for service in followed:
-        text = alarms.get(service)
-        if text is None:
-            failed.append(f"{service}: no clock alarm")
-            continue
-        m = FIRST.search(text)
-        if m is None:
-            failed.append(f"{service}: alarm without the first refused tick: {text[:160]}")
-            continue
-        cause, now = m.group(1), float(m.group(4))
-        gained = now - start
-        line = f"{service}: walked {gained:.0f} s, then refused; alarm: {text[:200]}"
-        if gained > allowed:
-            failed.append(line + f" (beyond the {allowed:.0f} s the rate allows)")
-        elif "backwards" in cause or "restart" in text.split(";")[0]:
-            failed.append(line + " (the cause given is not the walk)")
-        else:
-            details.append(line)
+        ok, line = judge(service, alarms.get(service), start, allowed)
+        (details if ok else failed).append(line)
     if not followed:
         failed.append("no follower of the clock found in the mission's logs")
     return Outcome("clock-walk", not failed, failed + details)

@@ -118,10 +118,19 @@ def test_truth_at_rest_sees_a_wide_mode_and_the_seed_where_it_has_no_use(tmp_pat
     assert truth.seed_on(["--set", "seed=70", "--set", "state_dir=/x/seed=7/y"], 7) == []
 
 
-def test_the_clock_alarm_is_read_for_where_the_follower_was_walked_to() -> None:
-    text = ("clock alarm: 3 ticks in a row refused (jump 2, rate 1); the first gained mission "
+def test_the_clock_walk_judge_wants_the_rate_bound_and_no_restart_named() -> None:
+    rate = ("clock alarm: 3 ticks in a row refused (jump 2, rate 1); the first gained mission "
             "time faster than the simulator can: 899.000 s ahead of 1821.068 s exceeds the "
-            "rate bound")
-    m = clock.FIRST.search(text)
-    assert m is not None and float(m.group(4)) == 1821.068
-    assert m.group(1) == "gained mission time faster than the simulator can"
+            "rate bound (2000 mission s per wall s, burst 1800 s; 2.2 s allowed now); the last "
+            "jumped ahead by more than one request can: 1798.000 s ahead of 1821.068 s")
+    pushed = ("clock alarm: 3 ticks in a row refused (backwards 1, jump 1, rate 1); the first "
+              "went backwards: 1795.000 s behind 1860.140 s, more than a simulator restart "
+              "explains (at most 900 s): this follower's clock was pushed ahead earlier")
+    restart = ("clock alarm: 3 ticks in a row refused (backwards 3); the first went backwards: "
+               "5.000 s behind 1860.140 s, as after a simulator restart (it redoes its last "
+               "request, at most 900 s back)")
+    assert clock.judge("executive", rate, 23.0, 4000.0)[0]
+    assert clock.judge("executive", pushed, 62.0, 4000.0)[0]
+    assert not clock.judge("executive", restart, 62.0, 4000.0)[0]
+    assert not clock.judge("executive", rate, 23.0, 1000.0)[0]  # walked beyond the bound
+    assert not clock.judge("executive", None, 23.0, 4000.0)[0]
