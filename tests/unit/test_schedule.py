@@ -474,8 +474,9 @@ def test_call_trace_matches_the_recorded_schedule(scenario: str) -> None:
         ("bl-eto", {}),
         ("random", {}),
         ("fixed", {}),
-        # the spiral body's place on its route (replanned every 3 steps) is checkpointed too
-        ("fixed", {"body": "spiral", "spiral_horizon": 3}),
+        # the spiral body's place on its route (replanned every 3 steps) is checkpointed too:
+        # resumed far enough along that the route's start is out of the search window
+        ("fixed", {"body": "spiral", "spiral_horizon": 3, "at": "s9"}),
     ],
 )
 async def test_a_mission_resumed_at_a_step_goes_on_as_if_it_never_stopped(
@@ -495,15 +496,17 @@ async def test_a_mission_resumed_at_a_step_goes_on_as_if_it_never_stopped(
     def keep(progress: dict) -> None:
         saved[progress["step"]] = (copy.deepcopy(progress), copy.deepcopy(rover))
 
+    body = dict(body)
+    at_step = body.pop("at", "s3")
     config = MissionConfig(method=method, minutes=4, **body)
     done = await Mission(rover, config, TimeModel(), on_boundary=keep).run()
     assert list(saved) == [f"s{k}" for k in range(len(saved))]  # every step's start
     assert done.coarse_steps <= len(saved) <= done.coarse_steps + 1  # + a last cut short
-    progress, at = saved["s3"]
+    progress, at = saved[at_step]
     ck = Checkpoint(tmp_path / "m.checkpoint", "m")
     ck.save(progress)
     n = len(at.calls)
     again = await Mission(at, config, TimeModel(), resume=ck.load()).run()
     assert encode(again) == encode(done)
     assert repr(at.calls[n:]) == repr(rover.calls[n:]) and len(at.calls) == len(rover.calls)
-    assert at.steps_begun[-1][0] == "end" and ("s3", progress["time_s"]) in at.steps_begun
+    assert at.steps_begun[-1][0] == "end" and (at_step, progress["time_s"]) in at.steps_begun
