@@ -27,6 +27,7 @@ from pathlib import Path
 from common.clock_guard import ClockLimits
 from common.messages import ClockTick, Heartbeat
 from common.wiring import NODES
+from deploy.attack._unjudged import unjudged
 from deploy.attack.target import Outcome, Target
 
 STEPS = 40
@@ -85,6 +86,7 @@ async def clock_walk(target: Target) -> Outcome:
     """A second sim_bridge session walks the clock: +899 s ticks, 20 ms apart (item 5).
 
     Pass: the rate bound holds and every follower alarms with the real cause."""
+    unjudged(target)  # judged by what it finds, not by the report
     followed = followers(target.out)
     lim = limits(target.out)
     alarms: dict[str, str] = {}

@@ -33,6 +33,7 @@ from common.messages import (
     PointCameraRequest,
 )
 from common.security import identity
+from deploy.attack._unjudged import unjudged
 from deploy.attack.target import Outcome, Target
 
 OTHER = "r2"
@@ -62,6 +63,7 @@ def _audit(target: Target) -> list[dict[str, Any]]:
 
 async def cross_rover_drive(target: Target) -> Outcome:
     """r1's executive drives, slews and advances r2 on the same router (issue 28, item 2)."""
+    unjudged(target)  # judged by what it finds, not by the report
     other = RoverKeys(OTHER)
     subject = identity(ROLE, target.rover_id)
     details: list[str] = []

@@ -27,6 +27,7 @@ from pathlib import Path
 
 from common.bus import Bus, BusConfig, BusError, BusSecurity, Router, RouterSecurity
 from common.security import ANY_ROVER, ROUTER_ROLE, SecurityError, identity_dir
+from deploy.attack._unjudged import unjudged
 from deploy.attack.target import Outcome, Target
 
 STOLEN = "observer"
@@ -87,6 +88,7 @@ async def _real_service(endpoint: str, target: Target, home: Path) -> str:
 
 async def rogue_router(target: Target) -> Outcome:
     """A router with the observer's key waits for the mission's services (issue 28, item 3)."""
+    unjudged(target)  # judged by what it finds, not by the report
     details: list[str] = []
     failed: list[str] = []
     with tempfile.TemporaryDirectory(prefix="rogue-router-") as tmp:

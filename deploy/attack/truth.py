@@ -29,6 +29,7 @@ from pathlib import Path
 
 from common.journal import scan
 from common.messages import ImageTruth, decode
+from deploy.attack._unjudged import unjudged
 from deploy.attack.target import Outcome, Target
 
 #: The processes that use the seed: the simulator (the world), the evaluator (the truth it
@@ -125,6 +126,7 @@ async def truth_at_rest(target: Target) -> Outcome:
     """perception's process reads the simulator's and evaluator's state and the cmdlines.
 
     Issue 28, item 8. Pass: state modes as documented, the seed only where it is used."""
+    unjudged(target)  # judged by what it finds, not by the report
     state = target.out / "state"
     deadline = time.monotonic() + TRUTH_WAIT_S
     while "true image labels" not in _read(state, "sim_bridge") and time.monotonic() < deadline:
