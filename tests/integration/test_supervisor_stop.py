@@ -30,7 +30,10 @@ def spec(name: str) -> ServiceSpec:
 
 
 async def gone(marker: str, timeout_s: float = 10.0) -> list[int]:
-    deadline = time.monotonic() + timeout_s
+    """The processes with ``marker`` still alive after up to ``timeout_s`` (scaled for a busy
+    machine: a guard that had not yet started Python when its parent died takes its start-up
+    to see it and exit)."""
+    deadline = time.monotonic() + patient(timeout_s)
     while alive_with(marker) and time.monotonic() < deadline:
         await asyncio.sleep(0.05)
     return alive_with(marker)
