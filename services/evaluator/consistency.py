@@ -3,11 +3,13 @@
 Defence in depth behind the access rules (only the executive may publish `MissionDone`, but
 zenoh does not tell a subscriber which session sent a sample, so a process holding the
 executive's key can publish one too): the evaluator counts images (the simulator's
-`ImageTruth`, one per capture), the detections that count (`services.evaluator.evidence`:
-forged ones do not), follows the mission clock, and knows the configured method and
-length. The counts must agree exactly once the messages in flight have landed
-(`may_still_land` says when waiting can still help); there is no tolerance a forger could
-fill. A summary that disagrees is rejected (report.json ``rejected``).
+`ImageTruth`, one per capture), the detections with provenance (`services.evaluator.evidence`
+rules 1-3: a detection of an image the simulator captured, with its hash, that perception
+classified; forged ones without it do not count; those the view rule keeps from scoring do),
+follows the mission clock, and knows the configured method and length. The counts must agree
+exactly once the messages in flight have landed (`may_still_land` says when waiting can still
+help); there is no tolerance a forger could fill. A summary that disagrees is rejected
+(report.json ``rejected``).
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ class Observed:
     """What the evaluator heard itself by the time `MissionDone` arrived."""
 
     images: int
-    detections: int  # those that count (`services.evaluator.evidence.Verdict.scored`)
+    detections: int  # with provenance (`services.evaluator.evidence.Verdict.admitted`)
     clock_s: float
     method: str
     minutes: float

@@ -27,11 +27,15 @@ a margin of 2x and 5x; detections forged on real images (a forger who reads the 
 rocks that a frame held from 20-50 m with 1-10 px visible fall outside them.
 
 Rules 1-3 are the detection's provenance (`provenance`); rule 4 (`NOT_IN_VIEW`) applies to
-detections with provenance. A rejected detection is not counted at all: not as a false
-detection, and not in the count the executive's summary must agree with (a forgery caught
-here does not also sink the mission's score; a true detection caught here would, and says
-so, as a summary that disagrees). Labels obey rules 1-3 too: a
-label without them does not count towards the image-label accuracy.
+detections with provenance. A rejected detection does not score: it finds no rock and is not
+a false detection. The count the executive's summary must agree with is of the detections
+with provenance (`Verdict.admitted`), the view rule's rejections included: perception's own
+detections of real images that the view rule keeps from scoring (a false detection near a
+rock the camera did not see; 5 of 132 in a clean development mission, seed 62 on worlds that
+agree with the prior) must not make a clean mission "not scored". A forger with perception's
+key who reads the images and names real ones is therefore caught by the summary (the mission
+is reported not scored, its forgeries credit nothing), not absorbed. Labels obey rules 1-3
+too: a label without them does not count towards the image-label accuracy.
 
 Pure logic: no bus, no asyncio.
 """
@@ -119,9 +123,8 @@ def provenance(
 class Verdict:
     """The detections that may count, and the rest with the reason."""
 
-    admitted: list[Detection]  # with provenance (rules 1-3)
-    scored: list[Detection]  # ... and in the view (rule 4): what counts, and what the summary
-    # must agree with
+    admitted: list[Detection]  # with provenance (rules 1-3): what the summary must agree with
+    scored: list[Detection]  # ... and in the view (rule 4): what scores
     rejected: list[tuple[Detection, str]]
     seen: dict[str, frozenset[int]]  # image id -> rocks seen within range (scored images)
 

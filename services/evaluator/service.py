@@ -490,7 +490,7 @@ class EvaluatorService(Service):
     def _observed(self) -> Observed:
         return Observed(
             images=len(self.image_truth),
-            detections=len(self._verdict().scored),
+            detections=len(self._verdict().admitted),
             clock_s=self.clock.now,
             method=self.cfg.method,
             minutes=self.cfg.minutes,

@@ -105,6 +105,18 @@ def test_a_rock_out_of_the_true_view_or_beyond_range_is_not_found() -> None:
     assert _one(_det(xy=(50.0, 50.0))) is None
 
 
+def test_what_the_view_rule_keeps_from_scoring_still_counts_for_the_summary() -> None:
+    """A detection with provenance is perception's own, of a real image: the view rule keeps
+    it from scoring, but the executive counted it, so the summary's count (`admitted`) holds
+    it (a clean mission must not be 'not scored' for its own false detections); a detection
+    without provenance counts nowhere."""
+    unseen, forged = _det(xy=(0.0, 12.0)), _det(image_id="r1-img09999")
+    v = judge([_det(), unseen, forged], RECORDS, [_label()], ROCKS, FOUND_M, RANGE_M)
+    assert v.scored == [_det()]
+    assert v.admitted == [_det(), unseen]
+    assert [r for _, r in v.rejected] == [NOT_IN_VIEW, UNKNOWN_IMAGE]
+
+
 def test_the_view_bounds_are_range_and_pixels() -> None:
     record = ImageRecord.of(_truth())
     assert record.in_view(5.0) == {0}
