@@ -113,6 +113,14 @@ class PeakMemory:
         return dict(sorted(self.peak_mb.items()))
 
 
+def floor_parts(mission: dict, core: dict) -> tuple[float, float]:
+    """The simulator's floor of a mission [s wall]: its images x a raw render (p50) and its
+    path at the bare drive's metres per wall second (`sim_core`), as (render, drive)."""
+    render_s = mission["images"] * core["raw_render_ms_p50"] / 1e3
+    drive_s = mission["path_length_m"] / core["drive_m_per_wall_s"]
+    return render_s, drive_s
+
+
 def run_mission(method: str, seed: int, minutes: float) -> dict:
     """One mission through ``deploy/up.py``; figures, CPU and wall per service, peak RSS."""
     with tempfile.TemporaryDirectory(prefix="bl_eto_mission_") as tmp:
@@ -173,8 +181,7 @@ def run(argv: list[str] | None = None) -> dict:
         raise RuntimeError(f"mission failed: {mission['error']}")
     print("bench mission: the simulator's floor ...", file=sys.stderr, flush=True)
     core = sim_core.run(n_captures=20)
-    render_s = mission["images"] * core["raw_render_ms_p50"] / 1e3
-    drive_s = mission["path_length_m"] / core["drive_m_per_wall_s"]
+    render_s, drive_s = floor_parts(mission, core)
     floor_s = render_s + drive_s
     figures = {
         "mission_wall_s": mission["mission_wall_s"],

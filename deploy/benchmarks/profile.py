@@ -58,6 +58,7 @@ from deploy.benchmarks.mission import (
     REQUEST_PART,
     _free_port,
     cpu_seconds_by_service,
+    floor_parts,
     process_name,
 )
 from deploy.benchmarks.report import ratio, report
@@ -427,8 +428,7 @@ def run(argv: list[str] | None = None) -> dict[str, Any]:
     from deploy.benchmarks import sim_core
 
     core = sim_core.run(n_captures=20)
-    render_s = mission["images"] * core["raw_render_ms_p50"] / 1e3
-    drive_s = mission["path_length_m"] / core["drive_m_per_wall_s"]
+    render_s, drive_s = floor_parts(mission, core)
     floor_s = render_s + drive_s
     drive_rtf_s = (mission["driving_sim_s"] / core["drive_realtime_factor"]
                    if mission.get("driving_sim_s") else float("nan"))
