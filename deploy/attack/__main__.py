@@ -20,8 +20,11 @@ from deploy.attack.mission import run_attacks
 
 def main(argv: list[str] | None = None) -> int:
     attacks = collect()
-    parser = argparse.ArgumentParser(prog="python -m deploy.attack", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog="python -m deploy.attack", description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="attacks: " + ", ".join(attacks),
+    )
     parser.add_argument("names", nargs="*", help="attacks to run (default: all; --list)")
     parser.add_argument("--list", action="store_true", help="list the attacks and exit")
     parser.add_argument("--seed", type=int, default=0, help="world seed (default: %(default)s)")
