@@ -121,15 +121,36 @@ def floor_parts(mission: dict, core: dict) -> tuple[float, float]:
     return render_s, drive_s
 
 
+def up_argv(method: str, seed: int, minutes: float, out: Path) -> list[str]:
+    """The command line of one benchmark mission through ``deploy/up.py`` (quiet, own port)."""
+    return [sys.executable, "deploy/up.py", "--method", method, "--seed", str(seed),
+            "--minutes", str(minutes), "--out", str(out), "--port", str(_free_port()),
+            "--quiet"]
+
+
+def executive_request_wall(logs: Path) -> dict:
+    """The executive's wall time in requests, in all and by request kind, from the last
+    summary line of its log (`IN_REQUESTS`); empty when there is none."""
+    log = logs / "executive.log"
+    spent = IN_REQUESTS.findall(log.read_text(errors="replace") if log.exists() else "")
+    if not spent:
+        return {}
+    total, parts = spent[-1]
+    return {
+        "executive_wall_s_in_requests": float(total),
+        "executive_wall_s_by_request": {
+            k: {"s": float(v), "calls": int(n)} for k, v, n in REQUEST_PART.findall(parts)
+        },
+    }
+
+
 def run_mission(method: str, seed: int, minutes: float) -> dict:
     """One mission through ``deploy/up.py``; figures, CPU and wall per service, peak RSS."""
     with tempfile.TemporaryDirectory(prefix="bl_eto_mission_") as tmp:
         out = Path(tmp) / "run"
         t0 = time.perf_counter()
         proc = subprocess.Popen(
-            [sys.executable, "deploy/up.py", "--method", method, "--seed", str(seed),
-             "--minutes", str(minutes), "--out", str(out), "--port", str(_free_port()),
-             "--quiet"],
+            up_argv(method, seed, minutes, out),
             cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         )
         memory = PeakMemory(proc.pid)
@@ -153,15 +174,7 @@ def run_mission(method: str, seed: int, minutes: float) -> dict:
             result[key] = rep.get(key)
         result["mission_wall_s"] = rep.get("wall_s")
         result["cpu_s_by_service"] = cpu_seconds_by_service(out / "logs")
-        executive_log = out / "logs" / "executive.log"
-        text = executive_log.read_text(errors="replace") if executive_log.exists() else ""
-        spent = IN_REQUESTS.findall(text)
-        if spent:
-            total, parts = spent[-1]
-            result["executive_wall_s_in_requests"] = float(total)
-            result["executive_wall_s_by_request"] = {
-                k: {"s": float(v), "calls": int(n)} for k, v, n in REQUEST_PART.findall(parts)
-            }
+        result.update(executive_request_wall(out / "logs"))
         result["cpu_s_total"] = sum(result["cpu_s_by_service"].values())
     return result
 

@@ -52,14 +52,14 @@ from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
+from common.runinfo import git_revision
 from deploy.benchmarks import profile_stacks as stacks
 from deploy.benchmarks.mission import (
-    IN_REQUESTS,
-    REQUEST_PART,
-    _free_port,
     cpu_seconds_by_service,
+    executive_request_wall,
     floor_parts,
     process_name,
+    up_argv,
 )
 from deploy.benchmarks.report import ratio, report
 
@@ -320,9 +320,7 @@ def run_profiled(
     run_dir = out / "run"
     t0 = time.perf_counter()
     proc = subprocess.Popen(
-        [sys.executable, "deploy/up.py", "--method", method, "--seed", str(seed),
-         "--minutes", str(minutes), "--out", str(run_dir), "--port", str(_free_port()),
-         "--quiet"],
+        up_argv(method, seed, minutes, run_dir),
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
     profiler = Profiler(proc.pid, out / "profiles", rate, nice)
@@ -372,27 +370,8 @@ def run_profiled(
         result[key] = rep.get(key)
     result["mission_wall_s"] = rep.get("wall_s")
     result["driving_sim_s"] = (rep.get("time_breakdown_s") or {}).get("driving_odometry")
-    log = run_dir / "logs" / "executive.log"
-    spent = IN_REQUESTS.findall(log.read_text(errors="replace") if log.exists() else "")
-    if spent:
-        total, parts = spent[-1]
-        result["executive_wall_s_in_requests"] = float(total)
-        result["executive_wall_s_by_request"] = {
-            k: {"s": float(v), "calls": int(n)} for k, v, n in REQUEST_PART.findall(parts)
-        }
+    result.update(executive_request_wall(run_dir / "logs"))
     return result
-
-
-def _commit() -> str | None:
-    """The repository's commit (None outside a git checkout), with "+changes" if dirty."""
-    try:
-        sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True,
-                             text=True, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
-                               cwd=REPO, capture_output=True, text=True, check=True).stdout
-    except (OSError, subprocess.CalledProcessError):
-        return None
-    return sha + ("+changes" if dirty.strip() else "")
 
 
 def run(argv: list[str] | None = None) -> dict[str, Any]:
@@ -420,7 +399,8 @@ def run(argv: list[str] | None = None) -> dict[str, Any]:
     mission = run_profiled(args.method, args.seed, minutes, out, args.rate, args.nice)
     machine["load_avg_at_end"] = os.getloadavg()
     mission["machine"] = machine
-    mission["code"] = _commit()
+    git = git_revision(REPO)
+    mission["code"] = git["revision"] and git["revision"] + ("+changes" if git["dirty"] else "")
     if "error" in mission:
         (out / "summary.json").write_text(json.dumps(mission, indent=1) + "\n")
         raise RuntimeError(f"mission failed: {mission['error']}")
