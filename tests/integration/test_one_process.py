@@ -18,6 +18,7 @@ import pytest
 from common.bus import Bus, NoResponder
 from common.keys import RoverKeys
 from common.messages import Heartbeat, PhiCReply, PhiCRequest
+from common.security import claims_of
 from deploy import up
 from deploy.launcher import Supervisor
 from tests.conftest import config_as
@@ -40,6 +41,16 @@ async def _serve(bus: Bus, keys: RoverKeys, answer: int) -> None:
 async def _until(check, timeout: float = WAIT) -> bool:
     deadline = asyncio.get_running_loop().time() + timeout
     while not check():
+        if asyncio.get_running_loop().time() > deadline:
+            return False
+        await asyncio.sleep(0.05)
+    return True
+
+
+async def _until_async(present, n: int, timeout: float = WAIT) -> bool:
+    """Until ``await present()`` lists ``n`` keys, at most ``timeout`` [s]."""
+    deadline = asyncio.get_running_loop().time() + timeout
+    while len(await present()) < n:
         if asyncio.get_running_loop().time() > deadline:
             return False
         await asyncio.sleep(0.05)
@@ -83,10 +94,11 @@ async def test_a_caller_that_looked_before_the_impostor_came_trusts_the_real_ser
         Bus(config_as(endpoint, pki, "evaluator"), rover="one6") as caller,
         Bus(config_as(endpoint, pki, "map_server"), rover="one6") as impostor,
     ):
+        alive = keys.alive("map_server")
         await _serve(real, keys, answer=1)
-        await caller.claims(keys.alive("map_server"))  # what Service.serve_forever does
+        book = await caller.claims(alive)  # what Service.serve_forever does
         await _serve(impostor, keys, answer=666)
-        await asyncio.sleep(0.3)
+        assert await _until(lambda: impostor.zid in book.live.get(alive, {}))  # heard it
         got = await caller.request(keys.phi_c, PhiCRequest(), PhiCReply, timeout=WAIT)
         assert got.version == 1
 
@@ -98,10 +110,14 @@ async def test_a_caller_that_meets_two_claims_trusts_neither(endpoint: str, pki:
         Bus(config_as(endpoint, pki, "map_server"), rover="one2") as one,
         Bus(config_as(endpoint, pki, "map_server"), rover="one2") as two,
     ):
+        alive = keys.alive("map_server")
         await _serve(one, keys, answer=1)
         await _serve(two, keys, answer=2)
+        # both claims have reached the router before the caller's first look
+        assert await _until_async(lambda: one.alive(claims_of(alive)), 2)
         async with Bus(config_as(endpoint, pki, "evaluator"), rover="one2") as caller:
-            await asyncio.sleep(0.3)  # both claims are in its first look
+            book = await caller.claims(alive)
+            assert set(book.live.get(alive, {})) == {one.zid, two.zid}
             with pytest.raises(NoResponder, match="none trusted"):
                 await caller.request(keys.phi_c, PhiCRequest(), PhiCReply, timeout=2.0)
 
@@ -122,7 +138,9 @@ async def test_a_caller_started_by_the_launcher_trusts_the_session_it_vouches_fo
             update={"vouched": {"map_server": real.zid}}
         )
         async with Bus(config, rover="one7") as caller:
-            await asyncio.sleep(0.3)
+            alive = keys.alive("map_server")
+            book = await caller.claims(alive)
+            assert await _until(lambda: len(book.live.get(alive, {})) == 2)  # both heard
             got = await caller.request(keys.phi_c, PhiCRequest(), PhiCReply, timeout=WAIT)
             assert got.version == 1
 
