@@ -47,6 +47,7 @@ from common.coverage import Grid, ground_in_view, in_frame, pose_grid
 from common.geometry import DEM, PinholeIntrinsics
 from common.mast import YAW_MAX_DEG
 from common.workspace import WORKSPACE
+from services.executive.methods.nbv import greedy_views
 
 log = logging.getLogger("headroom")
 
@@ -75,30 +76,24 @@ def ceiling_cells(stops: Sequence[StopView]) -> set[int]:
 
 
 def greedy_cells(stops: Sequence[StopView], images_per_stop: int) -> set[int]:
-    """Cells greedy next-best-view images along the stops in order: at each stop each of the
-    ``images_per_stop`` images at the candidate pose adding the most cells not yet seen (the
-    first on ties; none once nothing new is left), then the next stop."""
+    """Cells greedy next-best-view images along the stops in order: at each stop the
+    ``images_per_stop`` poses `services.executive.methods.nbv.greedy_views` picks (nbv's own
+    rule, every cell of equal weight), then the next stop."""
     seen: set[int] = set()
     for s in stops:
-        fresh = np.array([int(c) not in seen for c in s.cells], dtype=float)
-        for _ in range(images_per_stop):
-            if not len(s.shows):
-                break
-            gains = s.shows @ fresh
-            k = int(np.argmax(gains))
-            if gains[k] <= 0.0:
-                break
-            fresh[s.shows[k]] = 0.0
+        if not len(s.shows):
+            continue
+        already = np.array([int(c) in seen for c in s.cells], dtype=bool)
+        for k in greedy_views(s.shows, np.ones(len(s.cells)), already, images_per_stop):
             seen.update(int(c) for c in s.cells[s.shows[k]])
     return seen
 
 
 @dataclass(frozen=True)
 class Headroom:
-    """The three areas of one mission [m^2] and its stops and images."""
+    """The three areas of one mission [m^2] and its stops."""
 
     stops: int
-    images: int
     taken_m2: float
     greedy_m2: float
     ceiling_m2: float
@@ -117,7 +112,6 @@ def headroom(stops: Sequence[StopView], images_per_stop: int, cell_area_m2: floa
     """The three areas of `stops` (module docstring)."""
     return Headroom(
         stops=len(stops),
-        images=0,
         taken_m2=len(taken_cells(stops)) * cell_area_m2,
         greedy_m2=len(greedy_cells(stops, images_per_stop)) * cell_area_m2,
         ceiling_m2=len(ceiling_cells(stops)) * cell_area_m2,

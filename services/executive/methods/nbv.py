@@ -36,17 +36,13 @@ if TYPE_CHECKING:
 log = logging.getLogger("executive.schedule")
 
 
-def next_best_views(
-    shows: NDArray[np.bool_],
-    weight: NDArray[np.float64],
-    seen: NDArray[np.bool_],
-    poses: NDArray[np.float64],
-    n: int,
-) -> NDArray[np.float64]:
-    """(n, 2) poses [rad] chosen greedily: each the one of ``poses`` (P, 2) whose image adds
-    the most ``weight`` of cells not yet seen, given ``shows`` (P, N): which cells each pose's
+def greedy_views(
+    shows: NDArray[np.bool_], weight: NDArray[np.float64], seen: NDArray[np.bool_], n: int
+) -> list[int]:
+    """Indices of ``n`` candidate poses chosen greedily: each the one whose image adds the
+    most ``weight`` of cells not yet seen, given ``shows`` (P, N): which cells each pose's
     image shows, and ``seen`` (N,). A pose adding nothing falls back to the pose showing the
-    most weight in all (the first such on ties, in ``poses``' order)."""
+    most weight in all (the first such on ties, in candidate order)."""
     fresh = np.where(seen, 0.0, np.asarray(weight, dtype=float))
     every = shows @ np.asarray(weight, dtype=float)
     chosen = []
@@ -55,9 +51,20 @@ def next_best_views(
         k = int(np.argmax(gains))
         if gains[k] <= 0.0:
             k = int(np.argmax(every))
-        chosen.append(poses[k])
+        chosen.append(k)
         fresh = np.where(shows[k], 0.0, fresh)
-    return np.array(chosen).reshape(n, 2)
+    return chosen
+
+
+def next_best_views(
+    shows: NDArray[np.bool_],
+    weight: NDArray[np.float64],
+    seen: NDArray[np.bool_],
+    poses: NDArray[np.float64],
+    n: int,
+) -> NDArray[np.float64]:
+    """(n, 2) poses [rad] of ``poses`` (P, 2) chosen by `greedy_views`."""
+    return np.array([poses[k] for k in greedy_views(shows, weight, seen, n)]).reshape(n, 2)
 
 
 def view_shows(
