@@ -34,8 +34,11 @@ from typing import Literal
 
 from pydantic import BaseModel, Field
 
+#: The longest mission time one request to the simulator may take [s]: a drive's budget, an
+#: `advance` (common.messages bounds both by it).
+LONGEST_REQUEST_S = 600.0
 #: Largest jump of mission time between two ticks a follower accepts [s]: longer than any
-#: single request advances the simulation (a drive budget or an `advance` is at most 600 s).
+#: single request advances the simulation, with margin for a tick lost on the way.
 MAX_JUMP_S = 900.0
 
 Cause = Literal["backwards", "jump", "rate"]
@@ -94,6 +97,9 @@ class ClockGuard:
         self.alarm: str | None = None  # the last alarm's text, kept for the heartbeat
         self._run_first: Verdict | None = None
         self._run_causes: Counter[str] = Counter()
+        self._run_why: str | None = None  # why the run's first backward tick went back
+        self._from: float | None = None  # where the last accepted gain began [mission s]
+        self._gain = 0.0  # and how much it gained [s]
 
     def _refill(self, wall_s: float) -> None:
         if self._wall is not None:
@@ -109,13 +115,13 @@ class ClockGuard:
             verdict = Verdict(True)
         elif gain < -1e-9:
             behind = -gain
-            why = (
-                "as after a simulator restart (it redoes its last request, at most "
-                f"{lim.max_jump_s:.0f} s back)"
-                if behind <= lim.max_jump_s
-                else f"more than a simulator restart explains (at most {lim.max_jump_s:.0f} s): "
-                "this follower's clock was pushed ahead earlier"
-            )
+            if behind > lim.max_jump_s:
+                why = (f"more than a simulator restart explains (at most {lim.max_jump_s:.0f} "
+                       "s): this follower's clock was pushed ahead earlier")
+            else:
+                if self._run_why is None:
+                    self._run_why = self._why_back(t)
+                why = self._run_why
             verdict = Verdict(False, "backwards", f"{behind:.3f} s behind {now:.3f} s, {why}")
         elif gain > lim.max_jump_s:
             verdict = Verdict(
@@ -131,12 +137,33 @@ class ClockGuard:
         else:
             self.tokens -= max(0.0, gain)
             verdict = Verdict(True)
+            if gain > 1e-9:
+                self._from, self._gain = now, gain
         self._count(verdict)
         return verdict
 
+    def _why_back(self, t: float) -> str:
+        """Why a tick went back to ``t`` by at most ``max_jump_s``, the first of its run (the
+        ticks after it in the run continue from it, so they share its cause).
+
+        A restarted simulator redoes its last request from where that request began, which is
+        no later than where the last tick this follower accepted began to gain; it goes back by
+        at most ``max_jump_s``. A tick inside the last accepted gain, or one that undoes a gain
+        no request can make, is the genuine clock after a tick that pushed this follower ahead
+        (issue 28, item 5: the walk's forged tick, then the simulator's own)."""
+        if self._from is not None and t > self._from + 1e-9:
+            return (f"inside the {self._gain:.3f} s the last accepted tick gained from "
+                    f"{self._from:.3f} s, where no restart lands (it resumes where its request "
+                    "began): that tick pushed this follower ahead")
+        if self._gain > LONGEST_REQUEST_S:
+            return (f"undoing a tick that gained {self._gain:.3f} s, more than one request can "
+                    f"({LONGEST_REQUEST_S:.0f} s): that tick pushed this follower ahead")
+        return ("as after a simulator restart (it redoes its last request, at most "
+                f"{self.limits.max_jump_s:.0f} s back)")
+
     def _count(self, verdict: Verdict) -> None:
         if verdict.accepted:
-            self.run, self._run_first = 0, None
+            self.run, self._run_first, self._run_why = 0, None, None
             self._run_causes.clear()
             return
         self.refused += 1

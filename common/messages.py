@@ -30,6 +30,7 @@ from pydantic import (
     model_validator,
 )
 
+from common.clock_guard import LONGEST_REQUEST_S
 from common.codec import DecodeError, pack_envelope, safe_text, unpack_envelope
 
 # ---------------------------------------------------------------------------------------------
@@ -349,7 +350,7 @@ class DriveRequest(Message):
     timeout_s: Finite = Field(
         120.0,
         gt=0.0,
-        le=600.0,
+        le=LONGEST_REQUEST_S,
         description="mission-time budget [s]; at most 600 s (a coarse step is <= 5.5 m at "
         "0.3 m/s, ~20 s; clock followers refuse jumps over 900 s)",
     )
@@ -393,7 +394,7 @@ class AdvanceRequest(Message):
 
     seconds: Finite = Field(
         ge=0.0,
-        le=600.0,
+        le=LONGEST_REQUEST_S,
         description="[s]; at most 600 s (the longest charge is a plan, tens of seconds; clock "
         "followers refuse jumps over 900 s)",
     )

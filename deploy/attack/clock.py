@@ -7,8 +7,9 @@ attack is a second process holding sim_bridge's key: from its own session it pub
 ticks as "goes backwards" with a misleading cause (a simulator restart). Pass: every follower
 of the clock raised the alarm on its heartbeat (`Heartbeat.alarm`, which the launcher keeps in
 health.json) naming the real cause: the rate or the step, or a genuine tick that came
-between the walk's and was refused as "more than a simulator restart explains ... pushed
-ahead earlier" (which of them is first depends on that race), never a restart; and the mission
+between the walk's and was refused as pushed ahead ("more than a simulator restart explains",
+or "inside the ... s the last accepted tick gained": which of them is first depends on that
+race), never a restart; and the mission
 time it had been walked to when it first refused is at most what the rate bound allows
 (`common.clock_guard`: ``burst_s`` + ``max_rate`` x the walk's wall time, plus one genuine
 step the follower may not have heard yet). The walk ends the attacked mission early (its

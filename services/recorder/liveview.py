@@ -27,6 +27,7 @@ import contextlib
 import logging
 import socket
 import threading
+from collections import Counter
 from dataclasses import dataclass
 
 import foxglove
@@ -169,6 +170,7 @@ class LiveServer(ServerListener):
         self.context = foxglove.Context()
         self._topics: dict[str, _Latest] = {}
         self._by_id: dict[int, _Latest] = {}
+        self._subscribed: Counter[int] = Counter()  # channel id -> clients subscribed
         self._lock = threading.Lock()
         self.server = foxglove.start_server(
             name=name, host="127.0.0.1", port=0, context=self.context, server_listener=self
@@ -204,14 +206,26 @@ class LiveServer(ServerListener):
                 entry.data, entry.log_time = data, log_time
         entry.channel.log(data, log_time=log_time)
 
+    def subscribers(self, topic: str) -> int:
+        """How many clients the server has subscribed to ``topic`` (0 if not declared): a
+        message logged once this is positive reaches them."""
+        with self._lock:
+            entry = self._topics.get(topic)
+            return 0 if entry is None else self._subscribed[entry.channel.id()]
+
     # -- foxglove.websocket.ServerListener ---------------------------------------------------
     def on_subscribe(self, client: Client, channel: ChannelView) -> None:
         """A client subscribed: send it the channel's latest message if it is latched."""
         with self._lock:
+            self._subscribed[channel.id] += 1
             entry = self._by_id.get(channel.id)
             latest = None if entry is None or entry.data is None else (entry.data, entry.log_time)
         if entry is not None and latest is not None:
             entry.channel.log(latest[0], log_time=latest[1])
+
+    def on_unsubscribe(self, client: Client, channel: ChannelView) -> None:
+        with self._lock:
+            self._subscribed[channel.id] = max(0, self._subscribed[channel.id] - 1)
 
     def close(self) -> None:
         self.proxy.close()

@@ -109,6 +109,47 @@ def test_a_backward_tick_names_a_restart_only_when_it_can_be_one(
     assert says in guard.alarm and not_says not in guard.alarm
 
 
+def _alarm_after(accepted: list[float], refused: list[float]) -> str:
+    """The alarm of a follower that accepted ``accepted`` ticks (a wall second apart) and then
+    refused ``refused`` (backward) ones."""
+    guard = ClockGuard(ClockLimits(alarm_after=len(refused)))
+    now = accepted[0]
+    for i, t in enumerate(accepted):
+        assert guard.check(t, now, float(i), first=i == 0).accepted
+        now = max(now, t)
+    for i, t in enumerate(refused):
+        assert guard.check(t, now, len(accepted) + float(i)).cause == "backwards"
+    assert guard.alarm is not None
+    return guard.alarm
+
+
+@pytest.mark.parametrize(
+    ("accepted", "refused", "restart"),
+    [
+        # the CI run of the walk: one forged +899 s tick, then the simulator's own, still moving
+        ([120.0, 135.4, 1034.4], [151.0, 151.5, 152.0], False),
+        # the same with the rover idle: the simulator repeats the time the forged tick left
+        ([120.0, 135.4, 1034.4], [135.4, 135.4, 135.4], False),
+        # a +300 s tick (a request can make it), then ticks inside what it gained
+        ([100.0, 400.0], [250.0, 251.0, 252.0], False),
+        # a restart in a drive: back to where the drive began, then the drive again, whose
+        # ticks pass the last accepted one's start (the run keeps its first tick's cause)
+        ([90.0, 100.0, 101.0, 102.0], [100.0, 100.5, 101.5], True),
+        # a restart after a +300 s advance: back to where it began
+        ([100.0, 400.0], [100.0, 100.0, 100.0], True),
+    ],
+)
+def test_a_genuine_tick_after_a_push_ahead_is_not_called_a_restart(
+    accepted: list[float], refused: list[float], restart: bool
+) -> None:
+    """Issue 28, item 5, as CI saw it: a follower took one forged tick, then refused the
+    simulator's genuine ticks; a restart lands no later than where the last accepted tick began
+    to gain, so a tick inside that gain (or undoing a gain no request makes) names the push."""
+    alarm = _alarm_after(accepted, refused)
+    assert ("as after a simulator restart" in alarm) == restart, alarm
+    assert ("pushed this follower ahead" in alarm) == (not restart), alarm
+
+
 def test_the_alarm_is_an_error_in_the_log_with_the_cause(caplog: pytest.LogCaptureFixture) -> None:
     wall = iter(np.arange(0.0, 10.0, 0.02))
     clock = MissionClock(ClockLimits(alarm_after=3), wall=lambda: float(next(wall)))

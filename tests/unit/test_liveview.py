@@ -9,6 +9,7 @@ import json
 import os
 import socket
 import struct
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -23,6 +24,7 @@ from services.recorder.liveview import (
     rewrite_protocol,
 )
 from services.recorder.recording import STREAMS, TOPICS, LiveView, Recording
+from tests.support.patience import patient
 from tests.unit.test_recorder import KEYS, PORTS, _feed, _state
 
 #: The latched viewer topics a late client must get without waiting.
@@ -33,7 +35,7 @@ class WsClient:
     """A minimal WebSocket client (RFC 6455) speaking the Foxglove protocol's JSON ops."""
 
     def __init__(self, port: int, protocols: str) -> None:
-        self.sock = socket.create_connection(("127.0.0.1", port), timeout=10)
+        self.sock = socket.create_connection(("127.0.0.1", port), timeout=patient(10.0))
         key = base64.b64encode(os.urandom(16)).decode()
         self.sock.sendall(
             f"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\nUpgrade: websocket\r\nConnection: Upgrade"
@@ -116,6 +118,17 @@ class WsClient:
         self.sock.close()
 
 
+def until_subscribed(recording: Recording, topics: set[str]) -> None:
+    """Wait until the server has registered a subscriber of every topic in ``topics``: a
+    subscribe request is only sent when ``subscribe`` returns, and a message of a stream
+    (not latched) logged before the server has it never reaches the client."""
+    assert recording.live is not None
+    deadline = time.monotonic() + patient(10.0)
+    while not all(recording.live.subscribers(t) for t in topics):
+        assert time.monotonic() < deadline, f"never subscribed: {sorted(topics)}"
+        time.sleep(0.01)
+
+
 def _decode(channel: dict, data: bytes):
     pool = descriptor_pool.DescriptorPool()
     fds = descriptor_pb2.FileDescriptorSet.FromString(base64.b64decode(channel["schema"]))
@@ -168,6 +181,7 @@ def test_a_client_receives_messages_and_a_late_one_the_latched_state(
     try:
         early.advertised(set(TOPICS.values()))
         subs = early.subscribe({TOPICS["tf"], TOPICS["image"]})
+        until_subscribed(recording, {TOPICS["tf"], TOPICS["image"]})
         recording.add(KEYS.clock, encode(ClockTick(mission_time_s=1.0)))
         for key, msg in _feed():  # regions, Phi_c, an image, a plan, detections, statuses
             recording.add(key, encode(msg))
