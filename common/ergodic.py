@@ -34,7 +34,7 @@ trajectories), never with per-cell or per-mode loops.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TypeVar
 
 import casadi as ca
@@ -204,6 +204,35 @@ def map_coefficients(basis: Basis, p: np.ndarray) -> np.ndarray:
     c_1 = np.cos(np.outer(w_1 - basis.lower[1], basis.kappa_1))  # (N_1, K_1)
     # Separable quadrature: sum_ij p_ij cos(kappa_0 w_0i) cos(kappa_1 w_1j) / h_k.
     return (c_0.T @ p @ c_1) / basis.h_k
+
+
+def footprint_gain(basis: Basis, radius: float) -> np.ndarray:
+    """G_k: what a sensor footprint of ``radius`` [box units] does to each mode.
+
+    A sensor that sees the ground within ``radius`` of the trajectory turns the trajectory's
+    time average into its convolution with the footprint; a convolution with an isotropic
+    kernel multiplies the coefficient of cos(kappa_0 w_0) cos(kappa_1 w_1) by the kernel's
+    Fourier transform at q = |(kappa_0, kappa_1)| (away from the box's edges, where the cosine
+    basis reflects). The kernel here is the Gaussian with the second moment of a uniform disk
+    of that radius (std radius / 2), G_k = exp(-q^2 radius^2 / 8): positive for every mode, so
+    E_G = sum_k Lambda_k (G_k c_k - phi_k)^2 = sum_k (Lambda_k G_k^2) (c_k - phi_k / G_k)^2 is
+    the plain metric with weights Lambda_k G_k^2 against phi_k / G_k (the disk's own
+    transform, 2 J_1(q r) / (q r), has zeros there). radius 0 gives G_k = 1 (Eq. 3).
+
+    Returns:
+        G_k, shape (K_0, K_1), in (0, 1]
+    """
+    if radius < 0 or not np.isfinite(radius):
+        raise ValueError(f"footprint radius must be finite and >= 0, got {radius}")
+    q2 = basis.kappa_0[:, None] ** 2 + basis.kappa_1[None, :] ** 2
+    return np.exp(-q2 * radius**2 / 8.0)
+
+
+def with_footprint(basis: Basis, radius: float) -> tuple[Basis, np.ndarray]:
+    """The basis whose plain metric is the footprint metric E_G (`footprint_gain`), and G_k:
+    weights Lambda_k G_k^2; a target phi_k becomes phi_k / G_k."""
+    gain = footprint_gain(basis, radius)
+    return replace(basis, lambda_k=basis.lambda_k * gain**2), gain
 
 
 def cos_features(basis: Basis, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

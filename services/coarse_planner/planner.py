@@ -42,6 +42,13 @@ Notes where this departs from the paper or the obvious implementation:
   c_k = (S_k + sum_t F_k(x_t)) / (n + T), S_k = sum_j F_k(v_j), E equals (T / (n + T))^2 times
   the memoryless E against phi'_k = ((n + T) phi_k - S_k) / T: the NLP is unchanged and phi'_k
   is its parameter.
+- Footprint (``footprint_m > 0``; the paper plans the body as a point): the camera images the
+  ground around the rover, not the point it stands on, so what should be ergodic is the
+  trajectory's time average blurred by what the camera reaches. E_G = sum_k Lambda_k
+  (G_k c_k - phi_k)^2 with G_k the footprint's transform (`common.ergodic.footprint_gain`),
+  solved as the plain metric with weights Lambda_k G_k^2 against phi_k / G_k (memory as above
+  with that target). The plan's reported ``ergodic_metric`` stays the paper's E; ``cost`` is
+  what was minimised.
 """
 
 from __future__ import annotations
@@ -63,6 +70,7 @@ from common.ergodic import (
     trajectory_coefficients,
     validate_map,
     validate_points,
+    with_footprint,
 )
 from common.ipopt import SolveStatus, solve_status
 from common.workspace import WORKSPACE
@@ -98,6 +106,14 @@ class CoarsePlannerConfig(BaseModel):
         "never re-images the same spot (paper.toml: 0, Eq. 4's largest step only)",
     )
     max_turn_rad: float = Field(1.0, gt=0, description="maximum turn per step [rad/step]")
+    footprint_m: float = Field(
+        0.0,
+        ge=0,
+        le=50.0,
+        description="radius of the ground the camera images around the body [m]: E is taken "
+        "of the trajectory blurred by it (module docstring); 0 plans the body as a point "
+        "(the paper)",
+    )
     memory_steps: int = Field(
         0,
         ge=0,
@@ -324,6 +340,10 @@ class CoarsePlanner:
         self._scale = 1.0 / max(cfg.workspace_m)
         box = (cfg.workspace_m[0] * self._scale, cfg.workspace_m[1] * self._scale)
         self.basis = Basis.for_box(box, cfg.n_modes)
+        # the basis the NLP minimises E over: the paper's, or E_G's (module docstring)
+        self._objective, self._gain = self.basis, None
+        if cfg.footprint_m > 0:
+            self._objective, self._gain = with_footprint(self.basis, cfg.footprint_m * self._scale)
         self._last: _Solution | None = None
         self._build()
 
@@ -344,7 +364,7 @@ class CoarsePlanner:
             constraints.append(x[:, t + 1] - x_next)  # x_{t+1} = f(x_t, u_t), Eq. 4
         g = ca.vertcat(*constraints)
 
-        energy = ergodic_metric_casadi(self.basis, x[0, 1:].T, x[1, 1:].T, phi_k)  # Eq. 3
+        energy = ergodic_metric_casadi(self._objective, x[0, 1:].T, x[1, 1:].T, phi_k)  # Eq. 3
         r_v, r_omega = cfg.control_weight
         # u^T R u with R in physical units: the scaled step is v * scale.
         control_cost = ca.sum2(r_v / self._scale**2 * u[0, :] ** 2 + r_omega * u[1, :] ** 2)
@@ -360,7 +380,7 @@ class CoarsePlanner:
         rest = ca.triu(ca.hessian(lam_f * control_cost + ca.dot(lam_g, g), w)[0])
         hess_rest = ca.Function("hess_rest", [w, p, lam_f, lam_g], [rest])
         index = np.column_stack([3 * np.arange(1, T + 1), 3 * np.arange(1, T + 1) + 1])
-        self._hess_e = ErgodicHessianCallback("hess_e", self.basis, index, self._n_w)
+        self._hess_e = ErgodicHessianCallback("hess_e", self._objective, index, self._n_w)
         w_m = ca.MX.sym("w", self._n_w)
         p_m = ca.MX.sym("p", p.shape[0])
         lam_f_m = ca.MX.sym("lam_f")
@@ -561,10 +581,10 @@ class CoarsePlanner:
         u_lo = np.tile([cfg.min_step_m * self._scale, -cfg.max_turn_rad], T)
         u_hi = np.tile([cfg.max_step_m * self._scale, cfg.max_turn_rad], T)
         phi_k = map_coefficients(self.basis, p)
-        target_k = phi_k
+        target_k = phi_k if self._gain is None else phi_k / self._gain
         if len(memory):  # phi'_k = ((n + T) phi_k - S_k) / T, module docstring
             s_k = trajectory_coefficients(self.basis, memory, weight=1.0)
-            target_k = ((len(memory) + T) * phi_k - s_k) / T
+            target_k = ((len(memory) + T) * target_k - s_k) / T
         return _Problem(
             phi_k=phi_k,
             target_k=target_k,
@@ -578,7 +598,7 @@ class CoarsePlanner:
 
     def _guess(self, problem: _Problem, first_turn: float | None, fraction: float) -> _Solution:
         states, controls = smc_guess(
-            self.basis,
+            self._objective,
             problem.target_k,
             problem.x_0,
             self._T,
@@ -680,7 +700,7 @@ class CoarsePlanner:
     def _cost(self, x: np.ndarray, u: np.ndarray, phi_k: np.ndarray) -> float:
         """Eq. 4 objective of a scaled solution."""
         r_v, r_omega = self.config.control_weight
-        energy = ergodic_metric(self.basis, x[:2, 1:].T, phi_k)
+        energy = ergodic_metric(self._objective, x[:2, 1:].T, phi_k)
         return energy + float(np.sum(r_v * (u[0] / self._scale) ** 2 + r_omega * u[1] ** 2))
 
     def _finish(

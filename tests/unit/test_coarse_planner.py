@@ -242,6 +242,40 @@ def test_memory_sends_the_plan_where_the_rover_has_not_been():
         memory.plan(flat, start, visited=np.ones((3, 3)))
 
 
+def test_a_footprint_plan_minimises_the_blurred_metric_of_the_whole_track() -> None:
+    """footprint_m > 0 with memory: the plan's cost is ((n + T) / T)^2 x E_G of the whole track
+    (past and plan) plus the control cost, E_G = sum_k Lambda_k (G_k c_k - phi_k)^2, computed
+    here directly from the coefficients (planner docstring); its ergodic_metric stays the
+    paper's E of the plan alone. Its plan differs from the point plan's on the same problem."""
+    from common.ergodic import coefficient_metric, footprint_gain, map_coefficients
+    from common.ergodic import trajectory_coefficients as coeffs
+
+    rng = np.random.default_rng(4)
+    past = np.column_stack([rng.uniform(0, 50, 60), rng.uniform(0, 100, 60)])
+    start = np.array([50.0, 50.0, 0.0])
+    phi = two_region_map()
+    cfg = CoarsePlannerConfig(min_step_m=3.0, memory_steps=60, footprint_m=5.0)
+    planner = CoarsePlanner(cfg)
+    plan = planner.plan(phi, start, visited=past)
+    assert plan.feasible and plan.status in ("solved", "acceptable")
+    basis, s = planner.basis, 1.0 / L  # the planner's unit box
+    track = np.vstack([past, plan.states[1:, :2]]) * s
+    gain = footprint_gain(basis, cfg.footprint_m * s)
+    p = phi / phi.sum()
+    e_g = float(np.sum(basis.lambda_k * (gain * coeffs(basis, track) - map_coefficients(basis, p))
+                       ** 2))
+    n, T = len(past), cfg.horizon
+    r_v, r_w = cfg.control_weight
+    control = float(np.sum(r_v * plan.controls[:, 0] ** 2 + r_w * plan.controls[:, 1] ** 2))
+    assert plan.cost == pytest.approx(((n + T) / T) ** 2 * e_g + control, rel=1e-6)
+    paper_e = coefficient_metric(basis, coeffs(basis, plan.states[1:, :2] * s),
+                                 map_coefficients(basis, p))
+    assert plan.ergodic_metric == pytest.approx(paper_e, rel=1e-9)
+    point = CoarsePlanner(CoarsePlannerConfig(min_step_m=3.0, memory_steps=60))
+    other = point.plan(phi, start, visited=past)
+    assert np.abs(other.states[:, :2] - plan.states[:, :2]).max() > 1.0
+
+
 def test_a_restored_warm_start_plans_as_the_planner_that_made_it(planner, tmp_path):
     """Issue #14: the warm start is the planner's only state; checkpointed and read back by a
     fresh planner it gives the same replan, bit for bit, as the planner that kept it (and a

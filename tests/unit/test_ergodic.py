@@ -15,11 +15,13 @@ from common.ergodic import (
     ergodic_metric_casadi,
     ergodic_metric_gradient,
     ergodic_metric_hessian,
+    footprint_gain,
     map_coefficients,
     trajectory_coefficients,
     trajectory_coefficients_casadi,
     validate_map,
     validate_points,
+    with_footprint,
 )
 
 # Boxes as the planners use them: coarse in metres, fine in radians with an offset origin.
@@ -206,3 +208,31 @@ def test_validate_points_accepts_none_and_empty_rejects_bad_shapes() -> None:
     for bad in (np.ones((3, 3)), np.ones(4), [[0.0, np.nan]]):
         with pytest.raises(ValueError, match="visited must be finite"):
             validate_points(bad)
+
+
+@pytest.mark.parametrize("radius", [0.0, 2.0, 5.0, 9.0])
+def test_footprint_gain_is_the_gaussian_blur_of_the_trajectory(radius: float) -> None:
+    """G_k c_k equals c_k of the trajectory with every point spread over the footprint's
+    Gaussian (std radius / 2), by Gauss-Hermite quadrature per axis (exact for cosines to
+    the quadrature's order); radius 0 is the point trajectory (Eq. 3)."""
+    basis = Basis.for_box((100.0, 100.0), 10)
+    rng = np.random.default_rng(1)
+    points = rng.uniform(0.0, 100.0, (30, 2))
+    nodes, weights = np.polynomial.hermite_e.hermegauss(40)  # E[f(z)], z ~ N(0, 1)
+    weights = weights / weights.sum()
+    sigma = radius / 2.0
+    dx, dy = np.meshgrid(nodes * sigma, nodes * sigma, indexing="ij")
+    spread = (points[:, None, :] + np.stack([dx.ravel(), dy.ravel()], axis=1)[None]).reshape(-1, 2)
+    w = np.outer(weights, weights).ravel()
+    blurred = sum(  # c_k of the spread points, each weighted by its quadrature weight
+        wi * trajectory_coefficients(basis, spread[i :: len(w)], weight=1.0 / len(points))
+        for i, wi in enumerate(w)
+    )
+    gain = footprint_gain(basis, radius)
+    np.testing.assert_allclose(gain * trajectory_coefficients(basis, points), blurred, atol=1e-10)
+    assert np.all(gain > 0) and np.all(gain <= 1.0)
+    assert (radius == 0.0) == bool(np.all(gain == 1.0))
+    wide, _ = with_footprint(basis, radius)
+    np.testing.assert_allclose(wide.lambda_k, basis.lambda_k * gain**2)
+    with pytest.raises(ValueError, match="radius"):
+        footprint_gain(basis, -1.0)
