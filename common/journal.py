@@ -9,7 +9,11 @@ Each record is framed as
 
 (little-endian), payload = msgpack of a dict. :meth:`Journal.append` writes the whole frame
 with one ``write`` and ``fsync``s before returning, so an update may be acknowledged once
-``append`` returns.
+``append`` returns. :meth:`Journal.append_many` is the group commit: the frames of several
+records in one ``write`` and one ``fsync``, every one durable when it returns (a writer that
+holds several acknowledgements at once waits for the one fsync, never acknowledges before it).
+:meth:`Journal.rewrite` replaces the whole journal atomically (compaction: temporary file,
+fsync, rename, fsync of the directory).
 
 Reading (:meth:`Journal.replay`) tolerates the two ways a log goes bad:
 - a torn tail (crash mid-write): an incomplete last frame is ignored, and truncated away the
@@ -112,6 +116,20 @@ def scan(data: bytes) -> tuple[list[dict[str, Any]], int]:
     return records, end
 
 
+def _write_all(fd: int, data: bytes) -> None:
+    view = memoryview(data)
+    while view:
+        view = view[os.write(fd, view) :]
+
+
+def _fsync_dir(directory: Path) -> None:
+    dfd = os.open(directory, os.O_RDONLY)
+    try:
+        os.fsync(dfd)
+    finally:
+        os.close(dfd)
+
+
 class Journal:
     """Append-only, fsync'd, CRC-checked log of dict records at ``path``.
 
@@ -146,11 +164,7 @@ class Journal:
             os.close(fd)
             raise
         if created:  # make the new directory entry durable too
-            dfd = os.open(self.path.parent, os.O_RDONLY)
-            try:
-                os.fsync(dfd)
-            finally:
-                os.close(dfd)
+            _fsync_dir(self.path.parent)
         return fd
 
     def append(self, record: dict[str, Any], sync: bool = True) -> None:
@@ -166,12 +180,51 @@ class Journal:
         frame = encode_record(record)
         if self._fd is None:
             self._fd = self._open_for_append()
-        view = memoryview(frame)
-        while view:
-            n = os.write(self._fd, view)
-            view = view[n:]
+        _write_all(self._fd, frame)
         if sync:
             os.fsync(self._fd)
+
+    def append_many(self, records: list[dict[str, Any]], sync: bool = True) -> None:
+        """Group commit: write ``records`` in order with one ``write`` and, with ``sync``, one
+        fsync: every one is durable when this returns, as if each had been `append`ed.
+
+        A crash during the call may leave any of them on disk or none (a torn frame is
+        dropped on replay), so none may be acknowledged before this returns.
+
+        Raises:
+            JournalError: a record is not a dict, not serialisable or too large (checked for
+                every record before anything is written: nothing is written then).
+            OSError: the write or fsync failed.
+        """
+        frames = b"".join(encode_record(r) for r in records)
+        if not frames:
+            return
+        if self._fd is None:
+            self._fd = self._open_for_append()
+        _write_all(self._fd, frames)
+        if sync:
+            os.fsync(self._fd)
+
+    def rewrite(self, records: list[dict[str, Any]]) -> None:
+        """Replace the journal by ``records`` atomically, durable when this returns: a crash at
+        any instant leaves the old journal or the new one, never a mix (temporary file written
+        and fsynced, renamed over the old one, the directory fsynced). Appends go on after
+        them."""
+        frames = b"".join(encode_record(r) for r in records)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        fd = os.open(tmp, os.O_RDWR | os.O_CREAT | os.O_TRUNC, 0o600)  # owner only
+        try:
+            os.fchmod(fd, 0o600)
+            _write_all(fd, frames)
+            os.fsync(fd)
+            os.replace(tmp, self.path)
+            _fsync_dir(self.path.parent)
+        except BaseException:
+            os.close(fd)
+            raise
+        self.close()
+        self._fd = fd  # at the end of the new journal: the next append follows its records
 
     def sync(self) -> None:
         """fsync what was appended without ``sync``."""

@@ -175,3 +175,38 @@ def test_replay_skips_invalid_records_with_warning(caplog):
         state = MapState.from_records([good, bad, {"kind": "?"}])
     assert state.version == 1 and len(state.detections) == 1
     assert caplog.text.count("skipping journal record") == 2
+
+
+def test_group_commit_writes_every_record_or_none(tmp_path, monkeypatch):
+    """`append_many`: the records in order, one write and one fsync for all of them; a record
+    that cannot be journalled stops the group before anything is written."""
+    import os
+
+    path = tmp_path / "group.journal"
+    fsyncs: list[int] = []
+    real_fsync = os.fsync
+    monkeypatch.setattr(os, "fsync", lambda fd: (fsyncs.append(fd), real_fsync(fd))[1])
+    with Journal(path) as j:
+        j.append(RECORDS[0])
+        before = len(fsyncs)
+        j.append_many(RECORDS[1:])
+        assert len(fsyncs) == before + 1
+        with pytest.raises(JournalError):
+            j.append_many([RECORDS[0], {"bad": object()}])
+        j.append_many([])
+    assert list(Journal(path).replay()) == RECORDS
+
+
+def test_rewrite_replaces_the_journal_and_appends_follow(tmp_path):
+    path = tmp_path / "compact.journal"
+    _write(path, RECORDS)
+    with Journal(path) as j:
+        j.append(RECORDS[0])
+        j.rewrite(RECORDS[3:])
+        j.append(RECORDS[0])
+    assert list(Journal(path).replay()) == [*RECORDS[3:], RECORDS[0]]
+    assert not (tmp_path / "compact.journal.tmp").exists()
+    assert path.stat().st_mode & 0o777 == 0o600
+    with Journal(path) as fresh:  # a journal never opened for appending may be rewritten too
+        fresh.rewrite([])
+    assert list(Journal(path).replay()) == []
