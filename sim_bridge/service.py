@@ -20,6 +20,14 @@ fsynced) and only then the reply is sent; a restarted bridge rebuilds the world 
 and restores the checkpoint, so a request it died in is redone from the state before it. The
 odometry and image truth it published are kept in a publication log (``sim_history``) that
 the evaluator reads after its own restart.
+
+Issue 33: the commit (the publication log's fsync, then the checkpoint's delta and its fsync)
+runs in the worker thread, off the event loop, still before the reply. No reply goes out
+before its commit is durable, a capture's neither: the executive may checkpoint its next step
+on any reply, and the bridge cannot tell the last request of a step (the argument is in
+`sim_bridge.checkpoint`). The cut is in the cost of a commit, not in its timing: a delta of
+what the request changed, appended with one fsync, in place of the whole state rewritten to a
+new file with two.
 """
 
 from __future__ import annotations
@@ -190,11 +198,13 @@ class SimBridge(Service):
     async def shutdown(self) -> None:
         ck = self.checkpoint
         self.log.info(
-            "%d checkpoints in %.2f s wall (%.2f ms each)",
+            "%d checkpoints in %.2f s wall (%.2f ms each), %d of them bases",
             ck.commits,
             ck.commit_s,
             1e3 * ck.commit_s / max(1, ck.commits),
+            ck.bases,
         )
+        ck.close()
         self.history.close()
         self.sim.close()
 
@@ -211,7 +221,7 @@ class SimBridge(Service):
         self, key: str, moved: bool, work: Callable[[], T], reply_of: Callable[[T], R]
     ) -> R:
         """One request that changes the world: ``work()`` in the worker thread, its messages
-        published, then the checkpoint committed (fsynced), and only then the reply
+        published, then the checkpoint committed (`_commit`, fsynced), and only then the reply
         ``reply_of(result)`` returned. A request id the last checkpoint answered gets that
         answer again (a retry across a restart)."""
         request_id = current_request_id()
@@ -223,17 +233,16 @@ class SimBridge(Service):
             result = await asyncio.to_thread(work)
             reply = reply_of(result)
             self._publish_time()
-            self.history.sync()
-            await asyncio.to_thread(
-                self.checkpoint.commit,
-                self.sim,
-                moved,
-                request_id,
-                key,
-                reply,
-                self.history.position(),
-            )
+            await asyncio.to_thread(self._commit, moved, request_id, key, reply)
         return reply
+
+    def _commit(self, moved: bool, request_id: str | None, key: str, reply: Message) -> None:
+        """Make a request durable (in the worker thread, under the lock): the publication log
+        first (the checkpoint names a position in it), then the checkpoint."""
+        self.history.sync()
+        self.checkpoint.commit(
+            self.sim, moved, request_id, key, reply, self.history.position()
+        )
 
     def _publish_logged(self, topic: str, msg: RoverState | ImageTruth) -> None:
         """Publish what the evaluator scores from, logged first (`sim_history`)."""
