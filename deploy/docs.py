@@ -95,7 +95,8 @@ def render() -> str:
         "",
     ]
     for name, cls in REGISTRY.items():
-        if cls.__module__ != "common.messages":  # e.g. a benchmark's own payload, once imported
+        # the contracts (common.messages and its modules), not e.g. a benchmark's own payload
+        if cls.__module__.split(".")[:2] != ["common", "messages"]:
             continue
         doc = (cls.__doc__ or "").strip().splitlines()
         lines += [f"## {name} (v{cls.VERSION}, max bytes {cls.MAX_BYTES})", ""]
