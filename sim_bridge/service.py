@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import time
 from collections.abc import Callable
 from typing import Any, TypeVar, cast
 
@@ -153,6 +154,7 @@ class SimBridge(Service):
         self.loop = asyncio.get_running_loop()
         mission = self.config.mission_id
         self.checkpoint = SimCheckpoint(self.state_path("sim.checkpoint"), mission)
+        self.commit_s = 0.0  # wall time of the durable commits [s] (`_commit`)
         self.history = PublicationLog(
             self.state_path("published.journal"), mission, ("odometry", "image_truth")
         )
@@ -204,6 +206,13 @@ class SimBridge(Service):
             1e3 * ck.commit_s / max(1, ck.commits),
             ck.bases,
         )
+        self.log.info(
+            "%d durable commits in %.2f s wall (%.2f ms each, the publication log's sync "
+            "included)",
+            ck.commits,
+            self.commit_s,
+            1e3 * self.commit_s / max(1, ck.commits),
+        )
         ck.close()
         self.history.close()
         self.sim.close()
@@ -239,10 +248,12 @@ class SimBridge(Service):
     def _commit(self, moved: bool, request_id: str | None, key: str, reply: Message) -> None:
         """Make a request durable (in the worker thread, under the lock): the publication log
         first (the checkpoint names a position in it), then the checkpoint."""
+        t0 = time.perf_counter()
         self.history.sync()
         self.checkpoint.commit(
             self.sim, moved, request_id, key, reply, self.history.position()
         )
+        self.commit_s += time.perf_counter() - t0
 
     def _publish_logged(self, topic: str, msg: RoverState | ImageTruth) -> None:
         """Publish what the evaluator scores from, logged first (`sim_history`)."""
