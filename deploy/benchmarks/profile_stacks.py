@@ -69,7 +69,7 @@ RULES: tuple[Rule, ...] = (
     Rule("torch inference", "torch/"),
     Rule("msgpack encode/decode", "common/codec.py"),
     Rule("msgpack encode/decode", "msgpack/"),
-    Rule("message validation (pydantic)", "common/messages.py"),
+    Rule("message validation (pydantic)", "common/messages/"),
     Rule("message validation (pydantic)", "pydantic"),
     Rule("fsync/IO", "common/durable.py"),
     Rule("fsync/IO", "common/journal.py"),
