@@ -3,19 +3,24 @@
 Paper Sec. IV-A: the rover is controlled "by corner wheel axle angle and wheel velocity ...
 similar to that of a car"; Sec. I: a rover's onboard hazard avoidance (AutoNav) keeps it off
 rocks whatever the explorer asks. `sim_bridge.simulation.Simulation.drive_to` plans its legs
-with the first two functions once per drive and calls the last three at every control tick:
+with `drive_legs` once per drive and calls `drive_step` at every control tick:
 
 1. `outside_keep_outs`: a goal inside a rock's keep-out disc is moved to the disc's edge.
 2. `hazard_detour`: a detour point beside every rock whose keep-out the straight drive crosses.
    `drive_legs` chains 1 and 2 into the list of points the rover drives through.
-3. `pursuit`: pure-pursuit curvature towards the current point, or a point turn when the point
+3. `drive_step`: one control tick. It passes a detour point, or ends the drive (`Stop`: arrived,
+   flipped, at the geofence, budget spent), or commands the wheels through 4-6:
+4. `pursuit`: pure-pursuit curvature towards the current point, or a point turn when the point
    is too far off the heading (with hysteresis) -> body twist (v, omega).
-4. `wheel_commands`: body twist -> corner steering angles and six wheel rates.
-5. `slew_steering`: the steering servos move at most their rate per tick; the wheels wait while
+5. `wheel_commands`: body twist -> corner steering angles and six wheel rates.
+6. `slew_steering`: the steering servos move at most their rate per tick; the wheels wait while
    a corner is still far from its angle.
 
+`DriveTrack` measures the drive (path length, cross-track distance) for the result.
+
 No pybullet and no state of their own: everything the controller remembers between ticks (the
-point-turn flag, the current steering angles) goes in and comes out again.
+legs left, the point-turn flag, the current steering angles: `DriveState`) goes in and comes
+out again.
 
 Units: lengths [m], angles [rad], speeds [m/s], yaw rates [rad/s], curvature [1/m]; positions
 in the world frame, heading counter-clockwise from +x (docs/conventions.md).
@@ -25,7 +30,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from enum import Enum
 
 import numpy as np
 from numpy.typing import NDArray
@@ -223,3 +229,162 @@ def slew_steering(
     if np.max(np.abs(steer_goal - steer)) > align:
         wheel_rates = np.zeros_like(wheel_rates)
     return steer, wheel_rates
+
+
+# --------------------------------------------------------------------------------------------
+# One control tick of a drive
+
+
+class Stop(Enum):
+    """Why `drive_step` ended a drive."""
+
+    REACHED = "reached"  # within the arrival tolerance of the last point
+    FLIPPED = "flipped"  # the body tilted past the flip limit
+    AT_EDGE = "at_edge"  # the body centre came closer to the square's edge than the geofence
+    BUDGET = "budget"  # the drive's mission-time budget is spent
+
+
+@dataclass(frozen=True, eq=False)
+class Wheels:
+    """The wheel geometry `wheel_commands` needs: contact points (N, 2) in the body frame [m],
+    which of them steer, and the wheel radius [m]."""
+
+    xy: NDArray[np.float64]
+    steered: NDArray[np.bool_]
+    radius: float
+
+
+@dataclass(frozen=True)
+class DriveLimits:
+    """What ends a drive and how fast the steering moves (fixed for one drive).
+
+    Attributes:
+        arrival_m: distance to the last point that counts as arrived [m].
+        via_m: distance at which a detour point counts as passed [m].
+        cos_flip: cosine of the flip limit; the drive stops when the body z-axis's vertical
+            component falls below it [-].
+        fence_m: the drive stops when the body centre is closer than this to an edge of the
+            square (`geofence`) [m].
+        size_m: side of the square [m].
+        budget_s: mission time the drive may take [s].
+        steer_step: largest steering change per tick, servo rate / control rate [rad].
+        align: the wheels wait while a steering angle is further off than this [rad].
+    """
+
+    arrival_m: float
+    via_m: float
+    cos_flip: float
+    fence_m: float
+    size_m: float
+    budget_s: float
+    steer_step: float
+    align: float
+
+
+@dataclass(frozen=True, eq=False)
+class DriveState:
+    """What the controller carries from tick to tick: the points still to drive through (the
+    current one first, the goal last) [m], the point-turn flag and the steering angles [rad]."""
+
+    legs: tuple[tuple[float, float], ...]
+    turning: bool
+    steer: NDArray[np.float64]
+
+
+@dataclass(frozen=True, eq=False)
+class DriveStep:
+    """`drive_step`'s answer: the state for the next tick, and either a `Stop`, or the steering
+    angles [rad] and wheel rates [rad/s] to command for one tick, or neither (a detour point
+    was passed: ask again from the same pose, towards the next point)."""
+
+    state: DriveState
+    stop: Stop | None = None
+    steer: NDArray[np.float64] | None = None
+    wheel_rates: NDArray[np.float64] | None = None
+
+
+def edge_distance(x: float, y: float, size: float) -> float:
+    """Distance [m] from (x, y) to the nearest edge of the square [0, size]^2."""
+    return float(min(x, y, size - x, size - y))
+
+
+def geofence(start: NDArray[np.float64], size: float, footprint_radius: float) -> float:
+    """The edge distance [m] below which a drive from ``start`` stops: the body centre stays
+    ``footprint_radius`` inside the square (the terrain ends at its edge and a wheel beyond it
+    tips the rover over), or, starting closer, gets no closer; 1 cm of slack for the settling
+    body. Inwards is always free."""
+    return min(footprint_radius, edge_distance(start[0], start[1], size)) - 0.01
+
+
+def drive_step(
+    state: DriveState,
+    x: float,
+    y: float,
+    heading: float,
+    up_z: float,
+    elapsed_s: float,
+    limits: DriveLimits,
+    params: PursuitParams,
+    wheels: Wheels,
+) -> DriveStep:
+    """One control tick of a drive from the body pose: centre (x, y) [m], ``heading`` [rad],
+    ``up_z`` the vertical component of the body z-axis (cos of the tilt) [-], ``elapsed_s``
+    of mission time since the drive began [s].
+
+    In this order: a detour point within ``via_m`` is passed (no command); the drive stops
+    when the last point is within ``arrival_m``, the body has flipped, the centre is inside the
+    geofence, or the budget is spent; else the wheels get `pursuit` -> `wheel_commands` ->
+    `slew_steering` towards the current point.
+    """
+    goal = state.legs[0]
+    dx, dy = goal[0] - x, goal[1] - y
+    dist = math.hypot(dx, dy)
+    if len(state.legs) > 1 and dist <= limits.via_m:
+        return DriveStep(replace(state, legs=state.legs[1:]))
+    stop = None
+    if dist <= limits.arrival_m:
+        stop = Stop.REACHED
+    elif up_z < limits.cos_flip:
+        stop = Stop.FLIPPED
+    elif edge_distance(x, y, limits.size_m) < limits.fence_m:
+        stop = Stop.AT_EDGE
+    elif elapsed_s >= limits.budget_s:
+        stop = Stop.BUDGET
+    if stop is not None:
+        return DriveStep(state, stop=stop)
+    twist = pursuit(wrap_angle(math.atan2(dy, dx) - heading), dist, state.turning, params)
+    steer_goal, rates = wheel_commands(
+        twist.v, twist.omega, wheels.xy, wheels.steered, wheels.radius
+    )
+    steer, rates = slew_steering(state.steer, steer_goal, rates, limits.steer_step, limits.align)
+    return DriveStep(DriveState(state.legs, twist.turning, steer), steer=steer, wheel_rates=rates)
+
+
+class DriveTrack:
+    """Path length and cross-track distances of a drive from ``start`` towards ``goal`` [m].
+
+    Cross-track: distance of the body centre from the straight start-goal line, one sample per
+    `step` (none for a zero-length drive).
+    """
+
+    def __init__(self, start: NDArray[np.float64], goal: NDArray[np.float64]) -> None:
+        self.start = self.prev = start
+        self.seg = goal - start
+        self.length = float(np.hypot(*self.seg))
+        self.distance = 0.0
+        self.cross: list[float] = []
+
+    def step(self, xy: NDArray[np.float64]) -> float:
+        """Record the body centre at ``xy``; returns the distance moved since the last [m]."""
+        moved = float(np.hypot(*(xy - self.prev)))
+        self.distance += moved
+        self.prev = xy.copy()
+        if self.length > 1e-9:
+            rel = xy - self.start
+            self.cross.append(abs(self.seg[0] * rel[1] - self.seg[1] * rel[0]) / self.length)
+        return moved
+
+    def cross_track(self) -> tuple[float, float]:
+        """Largest and mean cross-track distance [m] (0 without samples)."""
+        cross = np.array(self.cross) if self.cross else np.zeros(1)
+        return float(cross.max()), float(cross.mean())

@@ -8,9 +8,17 @@ and classification, Sec. V).
 :class:`Simulation` owns one pybullet DIRECT client (TinyRenderer, never EGL) and offers
 blocking, mission-time-stamped primitives: :meth:`Simulation.drive_to`,
 :meth:`Simulation.point_camera`, :meth:`Simulation.capture`, :meth:`Simulation.advance`, plus
-ground truth and instant placement for dataset generation only. The drive controller and the
-hazard detour are pure functions in `sim_bridge.drive_control`; :meth:`Simulation.drive_to` runs
-them against the physics.
+ground truth and instant placement for dataset generation only. Its parts, one concern each:
+
+- `sim_bridge.sim_config`: the parameters (`SimConfig`);
+- `sim_bridge.scene`: physics, terrain, rocks and rover built on the client;
+- `sim_bridge.drive_control`: the drive controller and hazard detour, pure functions (no
+  pybullet); :meth:`Simulation.drive_to` calls its `drive_step` once per control tick;
+- `sim_bridge.camera`: the pinhole camera as pybullet matrices, the render, the sky;
+- `sim_bridge.results`: what the methods return.
+
+The names of those modules that callers used from here (`SimConfig`, `RoverState`,
+`DriveResult`, `Capture`, `view_matrix`, `pb`, `quiet_stdout`, ...) are still importable here.
 
 Time model. Mission time advances with physics while driving (``physics_hz`` steps, 120 Hz by
 default, run in batches of ``physics_hz / control_hz`` sub-steps per control tick). When the
@@ -20,11 +28,10 @@ joints are moved kinematically and the clock advances by the slew duration (a si
 that is exact for a braked, settled body). This keeps the parked part of a 90-minute mission
 nearly free in wall time.
 
-Split rover model (performance). The chassis (body, rocker-bogie, wheels, fixed mast tube with
-the head's mass lumped in) is one articulated body; the mast head (pan, tilt, camera link) is a
-second, fixed-base articulated body whose base is re-mounted on the mast top at every control
-tick. The mast joints are only ever moved while parked, so simulating them inside the chassis
-would cost ~15-20% of the physics time for no effect on the motion (measured: 16 vs 14 links).
+Split rover model (performance). The chassis and the mast head are two bodies
+(`sim_bridge.scene`); the head's base is re-mounted on the mast top at every control tick. The
+mast joints are only ever moved while parked, so simulating them inside the chassis would cost
+~15-20% of the physics time for no effect on the motion (measured: 16 vs 14 links).
 
 Coordinates follow ``docs/conventions.md``; angles are [rad] inside, degrees only in config.
 """
@@ -32,404 +39,64 @@ Coordinates follow ``docs/conventions.md``; angles are [rad] inside, degrees onl
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import math
 import os
-import sys
 import tempfile
-from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from common.geometry import DEM, PinholeIntrinsics, camera_rotation, quaternion_xyzw
+from common.geometry import DEM, camera_rotation, quaternion_xyzw
 from common.mast import PITCH_LIMIT, YAW_LIMIT  # the mast range; the rest of the yaw is the body
 from common.time_model import TimeModel
+from sim_bridge.bullet import pb, quiet_stdout
+from sim_bridge.camera import Camera, projection_matrix, view_matrix
 from sim_bridge.drive_control import (
+    DriveLimits,
+    DriveState,
+    DriveTrack,
     PursuitParams,
+    Stop,
+    Wheels,
     drive_legs,
-    pursuit,
-    slew_steering,
-    wheel_commands,
-    wrap_angle,
+    drive_step,
+    geofence,
 )
-from sim_bridge.rover_urdf import (
-    STEERED,
-    WHEELS,
-    RoverSpec,
-    chassis_urdf,
-    mast_head_urdf,
-    write_urdf,
+from sim_bridge.results import CameraResult, Capture, DriveResult, RoverState
+from sim_bridge.results import finite as _finite
+from sim_bridge.rover_urdf import STEERED, WHEELS, RoverSpec
+from sim_bridge.scene import (
+    MARS_GRAVITY,
+    configure_physics,
+    load_rocks,
+    load_rover,
+    load_terrain,
+    segmentation_lut,
 )
-from sim_bridge.world import Rock, World, WorldAssets
+from sim_bridge.sim_config import SimConfig
+from sim_bridge.world import Rock, World
 
-
-def _flush_c_stdio() -> None:
-    with contextlib.suppress(Exception):
-        ctypes.CDLL(None).fflush(None)
-
-
-@contextlib.contextmanager
-def quiet_stdout(include_stderr: bool = False) -> Iterator[None]:
-    """Silence C-level writes to stdout (fd 1), and optionally stderr (fd 2), in the block.
-
-    pybullet prints URDF parsing chatter straight to fd 1 (and its build banner to fd 2),
-    which would corrupt a service's log or a CLI's output. Process-wide while active: keep the
-    blocks short.
-    """
-    fds = [1, 2] if include_stderr else [1]
-    for stream in (sys.stdout, sys.stderr):
-        with contextlib.suppress(Exception):
-            stream.flush()
-    saved = [os.dup(fd) for fd in fds]
-    devnull = os.open(os.devnull, os.O_WRONLY)
-    try:
-        for fd in fds:
-            os.dup2(devnull, fd)
-        yield
-    finally:
-        _flush_c_stdio()  # C-buffered output must drain into /dev/null, not after restore
-        for fd, keep in zip(fds, saved, strict=True):
-            os.dup2(keep, fd)
-            os.close(keep)
-        os.close(devnull)
-
-
-with quiet_stdout(include_stderr=True):
-    import pybullet as pb
-
-
-MARS_GRAVITY = 3.71  # [m/s^2]
+__all__ = [
+    "MARS_GRAVITY",
+    "CameraResult",
+    "Capture",
+    "DriveResult",
+    "RoverState",
+    "SimConfig",
+    "Simulation",
+    "SimulationError",
+    "pb",
+    "projection_matrix",
+    "quiet_stdout",
+    "view_matrix",
+]
 
 
 class SimulationError(RuntimeError):
     """The simulator failed (pybullet error, or used after close())."""
-
-
-class SimConfig(BaseModel):
-    """Simulator parameters. Every field has a default; units in the descriptions."""
-
-    model_config = ConfigDict(frozen=True, extra="forbid")
-
-    physics_hz: int = Field(
-        default=120,
-        ge=60,
-        le=2000,
-        description=(
-            "Physics rate [Hz]. 120 Hz moves a wheel 2.5 mm per step at 0.3 m/s; against "
-            "240 Hz it halves a mission's driving wall time (36 vs 68 s on seed 0)."
-        ),
-    )
-    control_hz: int = Field(
-        default=30,
-        ge=1,
-        description="Drive controller rate [Hz]; physics_hz must be a multiple of it.",
-    )
-    solver_iterations: int = Field(
-        default=10,
-        ge=1,
-        le=200,
-        description=(
-            "Constraint solver iterations per physics step [-]. 10 keeps wheels and motors "
-            "stiff enough; the pybullet default of 50 halves the realtime factor."
-        ),
-    )
-    camera_width: int = Field(default=128, ge=8, le=1024, description="Image width [px].")
-    camera_height: int = Field(default=128, ge=8, le=1024, description="Image height [px].")
-    vfov_deg: float = Field(
-        default=45.0,
-        gt=5.0,
-        lt=120.0,
-        description=(
-            "Vertical field of view [deg]. 45 deg keeps a 0.6 m rock above the 150 px label "
-            "threshold out to ~4 m and a 0.9 m rock to ~6 m, the paper's ~5 m detection range."
-        ),
-    )
-    mast_height_m: float = Field(
-        default=RoverSpec.mast_height,
-        ge=0.2,
-        le=2.0,
-        description=(
-            "Mast tube from the body top to the pan joint [m]; sets the camera height (0.64 m "
-            "puts the optical centre 1.05 m above flat ground). A sensitivity setting: the "
-            "classifier was trained at 0.64 m."
-        ),
-    )
-    near_m: float = Field(default=0.05, gt=0.0, description="Near clipping distance [m].")
-    far_m: float = Field(default=150.0, gt=1.0, description="Far clipping distance [m].")
-    turn_rate_deg_s: float = Field(
-        default=45.0, gt=0.0, description="Maximum yaw rate, e.g. of a point turn [deg/s]."
-    )
-    heading_gain: float = Field(
-        default=2.0, gt=0.0, description="Point-turn yaw rate per heading error [1/s]."
-    )
-    point_turn_enter_deg: float = Field(
-        default=50.0,
-        gt=0.0,
-        lt=180.0,
-        description="Heading error above which the rover turns on the spot [deg].",
-    )
-    point_turn_exit_deg: float = Field(
-        default=8.0, gt=0.0, description="Heading error below which a point turn ends [deg]."
-    )
-    min_turn_radius_m: float = Field(
-        default=0.8, gt=0.0, description="Smallest turn radius while driving forward [m]."
-    )
-    slowdown_distance_m: float = Field(
-        default=1.0, gt=0.0, description="Distance to the goal where the rover slows down [m]."
-    )
-    arrival_tolerance_m: float = Field(
-        default=0.3, gt=0.0, description="Distance to the goal that counts as arrived [m]."
-    )
-    hazard_avoidance: bool = Field(
-        default=True,
-        description=(
-            "Onboard hazard avoidance (as a rover's AutoNav, paper Sec. I): a drive detours "
-            "around rocks in its way and stops short of a goal inside a rock's keep-out."
-        ),
-    )
-    hazard_clearance_m: float = Field(
-        default=0.7,
-        ge=0.0,
-        description="Keep-out around a rock: its radius plus this [m] (half the track + margin).",
-    )
-    via_tolerance_m: float = Field(
-        default=0.6, gt=0.0, description="Distance at which a detour point counts as passed [m]."
-    )
-    edge_margin_m: float = Field(
-        default=0.75,
-        ge=0.0,
-        description="Drive goals are clamped this far inside the square's edges [m].",
-    )
-    timeout_factor: float = Field(
-        default=3.0, gt=1.0, description="Default drive timeout: factor x straight-line time [-]."
-    )
-    timeout_margin_s: float = Field(
-        default=20.0, ge=0.0, description="Default drive timeout: added margin [s]."
-    )
-    steer_rate_deg_s: float = Field(
-        default=150.0, gt=0.0, description="Steering servo slew rate [deg/s]."
-    )
-    steer_align_deg: float = Field(
-        default=20.0,
-        gt=0.0,
-        description="Wheels wait while any steering angle is further than this off [deg].",
-    )
-    wheel_torque_nm: float = Field(default=4.0, gt=0.0, description="Wheel motor torque [N m].")
-    steer_torque_nm: float = Field(default=5.0, gt=0.0, description="Steering servo torque [N m].")
-    wheel_friction: float = Field(
-        default=1.0, gt=0.0, description="Wheel-terrain friction coefficient [-]."
-    )
-    settle_max_s: float = Field(
-        default=1.5, ge=0.0, description="Longest settling time after a drive or placement [s]."
-    )
-    flip_limit_deg: float = Field(
-        default=60.0,
-        gt=0.0,
-        lt=180.0,
-        description="Body tilt at which a drive is aborted as flipped [deg].",
-    )
-    sun_azimuth_deg: float = Field(
-        default=120.0, description="Sun azimuth, counter-clockwise from +x [deg]."
-    )
-    sun_elevation_deg: float = Field(
-        default=50.0, gt=0.0, le=90.0, description="Sun elevation [deg]."
-    )
-    terrain_texture_tile_m: float = Field(
-        default=8.0, gt=0.0, description="Ground covered by one repeat of the regolith texture [m]."
-    )
-    cache_dir: str | None = Field(
-        default=None,
-        description="Directory for generated meshes, textures and URDFs (default: $TMPDIR).",
-    )
-
-    @model_validator(mode="after")
-    def _check(self) -> SimConfig:
-        if self.physics_hz % self.control_hz != 0:
-            raise ValueError(
-                f"physics_hz ({self.physics_hz}) must be a multiple of control_hz "
-                f"({self.control_hz})"
-            )
-        if self.far_m <= self.near_m:
-            raise ValueError("far_m must exceed near_m")
-        if self.point_turn_exit_deg >= self.point_turn_enter_deg:
-            raise ValueError("point_turn_exit_deg must be below point_turn_enter_deg")
-        return self
-
-
-@dataclass(frozen=True, eq=False)
-class RoverState:
-    """Rover pose and mast state at ``time_s``.
-
-    Attributes:
-        x, y, z: body centre in the world [m].
-        heading: body x-axis azimuth, counter-clockwise from +x [rad].
-        roll, pitch: body attitude as Z-Y-X Euler angles, R = Rz(heading) Ry(pitch) Rx(roll)
-            [rad] (pitch > 0 is nose down, roll > 0 is left side up).
-        R_world_body: (3, 3) body axes as columns in the world.
-        mast_yaw, mast_pitch: mast joint angles [rad] (conventions.md).
-        time_s: mission time [s].
-        odometer_m: path length driven since the simulation started [m].
-    """
-
-    x: float
-    y: float
-    z: float
-    heading: float
-    roll: float
-    pitch: float
-    R_world_body: NDArray[np.float64]
-    mast_yaw: float
-    mast_pitch: float
-    time_s: float
-    odometer_m: float
-
-    @property
-    def tilt(self) -> float:
-        """Angle between the body z-axis and the world vertical [rad]."""
-        return math.acos(max(-1.0, min(1.0, float(self.R_world_body[2, 2]))))
-
-
-@dataclass(frozen=True, eq=False)
-class DriveResult:
-    """Outcome of :meth:`Simulation.drive_to`.
-
-    Attributes:
-        final: rover state at the end (braked and settled).
-        target_x, target_y: the goal actually driven to (clamped inside the edge margin) [m].
-        reached: the body centre came within ``arrival_tolerance_m`` of the goal.
-        flipped: the drive was aborted because the body tilted beyond ``flip_limit_deg``.
-        at_edge: the drive was stopped because the body centre came within the rover's
-            footprint radius of the terrain's edge (a wheel beyond it tips the rover over).
-        distance_m: path length driven (integrated at the control rate) [m].
-        elapsed_s: mission time spent, settling included [s].
-        final_error_m: distance from the body centre to the goal at the end [m].
-        max_cross_track_m, mean_cross_track_m: distance of the body centre from the straight
-            start-goal segment over the drive [m].
-    """
-
-    final: RoverState
-    target_x: float
-    target_y: float
-    reached: bool
-    flipped: bool
-    distance_m: float
-    elapsed_s: float
-    final_error_m: float
-    max_cross_track_m: float
-    mean_cross_track_m: float
-    at_edge: bool = False
-
-
-@dataclass(frozen=True)
-class CameraResult:
-    """Outcome of :meth:`Simulation.point_camera`: achieved angles, errors and time [rad, s]."""
-
-    yaw: float
-    pitch: float
-    yaw_error: float
-    pitch_error: float
-    elapsed_s: float
-
-
-@dataclass(frozen=True, eq=False)
-class Capture:
-    """One camera image with its geometry.
-
-    Attributes:
-        rgb: (H, W, 3) uint8 image.
-        segmentation: (H, W) int32 rock id per pixel, -1 for terrain, sky and the rover.
-        camera_position: (3,) optical centre in the world [m].
-        R_world_cam: (3, 3) OpenCV optical axes as columns in the world.
-        intrinsics: pinhole intrinsics of the image.
-        yaw, pitch: mast angles [rad].
-        time_s: mission time when the image was taken [s].
-        rover: rover state at capture time.
-    """
-
-    rgb: NDArray[np.uint8]
-    segmentation: NDArray[np.int32]
-    camera_position: NDArray[np.float64]
-    R_world_cam: NDArray[np.float64]
-    intrinsics: PinholeIntrinsics
-    yaw: float
-    pitch: float
-    time_s: float
-    rover: RoverState
-
-
-def _finite(name: str, value: float) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number, got {value!r}") from None
-    if not math.isfinite(v):
-        raise ValueError(f"{name} must be finite, got {v}")
-    return v
-
-
-class _Track:
-    """Path length and cross-track distances of a drive from ``start`` towards ``goal`` [m].
-
-    Cross-track: distance of the body centre from the straight start-goal line, one sample per
-    `step` (none for a zero-length drive).
-    """
-
-    def __init__(self, start: NDArray[np.float64], goal: NDArray[np.float64]) -> None:
-        self.start = self.prev = start
-        self.seg = goal - start
-        self.length = float(np.hypot(*self.seg))
-        self.distance = 0.0
-        self.cross: list[float] = []
-
-    def step(self, xy: NDArray[np.float64]) -> float:
-        """Record the body centre at ``xy``; returns the distance moved since the last [m]."""
-        moved = float(np.hypot(*(xy - self.prev)))
-        self.distance += moved
-        self.prev = xy.copy()
-        if self.length > 1e-9:
-            rel = xy - self.start
-            self.cross.append(abs(self.seg[0] * rel[1] - self.seg[1] * rel[0]) / self.length)
-        return moved
-
-    def cross_track(self) -> tuple[float, float]:
-        """Largest and mean cross-track distance [m] (0 without samples)."""
-        cross = np.array(self.cross) if self.cross else np.zeros(1)
-        return float(cross.max()), float(cross.mean())
-
-
-def projection_matrix(intr: PinholeIntrinsics, near: float, far: float) -> list[float]:
-    """OpenGL projection (column-major, for pybullet) equivalent to the pinhole ``intr``.
-
-    TinyRenderer samples pixel column c at continuous u = c and row r at v = r + 1 (measured),
-    whereas our pinhole puts pixel centres at (c + 0.5, r + 0.5); shifting the principal point
-    by (-0.5, +0.5) px makes the rendered image obey ``common.geometry.project_points``
-    (verified to < 0.05 px with sphere centroids).
-    """
-    W, H = intr.width, intr.height
-    cx, cy = intr.cx - 0.5, intr.cy + 0.5
-    P = np.array(
-        [
-            [2.0 * intr.fx / W, 0.0, 1.0 - 2.0 * cx / W, 0.0],
-            [0.0, 2.0 * intr.fy / H, 2.0 * cy / H - 1.0, 0.0],
-            [0.0, 0.0, -(far + near) / (far - near), -2.0 * far * near / (far - near)],
-            [0.0, 0.0, -1.0, 0.0],
-        ]
-    )
-    return P.T.ravel().tolist()
-
-
-def view_matrix(R_world_cam: NDArray[np.float64], cam_pos: NDArray[np.float64]) -> list[float]:
-    """OpenGL view matrix (column-major) for an OpenCV-frame camera pose."""
-    R_gl = R_world_cam @ np.diag([1.0, -1.0, -1.0])  # OpenGL camera: y up, looking along -z
-    V = np.eye(4)
-    V[:3, :3] = R_gl.T
-    V[:3, 3] = -R_gl.T @ cam_pos
-    return V.T.ravel().tolist()
 
 
 class Simulation:
@@ -471,23 +138,9 @@ class Simulation:
             turn_exit=math.radians(cfg.point_turn_exit_deg),
             slowdown_m=cfg.slowdown_distance_m,
         )
-        self.intrinsics = PinholeIntrinsics.from_fov(
-            cfg.camera_width, cfg.camera_height, cfg.vfov_deg
-        )
-        self._proj = projection_matrix(self.intrinsics, cfg.near_m, cfg.far_m)
-        el, az = math.radians(cfg.sun_elevation_deg), math.radians(cfg.sun_azimuth_deg)
-        self._sun = [math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)]
-        # Per-pixel ray directions in the camera frame, for painting the sky.
-        v, u = np.mgrid[0 : cfg.camera_height, 0 : cfg.camera_width] + 0.5
-        d = np.stack(
-            [
-                (u - self.intrinsics.cx) / self.intrinsics.fx,
-                (v - self.intrinsics.cy) / self.intrinsics.fy,
-                np.ones_like(u),
-            ],
-            -1,
-        )
-        self._pix_dirs = d / np.linalg.norm(d, axis=-1, keepdims=True)
+        self._camera = Camera(cfg)
+        self.intrinsics = self._camera.intrinsics
+        self._proj = self._camera.projection  # deploy.occlusion renders with it
 
         with quiet_stdout():
             self._cid = pb.connect(pb.DIRECT)
@@ -506,139 +159,24 @@ class Simulation:
     def _build(self) -> None:
         cfg, cid, world = self.config, self._cid, self.world
         assets = world.write_assets(cfg.cache_dir, cfg.terrain_texture_tile_m)
-        pb.resetSimulation(physicsClientId=cid)
-        pb.setGravity(0.0, 0.0, -MARS_GRAVITY, physicsClientId=cid)
-        pb.setPhysicsEngineParameter(
-            fixedTimeStep=self._substeps / cfg.physics_hz,
-            numSubSteps=self._substeps,
-            numSolverIterations=cfg.solver_iterations,
-            deterministicOverlappingPairs=1,
-            physicsClientId=cid,
-        )
+        configure_physics(cid, cfg, self._substeps)
         with quiet_stdout():
-            self._terrain = self._load_terrain(assets.terrain_mesh, assets.terrain_texture)
-            self._rock_bodies = self._load_rocks(assets)
-            self._load_rover(assets.directory)
-        lut_size = max([self._terrain, self._rover, self._head, *self._rock_bodies]) + 1
-        self._seg_lut = np.full(lut_size + 1, -1, dtype=np.int32)  # index -1 -> background
-        for rid, body in zip((r.id for r in world.rocks), self._rock_bodies, strict=True):
-            self._seg_lut[body] = rid
-        start = world.start_pose
-        self._place(start.x, start.y, start.heading)
-
-    def _load_terrain(self, mesh: Path, texture: Path) -> int:
-        """Heightfield for collision; for rendering a textured OBJ of the same surface (the
-        heightfield's own visual ignores heightfieldTextureScaling in the TinyRenderer and
-        stretches the texture over the whole square)."""
-        cid, w = self._cid, self.world
-        n = w.config.terrain_samples
-        cell = w.resolution_m
-        h = w.heights
-        # pybullet: data[i + j * rows] is the sample at x index i, y index j (rows along x),
-        # i.e. Fortran order of heights[i, j]; the field is centred on the body origin, also
-        # in z (at (min + max) / 2). Verified against rayTest in the tests.
-        shape = pb.createCollisionShape(
-            pb.GEOM_HEIGHTFIELD,
-            meshScale=[cell, cell, 1.0],
-            heightfieldData=h.ravel(order="F").tolist(),
-            numHeightfieldRows=n,
-            numHeightfieldColumns=n,
-            physicsClientId=cid,
-        )
-        visual = pb.createVisualShape(pb.GEOM_MESH, fileName=str(mesh), physicsClientId=cid)
-        body = pb.createMultiBody(
-            0,
-            shape,
-            visual,
-            basePosition=[w.size_m / 2, w.size_m / 2, (float(h.min()) + float(h.max())) / 2],
-            physicsClientId=cid,
-        )
-        tex = pb.loadTexture(str(texture), physicsClientId=cid)
-        pb.changeVisualShape(
-            body, -1, textureUniqueId=tex, rgbaColor=[1, 1, 1, 1], physicsClientId=cid
-        )
-        pb.changeDynamics(body, -1, lateralFriction=1.0, physicsClientId=cid)
-        return body
-
-    def _load_rocks(self, assets: WorldAssets) -> list[int]:
-        cid = self._cid
-        bodies = []
-        for rock in self.world.rocks:
-            mesh = str(assets.rock_meshes[rock.id])
-            col = pb.createCollisionShape(pb.GEOM_MESH, fileName=mesh, physicsClientId=cid)
-            vis = pb.createVisualShape(pb.GEOM_MESH, fileName=mesh, physicsClientId=cid)
-            body = pb.createMultiBody(
-                0, col, vis, basePosition=[rock.x, rock.y, rock.z], physicsClientId=cid
-            )
-            tex = pb.loadTexture(str(assets.rock_textures[rock.id]), physicsClientId=cid)
-            pb.changeVisualShape(
-                body, -1, textureUniqueId=tex, rgbaColor=[1, 1, 1, 1], physicsClientId=cid
-            )
-            pb.changeDynamics(body, -1, lateralFriction=0.8, physicsClientId=cid)
-            bodies.append(body)
-        return bodies
-
-    def _load_rover(self, directory: Path) -> None:
-        cid, cfg = self._cid, self.config
-        chassis = write_urdf(directory, "bl_eto_osr_chassis", chassis_urdf(self.spec))
-        head = write_urdf(directory, "bl_eto_osr_mast_head", mast_head_urdf(self.spec))
-        self._rover = pb.loadURDF(
-            str(chassis), [0, 0, 0], flags=pb.URDF_MERGE_FIXED_LINKS, physicsClientId=cid
-        )
-        self._head = pb.loadURDF(str(head), [0, 0, 0], useFixedBase=True, physicsClientId=cid)
-        joints = {
-            pb.getJointInfo(self._rover, j, physicsClientId=cid)[1].decode(): j
-            for j in range(pb.getNumJoints(self._rover, physicsClientId=cid))
-        }
-        head_joints = {
-            pb.getJointInfo(self._head, j, physicsClientId=cid)[1].decode(): j
-            for j in range(pb.getNumJoints(self._head, physicsClientId=cid))
-        }
-        self._wheel_j = [joints[f"wheel_{w}"] for w in WHEELS]
-        self._steer_j = [joints[f"steer_{w}"] for w in STEERED]
-        self._passive_j = [joints[n] for n in ("rocker_left", "rocker_right")] + [
-            joints[n] for n in ("bogie_left", "bogie_right")
-        ]
-        self._all_j = list(joints.values())
-        self._pan_j, self._tilt_j = head_joints["mast_pan"], head_joints["mast_tilt"]
-        self._cam_link = head_joints["camera_mount"]
+            self._terrain = load_terrain(cid, world, assets.terrain_mesh, assets.terrain_texture)
+            self._rock_bodies = load_rocks(cid, world, assets)
+            self._body = load_rover(cid, self.spec, cfg, assets.directory)
+        self._rover, self._head = self._body.rover, self._body.head
+        self._cam_link = self._body.cam_link
         # Wheel contact points in the body frame, for the twist -> wheel command mapping.
         self._wheel_xy = np.array([self.spec.wheel_position(w) for w in WHEELS])
-        self._steered_mask = np.array([w in STEERED for w in WHEELS])
-
-        # Rocker differential: left rocker angle = -right rocker angle (else both rockers sag).
-        gear = pb.createConstraint(
-            self._rover,
-            joints["rocker_left"],
-            self._rover,
-            joints["rocker_right"],
-            pb.JOINT_GEAR,
-            [0, 1, 0],
-            [0, 0, 0],
-            [0, 0, 0],
-            physicsClientId=cid,
+        steered = np.array([w in STEERED for w in WHEELS])
+        self._wheels = Wheels(self._wheel_xy, steered, self.spec.wheel_radius)
+        self._seg_lut = segmentation_lut(
+            [self._terrain, self._rover, self._head],
+            self._rock_bodies,
+            [r.id for r in world.rocks],
         )
-        pb.changeConstraint(gear, gearRatio=1.0, maxForce=500.0, physicsClientId=cid)
-        # Passive suspension: no motor, light damping.
-        pb.setJointMotorControlArray(
-            self._rover,
-            self._passive_j,
-            pb.VELOCITY_CONTROL,
-            targetVelocities=[0.0] * 4,
-            forces=[0.0] * 4,
-            physicsClientId=cid,
-        )
-        for j in self._passive_j:
-            pb.changeDynamics(self._rover, j, jointDamping=0.5, physicsClientId=cid)
-        for j in self._wheel_j:
-            pb.changeDynamics(
-                self._rover,
-                j,
-                lateralFriction=cfg.wheel_friction,
-                rollingFriction=0.0,
-                spinningFriction=0.0,
-                physicsClientId=cid,
-            )
+        start = world.start_pose
+        self._place(start.x, start.y, start.heading)
 
     # ------------------------------------------------------------------------------------
     # State
@@ -702,11 +240,11 @@ class Simulation:
 
     def _set_mast_joints(self, yaw: float, pitch: float) -> None:
         cid = self._cid
-        pb.resetJointState(self._head, self._pan_j, yaw, 0.0, physicsClientId=cid)
-        pb.resetJointState(self._head, self._tilt_j, pitch, 0.0, physicsClientId=cid)
+        pb.resetJointState(self._head, self._body.pan_j, yaw, 0.0, physicsClientId=cid)
+        pb.resetJointState(self._head, self._body.tilt_j, pitch, 0.0, physicsClientId=cid)
         pb.setJointMotorControlArray(
             self._head,
-            [self._pan_j, self._tilt_j],
+            [self._body.pan_j, self._body.tilt_j],
             pb.POSITION_CONTROL,
             targetPositions=[yaw, pitch],
             forces=[10.0, 10.0],
@@ -718,18 +256,18 @@ class Simulation:
         cid, cfg = self._cid, self.config
         pb.setJointMotorControlArray(
             self._rover,
-            self._steer_j,
+            self._body.steer_j,
             pb.POSITION_CONTROL,
             targetPositions=steer.tolist(),
-            forces=[cfg.steer_torque_nm] * len(self._steer_j),
+            forces=[cfg.steer_torque_nm] * len(self._body.steer_j),
             physicsClientId=cid,
         )
         pb.setJointMotorControlArray(
             self._rover,
-            self._wheel_j,
+            self._body.wheel_j,
             pb.VELOCITY_CONTROL,
             targetVelocities=wheel_rates.tolist(),
-            forces=[cfg.wheel_torque_nm] * len(self._wheel_j),
+            forces=[cfg.wheel_torque_nm] * len(self._body.wheel_j),
             physicsClientId=cid,
         )
 
@@ -742,7 +280,7 @@ class Simulation:
     def _settle(self) -> None:
         """Brake (wheels held at zero rate) until the body is still, at most settle_max_s."""
         cfg = self.config
-        self._command(self._steer, np.zeros(len(self._wheel_j)))
+        self._command(self._steer, np.zeros(len(self._body.wheel_j)))
         max_ticks = math.ceil(cfg.settle_max_s * cfg.control_hz)
         still = 0
         for _ in range(max_ticks):
@@ -772,9 +310,9 @@ class Simulation:
         orn = pb.getQuaternionFromEuler([roll, pitch, heading])
         pb.resetBasePositionAndOrientation(self._rover, [x, y, z], orn, physicsClientId=cid)
         pb.resetBaseVelocity(self._rover, [0, 0, 0], [0, 0, 0], physicsClientId=cid)
-        for j in self._all_j:
+        for j in self._body.all_j:
             pb.resetJointState(self._rover, j, 0.0, 0.0, physicsClientId=cid)
-        self._steer = np.zeros(len(self._steer_j))
+        self._steer = np.zeros(len(self._body.steer_j))
         self._set_mast_joints(*self._mast)
         self._settle()
 
@@ -813,15 +351,16 @@ class Simulation:
 
         The controller of `sim_bridge.drive_control` at ``control_hz``: with hazard avoidance
         on, the goal is moved out of any rock's keep-out and detour points are put beside the
-        rocks in the way (`drive_legs`); towards each point in turn, pure-pursuit curvature
-        kappa = 2 sin(alpha) / d, or a point turn while |alpha| is large (`pursuit`), realised
-        by steered corner wheels (`wheel_commands`) whose servos slew at ``steer_rate_deg_s``
-        (`slew_steering`). A detour point counts as passed within ``via_tolerance_m``. The
-        drive ends on arrival (within ``arrival_tolerance_m``), timeout, when the body tilts
-        past ``flip_limit_deg``, or at the geofence: when the body centre moves outwards within
-        the rover's footprint radius of the square's edge (the terrain ends there, and a
-        pursuit curve from near the edge can swing out over it; inwards it may always drive);
-        the rover is then braked and settled.
+        rocks in the way (`drive_legs`); then, every control tick, `drive_step` from the body
+        pose: towards each point in turn, pure-pursuit curvature kappa = 2 sin(alpha) / d, or
+        a point turn while |alpha| is large, realised by steered corner wheels whose servos
+        slew at ``steer_rate_deg_s``. A detour point counts as passed within
+        ``via_tolerance_m``. The drive ends (`Stop`) on arrival (within
+        ``arrival_tolerance_m``), timeout, when the body tilts past ``flip_limit_deg``, or at
+        the geofence: when the body centre moves outwards within the rover's footprint radius
+        of the square's edge (the terrain ends there, and a pursuit curve from near the edge
+        can swing out over it; inwards it may always drive); the rover is then braked and
+        settled.
 
         Args:
             x, y: goal in the world [m], inside the square [0, size]. Goals closer than
@@ -844,7 +383,7 @@ class Simulation:
         gx, gy, timeout_s, odometry_period_s = self._drive_goal(x, y, timeout_s, odometry_period_s)
         t0 = self.time_s
         start = self._body_pose()[0][:2].copy()
-        track = _Track(start, np.array([gx, gy]))
+        track = DriveTrack(start, np.array([gx, gy]))
         if timeout_s is None:
             straight_s = cfg.timeout_factor * track.length / self.time_model.drive_speed_m_s
             timeout_s = straight_s + cfg.timeout_margin_s
@@ -853,70 +392,62 @@ class Simulation:
             legs = drive_legs(start, (gx, gy), self._rock_discs, cfg.hazard_clearance_m, bounds)
         else:
             legs = [(gx, gy)]
-        final_goal = legs[-1]
-        goal = legs.pop(0)
-        steer_step = math.radians(cfg.steer_rate_deg_s) / cfg.control_hz
-        align = math.radians(cfg.steer_align_deg)
-        cos_flip = math.cos(math.radians(cfg.flip_limit_deg))
-        reached = flipped = turning = at_edge = False
-        size = self.world.size_m
-
-        def edge_distance(p: np.ndarray) -> float:
-            return float(min(p[0], p[1], size - p[0], size - p[1]))
-
-        # geofence: the body centre stays a footprint radius inside the square, or, starting
-        # closer, gets no closer (1 cm of slack for the settling body): inwards is always free
-        fence = min(self.spec.footprint_radius, edge_distance(start)) - 0.01
+        limits = DriveLimits(
+            arrival_m=cfg.arrival_tolerance_m,
+            via_m=cfg.via_tolerance_m,
+            cos_flip=math.cos(math.radians(cfg.flip_limit_deg)),
+            fence_m=geofence(start, self.world.size_m, self.spec.footprint_radius),
+            size_m=self.world.size_m,
+            budget_s=timeout_s,
+            steer_step=math.radians(cfg.steer_rate_deg_s) / cfg.control_hz,
+            align=math.radians(cfg.steer_align_deg),
+        )
+        state = DriveState(tuple(legs), turning=False, steer=self._steer)
         next_odometry = t0 + odometry_period_s
         while True:
             pos, R, _ = self._body_pose()
-            xy = pos[:2]
-            self._odometer += track.step(xy)
-            dx, dy = goal[0] - xy[0], goal[1] - xy[1]
-            dist = math.hypot(dx, dy)
-            if legs and dist <= cfg.via_tolerance_m:
-                goal = legs.pop(0)  # detour point passed: on to the next leg
-                continue
-            if dist <= cfg.arrival_tolerance_m:
-                reached = True
+            self._odometer += track.step(pos[:2])
+            heading = math.atan2(R[1, 0], R[0, 0])
+            elapsed = self.time_s - t0
+            step = drive_step(
+                state,
+                pos[0],
+                pos[1],
+                heading,
+                R[2, 2],
+                elapsed,
+                limits,
+                self._pursuit,
+                self._wheels,
+            )
+            state = step.state
+            if step.stop is not None:
                 break
-            if R[2, 2] < cos_flip:
-                flipped = True
-                break
-            if edge_distance(xy) < fence:
-                at_edge = True
-                break
-            if self.time_s - t0 >= timeout_s:
-                break
+            if step.steer is None or step.wheel_rates is None:
+                continue  # a detour point passed: on to the next leg from the same pose
             if on_odometry is not None and self.time_s >= next_odometry:
                 next_odometry += odometry_period_s
                 on_odometry(self.pose())
-            heading = math.atan2(R[1, 0], R[0, 0])
-            twist = pursuit(wrap_angle(math.atan2(dy, dx) - heading), dist, turning, self._pursuit)
-            turning = twist.turning
-            steer_goal, rates = wheel_commands(
-                twist.v, twist.omega, self._wheel_xy, self._steered_mask, self.spec.wheel_radius
-            )
-            self._steer, rates = slew_steering(self._steer, steer_goal, rates, steer_step, align)
-            self._command(self._steer, rates)
+            self._steer = step.steer
+            self._command(self._steer, step.wheel_rates)
             self._tick()
 
         self._settle()
         final = self.pose()
-        gx, gy = final_goal
+        gx, gy = legs[-1]
         max_cross, mean_cross = track.cross_track()
         return DriveResult(
             final=final,
             target_x=gx,
             target_y=gy,
-            reached=reached,
-            flipped=flipped,
+            reached=step.stop is Stop.REACHED,
+            flipped=step.stop is Stop.FLIPPED,
             distance_m=track.distance,
             elapsed_s=self.time_s - t0,
             final_error_m=math.hypot(gx - final.x, gy - final.y),
             max_cross_track_m=max_cross,
             mean_cross_track_m=mean_cross,
-            at_edge=at_edge,
+            at_edge=step.stop is Stop.AT_EDGE,
         )
 
     # ------------------------------------------------------------------------------------
@@ -1010,38 +541,13 @@ class Simulation:
         """pybullet's TinyRenderer image from camera position ``cam`` and rotation ``R_wc``,
         with the scene's projection and lights, as pybullet returns it (width, height, rgba,
         depth, segmentation): the bare render a capture is made from."""
-        return pb.getCameraImage(
-            self.config.camera_width,
-            self.config.camera_height,
-            viewMatrix=view_matrix(R_wc, cam),
-            projectionMatrix=self._proj,
-            lightDirection=self._sun,
-            lightColor=[1.0, 0.96, 0.9],
-            lightDistance=100.0,
-            shadow=0,
-            lightAmbientCoeff=0.45,
-            lightDiffuseCoeff=0.6,
-            lightSpecularCoeff=0.02,
-            renderer=pb.ER_TINY_RENDERER,
-            physicsClientId=self._cid,
-        )
+        return self._camera.image(self._cid, cam, R_wc)
 
     def _render(
         self, cam: NDArray[np.float64], R_wc: NDArray[np.float64]
     ) -> tuple[NDArray[np.uint8], NDArray[np.int32]]:
-        W, H = self.config.camera_width, self.config.camera_height
         _, _, rgba, _, seg_raw = self.camera_image(cam, R_wc)
-        rgb = np.asarray(rgba, dtype=np.uint8).reshape(H, W, 4)[..., :3].copy()
-        seg_ids = np.asarray(seg_raw, dtype=np.int64).reshape(H, W)
-        sky = seg_ids < 0
-        if sky.any():
-            elev = np.clip((self._pix_dirs @ R_wc.T)[..., 2], 0.0, 1.0)[sky]
-            horizon, zenith = np.array([206.0, 172.0, 138.0]), np.array([150.0, 118.0, 96.0])
-            t = np.sqrt(elev)[:, None]
-            rgb[sky] = np.rint(horizon * (1 - t) + zenith * t).astype(np.uint8)
-        ids = np.where((seg_ids >= 0) & (seg_ids < len(self._seg_lut) - 1), seg_ids, -1)
-        seg = self._seg_lut[ids]
-        return rgb, seg.astype(np.int32)
+        return self._camera.arrays(rgba, seg_raw, R_wc, self._seg_lut)
 
     def segment_view(
         self,
@@ -1152,7 +658,7 @@ class Simulation:
         self._odometer = float(snap["odometer_m"])
         self._steer = np.asarray(snap["steer"], dtype=float)
         self._set_mast_joints(*(float(a) for a in snap["mast"]))
-        self._command(self._steer, np.zeros(len(self._wheel_j)))
+        self._command(self._steer, np.zeros(len(self._body.wheel_j)))
         self._mount_head()
 
     def close(self) -> None:

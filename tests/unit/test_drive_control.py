@@ -1,8 +1,10 @@
 """The drive controller and hazard detour (sim_bridge.drive_control): properties, no physics.
 
-The closed-loop tests drive an ideal unicycle (the twist integrated exactly at the control
-rate) with the same leg logic as `Simulation.drive_to`; the physics version of the same drives
-is in test_simulation.py and test_drive_regression.py.
+The closed-loop tests run `drive_step`, the step `Simulation.drive_to` calls every control
+tick, on a kinematic rover: the body twist that best explains the commanded wheels (steering
+angles and rates, least squares over the six contact points) integrated exactly at the control
+rate. The physics version of the same drives is in test_simulation.py, test_drive_regression.py
+and test_sim_probe.py.
 """
 
 from __future__ import annotations
@@ -17,8 +19,16 @@ from hypothesis import strategies as st
 
 from sim_bridge.drive_control import (
     DETOUR_MARGIN_M,
+    DriveLimits,
+    DriveState,
+    DriveStep,
     PursuitParams,
+    Stop,
+    Wheels,
     drive_legs,
+    drive_step,
+    edge_distance,
+    geofence,
     hazard_detour,
     outside_keep_outs,
     pursuit,
@@ -46,6 +56,24 @@ CONTROL_HZ = 30
 SPEC = RoverSpec()
 WHEEL_XY = np.array([SPEC.wheel_position(w) for w in WHEELS])
 STEERED_MASK = np.array([w in STEERED for w in WHEELS])
+WHEELS_GEOMETRY = Wheels(WHEEL_XY, STEERED_MASK, SPEC.wheel_radius)
+SIZE = 100.0  # side of the square [m]
+
+
+def limits(budget_s: float, fence_m: float = -math.inf) -> DriveLimits:
+    """SimConfig's defaults as `drive_to` turns them into a drive's limits (by default no
+    geofence: the random drives may leave the square)."""
+    return DriveLimits(
+        arrival_m=ARRIVAL,
+        via_m=VIA,
+        cos_flip=math.cos(math.radians(60.0)),
+        fence_m=fence_m,
+        size_m=SIZE,
+        budget_s=budget_s,
+        steer_step=math.radians(150.0) / CONTROL_HZ,
+        align=math.radians(20.0),
+    )
+
 
 angles = st.floats(-math.pi, math.pi, allow_nan=False)
 distances = st.floats(0.0, 50.0, allow_nan=False)
@@ -100,31 +128,47 @@ def test_pursuit_point_turn_hysteresis(alpha, dist, turning):
         assert t.turning == turning  # in the band the mode is kept
 
 
-def _unicycle_drive(
-    start: tuple[float, float, float], legs: list[tuple[float, float]], max_s: float
-) -> tuple[np.ndarray, float, list[np.ndarray]]:
-    """`drive_to`'s loop on an ideal unicycle: end position, time taken [s] and the path."""
+def body_twist(step: DriveStep) -> tuple[float, float]:
+    """(v [m/s], omega [rad/s]) that best explain the step's wheel commands: each wheel's
+    contact point moves with (v - omega y_i, omega x_i) in the body frame (least squares)."""
+    assert step.steer is not None and step.wheel_rates is not None
+    angle = np.zeros(len(WHEELS))
+    angle[STEERED_MASK] = step.steer
+    speed = step.wheel_rates * SPEC.wheel_radius
+    x, y = WHEEL_XY[:, 0], WHEEL_XY[:, 1]
+    A = np.concatenate([np.stack([np.ones_like(x), -y], 1), np.stack([np.zeros_like(x), x], 1)])
+    b = np.concatenate([speed * np.cos(angle), speed * np.sin(angle)])
+    (v, omega), *_ = np.linalg.lstsq(A, b, rcond=None)
+    return float(v), float(omega)
+
+
+def rollout(
+    start: tuple[float, float, float],
+    legs: list[tuple[float, float]],
+    budget_s: float,
+    fence_m: float = -math.inf,
+) -> tuple[np.ndarray, float, Stop, list[np.ndarray]]:
+    """`drive_to`'s loop on the kinematic rover: end position, time taken [s], why it stopped,
+    and the path."""
     x, y, heading = start
-    legs = list(legs)
-    goal = legs.pop(0)
-    turning = False
+    state = DriveState(tuple(legs), turning=False, steer=np.zeros(len(STEERED)))
+    lim = limits(budget_s, fence_m)
     dt = 1.0 / CONTROL_HZ
     path = [np.array([x, y])]
-    for k in range(int(max_s * CONTROL_HZ)):
-        dx, dy = goal[0] - x, goal[1] - y
-        dist = math.hypot(dx, dy)
-        if legs and dist <= VIA:
-            goal = legs.pop(0)
-            continue
-        if dist <= ARRIVAL:
-            return np.array([x, y]), k * dt, path
-        t = pursuit(wrap_angle(math.atan2(dy, dx) - heading), dist, turning, PARAMS)
-        turning = t.turning
-        x += t.v * math.cos(heading) * dt
-        y += t.v * math.sin(heading) * dt
-        heading += t.omega * dt
+    ticks = 0
+    while True:
+        step = drive_step(state, x, y, heading, 1.0, ticks * dt, lim, PARAMS, WHEELS_GEOMETRY)
+        state = step.state
+        if step.stop is not None:
+            return np.array([x, y]), ticks * dt, step.stop, path
+        if step.steer is None:
+            continue  # a detour point passed
+        v, omega = body_twist(step)
+        x += v * math.cos(heading) * dt
+        y += v * math.sin(heading) * dt
+        heading += omega * dt
+        ticks += 1
         path.append(np.array([x, y]))
-    return np.array([x, y]), max_s, path
 
 
 @pytest.mark.parametrize("seed", range(10))
@@ -136,7 +180,8 @@ def test_closed_loop_ends_within_tolerance(seed):
     bearing, length = rng.uniform(-math.pi, math.pi), rng.uniform(1.0, 30.0)
     goal = (start[0] + length * math.cos(bearing), start[1] + length * math.sin(bearing))
     timeout = 3.0 * length / PARAMS.speed + 20.0
-    end, elapsed, _ = _unicycle_drive(start, [goal], timeout)
+    end, elapsed, stop, _ = rollout(start, [goal], timeout)
+    assert stop is Stop.REACHED
     assert math.hypot(end[0] - goal[0], end[1] - goal[1]) <= ARRIVAL
     assert elapsed < timeout
 
@@ -184,6 +229,7 @@ def test_slew_never_exceeds_its_rate_and_never_overshoots(steer, goal, max_step,
     assert np.all(new_rates == 0.0) if held else np.all(new_rates == rates)
 
 
+@settings(deadline=None)  # up to 1,000 ticks per example: no wall-time limit on a busy machine
 @given(small_angles, small_angles, st.floats(1e-3, 0.2))
 def test_slew_reaches_the_goal_in_the_expected_number_of_ticks(steer, goal, max_step):
     steer, goal = np.array(steer), np.array(goal)
@@ -328,5 +374,83 @@ def test_closed_loop_through_a_rock_field_ends_within_tolerance(seed):
             rocks.append((x, y, r))
     legs = drive_legs(start, (float(goal[0]), float(goal[1])), rocks, CLEARANCE, BOUNDS)
     assert len(legs) > 1  # at least one detour
-    end, _, _ = _unicycle_drive((*start, rng.uniform(-math.pi, math.pi)), legs, 3 * length + 60)
+    end, _, stop, _ = rollout((*start, rng.uniform(-math.pi, math.pi)), legs, 3 * length + 60)
+    assert stop is Stop.REACHED
     assert math.hypot(end[0] - legs[-1][0], end[1] - legs[-1][1]) <= ARRIVAL
+
+
+# --------------------------------------------------------------------------------------------
+# drive_step: when a drive ends, and what a tick commands
+
+
+def test_a_drive_stops_when_its_budget_is_spent():
+    """A 30 m drive with a 4 s budget stops on the first tick at or past 4 s, on its way."""
+    end, elapsed, stop, _ = rollout((50.0, 50.0, 0.0), [(80.0, 50.0)], budget_s=4.0)
+    assert stop is Stop.BUDGET
+    assert 4.0 <= elapsed < 4.0 + 1.5 / CONTROL_HZ
+    assert 50.0 < end[0] < 80.0 - ARRIVAL
+
+
+def test_the_geofence_stops_a_drive_out_over_the_edge_and_lets_one_in():
+    """Towards a goal 0.1 m from the edge the drive stops at the fence (the rover's footprint
+    radius inside the square); from inside the fence it drives inwards freely."""
+    footprint = SPEC.footprint_radius
+    start = np.array([2.0, 50.0])
+    fence = geofence(start, SIZE, footprint)
+    assert fence == pytest.approx(footprint - 0.01)
+    end, _, stop, path = rollout((2.0, 50.0, math.pi), [(0.1, 50.0)], 60.0, fence)
+    assert stop is Stop.AT_EDGE
+    assert fence - 0.05 < edge_distance(end[0], end[1], SIZE) < fence
+    assert all(edge_distance(p[0], p[1], SIZE) >= fence for p in path[:-1])
+    near = np.array([0.3, 50.0])
+    fence = geofence(near, SIZE, footprint)
+    assert fence == pytest.approx(0.29)  # starting closer: no closer than the start
+    _, _, stop, _ = rollout((0.3, 50.0, 0.0), [(4.0, 50.0)], 60.0, fence)
+    assert stop is Stop.REACHED
+
+
+def test_a_flipped_body_stops_the_drive_and_arrival_comes_first():
+    state = DriveState(((60.0, 50.0),), turning=False, steer=np.zeros(len(STEERED)))
+    lim = limits(100.0)
+    tilted = math.cos(math.radians(61.0))
+    step = drive_step(state, 50.0, 50.0, 0.0, tilted, 0.0, lim, PARAMS, WHEELS_GEOMETRY)
+    assert step.stop is Stop.FLIPPED and step.steer is None and step.wheel_rates is None
+    level = drive_step(state, 50.0, 50.0, 0.0, 1.0, 0.0, lim, PARAMS, WHEELS_GEOMETRY)
+    assert level.stop is None and level.wheel_rates is not None
+    there = drive_step(state, 59.9, 50.0, 0.0, tilted, 200.0, lim, PARAMS, WHEELS_GEOMETRY)
+    assert there.stop is Stop.REACHED  # arrival is checked before flip, fence and budget
+
+
+def test_a_detour_point_is_passed_without_a_command_and_the_goal_is_not():
+    """Within via_m of a detour point the step moves on to the next point and commands
+    nothing; within via_m (but not arrival_m) of the goal it drives on."""
+    steer = np.full(len(STEERED), 0.1)
+    state = DriveState(((50.5, 50.0), (60.0, 50.0)), turning=True, steer=steer)
+    lim = limits(100.0)
+    step = drive_step(state, 50.0, 50.0, 0.0, 1.0, 0.0, lim, PARAMS, WHEELS_GEOMETRY)
+    assert step.stop is None and step.steer is None and step.wheel_rates is None
+    assert step.state.legs == ((60.0, 50.0),)
+    assert step.state.turning and step.state.steer is steer  # nothing else changes
+    last = DriveState(((50.5, 50.0),), turning=False, steer=steer)
+    step = drive_step(last, 50.0, 50.0, 0.0, 1.0, 0.0, lim, PARAMS, WHEELS_GEOMETRY)
+    assert step.stop is None and step.wheel_rates is not None
+    assert step.state.legs == last.legs
+
+
+def test_a_point_turn_waits_for_the_steering_and_keeps_its_state():
+    """A goal behind the rover, to its left: the first tick enters a point turn, slews the
+    corners by at most one servo step and holds the wheels; once the corners are there the
+    wheels turn the rover on the spot (anticlockwise), and the state carries the turn and the
+    angles from tick to tick."""
+    lim = limits(100.0)
+    state = DriveState(((40.0, 52.0),), turning=False, steer=np.zeros(len(STEERED)))
+    step = drive_step(state, 50.0, 50.0, 0.0, 1.0, 0.0, lim, PARAMS, WHEELS_GEOMETRY)
+    assert step.state.turning
+    assert step.steer is not None and step.wheel_rates is not None
+    assert np.all(np.abs(step.steer) <= lim.steer_step + 1e-12)
+    assert np.all(step.wheel_rates == 0.0)  # the corners are still far from their angles
+    np.testing.assert_array_equal(step.state.steer, step.steer)
+    for _ in range(30):
+        step = drive_step(step.state, 50.0, 50.0, 0.0, 1.0, 0.0, lim, PARAMS, WHEELS_GEOMETRY)
+    v, omega = body_twist(step)
+    assert abs(v) < 1e-9 and omega == pytest.approx(PARAMS.max_yaw_rate)
