@@ -116,6 +116,7 @@ class Simulation:
     def __init__(
         self, world: World, config: SimConfig | None = None, time_model: TimeModel | None = None
     ) -> None:
+        self._cid: Any = None  # pybullet client id (int); None until connected and after close()
         self.world = world
         self.config = cfg = config if config is not None else SimConfig()
         self.time_model = tm = time_model if time_model is not None else TimeModel()
@@ -663,7 +664,7 @@ class Simulation:
 
     def close(self) -> None:
         """Disconnect the pybullet client (idempotent)."""
-        cid, self._cid = getattr(self, "_cid", None), None
+        cid, self._cid = self._cid, None
         if cid is not None and cid >= 0:
             with contextlib.suppress(Exception):
                 pb.disconnect(physicsClientId=cid)
