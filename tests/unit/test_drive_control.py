@@ -22,6 +22,7 @@ from sim_bridge.drive_control import (
     DriveLimits,
     DriveState,
     DriveStep,
+    DriveTrack,
     PursuitParams,
     Stop,
     Wheels,
@@ -454,3 +455,14 @@ def test_a_point_turn_waits_for_the_steering_and_keeps_its_state():
         step = drive_step(step.state, 50.0, 50.0, 0.0, 1.0, 0.0, lim, PARAMS, WHEELS_GEOMETRY)
     v, omega = body_twist(step)
     assert abs(v) < 1e-9 and omega == pytest.approx(PARAMS.max_yaw_rate)
+
+
+def test_the_track_sums_the_path_and_measures_the_cross_track_by_hand():
+    track = DriveTrack(np.array([0.0, 0.0]), np.array([10.0, 0.0]))
+    moved = [track.step(np.array(p)) for p in ([0.0, 0.0], [3.0, 4.0], [6.0, 0.0])]
+    assert moved == [0.0, 5.0, 5.0] and track.distance == 10.0
+    assert track.cross == [0.0, 4.0, 0.0]
+    assert track.cross_track() == (4.0, pytest.approx(4.0 / 3.0))
+    still = DriveTrack(np.array([1.0, 1.0]), np.array([1.0, 1.0]))  # no line: no samples
+    still.step(np.array([1.0, 2.0]))
+    assert still.cross_track() == (0.0, 0.0) and still.distance == 1.0
