@@ -74,6 +74,7 @@ def describe(data: bytes) -> dict[str, Any]:
     schema, version, body = unpack_envelope(data)
     return {"schema": schema, "v": version, "body": to_jsonable(body)}
 
+
 # ---------------------------------------------------------------------------------------------
 # Generic replies and the heartbeat
 

@@ -37,6 +37,7 @@ class LinkFrame(Message):
         max_length=200 * 1024, description="encode(<message>)"
     )
 
+
 # ---------------------------------------------------------------------------------------------
 # Durable history: what a service has published, read again (common/durable.py)
 
