@@ -24,14 +24,16 @@ import logging
 import numpy as np
 from pydantic import Field, model_validator
 
-from common.bus import BusError, Subscription, Unavailable, check_deadline, current_request_id
+from common.bus import Subscription
 from common.coverage import View, footprint_cells, ground_in_view
 from common.durable import Checkpoint, PublicationLog, check_mission
+from common.fetch import fetch_retrying
 from common.geometry import DEM, PinholeIntrinsics
 from common.journal import Journal
 from common.mast import fine_cell_bearing
 from common.messages import (
     MAX_TEXT,
+    DemReply,
     DetectionUpdate,
     Empty,
     GroundImaged,
@@ -50,6 +52,7 @@ from common.messages import (
     SweepRequest,
     brief,
 )
+from common.requests import BusError, Unavailable, check_deadline, current_request_id
 from common.service import Service, ServiceConfig
 from common.workspace import WorkspaceMismatch, settle
 from services.map_server.maps import (
@@ -81,7 +84,12 @@ class MapServerConfig(ServiceConfig):
         "size_m, cells and identification_range_m",
     )
     journal_name: str = Field("map.journal", description="journal file under state_dir")
-    dem_retry_s: float = Field(1.0, gt=0.0, description="DEM request timeout and retry [s]")
+    dem_retry_s: float = Field(
+        1.0, gt=0.0, description="DEM request timeout and first wait before a retry [s]"
+    )
+    dem_retry_max_s: float = Field(
+        5.0, gt=0.0, description="longest wait between DEM requests (the backoff's cap) [s]"
+    )
     dem_wait_s: float = Field(
         30.0,
         ge=0.0,
@@ -322,26 +330,41 @@ class MapServer(Service):
         return reply
 
     async def _fetch_dem(self) -> None:
-        """The terrain model from the simulator bridge, retried in the background until it
-        comes; handlers that need it meanwhile answer ``unavailable`` at once."""
-        attempts = 0
-        while self._dem is None:
-            attempts += 1
-            try:
-                reply = await self.call("dem", Empty(), timeout=self.config.dem_retry_s)
-                check_dem_size(reply.size_m, self.config.maps)
-                self._dem = DEM(reply.heights, reply.size_m)
-                self._camera = reply.camera
-            except WorkspaceMismatch as exc:
-                self.log.error("DEM refused: %s", exc)
-                self._dem_refused = exc
-                self._refusal.set()
-                return
-            except (BusError, ValueError) as exc:
-                if attempts == 1 or attempts % 30 == 0:
-                    self.log.warning("waiting for the DEM (attempt %d): %s", attempts, exc)
-                await asyncio.sleep(self.config.dem_retry_s)
-        self.log.info("DEM %dx%d received (%d attempts)", self._dem.n, self._dem.n, attempts)
+        """The terrain model from the simulator bridge, asked again with a patient backoff
+        until it comes; handlers that need it meanwhile answer ``unavailable`` at once. A DEM
+        of another workspace is refused for good (`run` ends the process)."""
+        cfg = self.config
+
+        async def ask() -> tuple[DEM, Intrinsics | None]:
+            reply: DemReply = await self.call("dem", Empty(), timeout=cfg.dem_retry_s)
+            check_dem_size(reply.size_m, cfg.maps)
+            return DEM(reply.heights, reply.size_m), reply.camera  # malformed: asked again
+
+        try:
+            got = await fetch_retrying(
+                ask,
+                what="the DEM from the simulator bridge",
+                log=self.log,
+                retry_on=(BusError, ValueError),
+                fatal=(WorkspaceMismatch,),
+                first_delay_s=cfg.dem_retry_s,
+                max_delay_s=max(cfg.dem_retry_max_s, cfg.dem_retry_s),
+                log_every=30,
+            )
+        except WorkspaceMismatch as exc:
+            self.log.error("DEM refused: %s", exc)
+            self._dem_refused = exc
+            self._refusal.set()
+            return
+        dem, self._camera = got.value
+        self._dem = dem
+        self.log.info(
+            "DEM %dx%d received after %.1f s (%d attempts)",
+            dem.n,
+            dem.n,
+            got.elapsed_s,
+            got.attempts,
+        )
 
     def _dem_or_unavailable(self) -> DEM:
         if self._dem is None:

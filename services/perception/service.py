@@ -5,11 +5,12 @@ Serves ``classify`` (Image -> Classification) and publishes every image's label 
 For a rock classified with confidence at or above ``confidence_threshold`` the reply carries a
 `Detection` (pixel, terrain point, mast-space bearing, camera pose), which is also published on
 ``detections``. The terrain DEM is fetched once from the simulator bridge at start (``dem``),
-retried until it answers; the service only declares itself alive once it has the DEM or
-``dem_wait_s`` passed (then it logs a warning, keeps retrying in the background and publishes
-detections with position None meanwhile). Every label, reply and detection carries the
-SHA-256 of the image bytes it was computed from (`common.messages.image_sha256`): the
-evaluator scores a detection only if that hash is the simulator's record of the image.
+retried with a patient backoff until it answers (`common.fetch`); the service only declares
+itself alive once it has the DEM or ``dem_wait_s`` passed (then it logs a warning, keeps
+retrying in the background and publishes detections with position None meanwhile). Every
+label, reply and detection carries the SHA-256 of the image bytes it was computed from
+(`common.messages.image_sha256`): the evaluator scores a detection only if that hash is the
+simulator's record of the image.
 
 Bad input (wrong shape or dtype, empty image, invalid pose) raises ValueError naming the
 problem, which the bus turns into an "invalid" error reply; the service keeps running. Weights
@@ -24,13 +25,12 @@ perception service answers a retried image again, identically (inference is dete
 from __future__ import annotations
 
 import asyncio
-import time
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 from pydantic import Field
 
-from common.bus import BusError
 from common.durable import PublicationLog
+from common.fetch import fetch_retrying
 from common.geometry import DEM
 from common.messages import (
     Classification,
@@ -43,8 +43,12 @@ from common.messages import (
     Message,
     image_sha256,
 )
+from common.requests import BusError
 from common.service import Service, ServiceConfig
 from services.perception.registry import WEIGHTS_DIR
+
+if TYPE_CHECKING:
+    from common.bus import Bus
 
 
 class PerceptionConfig(ServiceConfig):
@@ -82,7 +86,12 @@ class PerceptionConfig(ServiceConfig):
     dem_wait_s: float = Field(
         60.0, ge=0.0, description="how long start waits for the DEM before going live [s]"
     )
-    dem_retry_s: float = Field(1.0, gt=0.0, description="DEM request timeout and retry period [s]")
+    dem_retry_s: float = Field(
+        1.0, gt=0.0, description="DEM request timeout and first wait before a retry [s]"
+    )
+    dem_retry_max_s: float = Field(
+        5.0, gt=0.0, description="longest wait between DEM requests (the backoff's cap) [s]"
+    )
 
 
 class PerceptionService(Service):
@@ -90,6 +99,13 @@ class PerceptionService(Service):
     config_type = PerceptionConfig
 
     config: PerceptionConfig
+
+    def __init__(self, config: ServiceConfig, bus: Bus) -> None:
+        super().__init__(config, bus)
+        self.dem: DEM | None = None  # until the simulator bridge answers (`_fetch_dem`)
+        self.history: PublicationLog | None = None  # opened in start()
+        self.images = 0
+        self.detections = 0
 
     async def start(self) -> None:
         import torch
@@ -113,9 +129,6 @@ class PerceptionService(Service):
             self.classifier.input_size,
         )
         self.params = LocaliseParams(method=cfg.localise_method, v_quantile=cfg.v_quantile)
-        self.dem: DEM | None = None
-        self.images = 0
-        self.detections = 0
         self.history = PublicationLog(
             self.state_path("published.journal"),
             cfg.mission_id,
@@ -133,40 +146,46 @@ class PerceptionService(Service):
             )
 
     async def shutdown(self) -> None:
-        if hasattr(self, "history"):
+        if self.history is not None:
             self.history.close()
 
+    def _log(self) -> PublicationLog:
+        if self.history is None:
+            raise RuntimeError("perception used before start()")
+        return self.history
+
     async def _history(self, req: HistoryRequest) -> HistoryReply:
-        return self.history.page(req)
+        return self._log().page(req)
 
     def _publish_logged(self, topic: str, msg: Message, t_s: float) -> None:
-        self.history.record(topic, self.keys.key(topic), msg, t_s)
+        self._log().record(topic, self.keys.key(topic), msg, t_s)
         self.publish(topic, msg)
 
     async def _fetch_dem(self) -> None:
-        t0 = time.monotonic()
-        attempts = 0
-        while self.dem is None:
-            attempts += 1
-            try:
-                reply: DemReply = await self.call("dem", Empty(), timeout=self.config.dem_retry_s)
-                self.dem = DEM(reply.heights, reply.size_m)
-            except (BusError, ValueError) as exc:
-                if attempts == 1 or attempts % 10 == 0:
-                    self.log.info(
-                        "waiting for the DEM (attempt %d, %.0f s): %s",
-                        attempts,
-                        time.monotonic() - t0,
-                        exc,
-                    )
-                await asyncio.sleep(self.config.dem_retry_s)
+        """The terrain model from the simulator bridge, asked again with a patient backoff
+        until it comes (a malformed one too); meanwhile detections have position None."""
+        cfg = self.config
+
+        async def ask() -> DEM:
+            reply: DemReply = await self.call("dem", Empty(), timeout=cfg.dem_retry_s)
+            return DEM(reply.heights, reply.size_m)
+
+        got = await fetch_retrying(
+            ask,
+            what="the DEM from the simulator bridge",
+            log=self.log,
+            retry_on=(BusError, ValueError),
+            first_delay_s=cfg.dem_retry_s,
+            max_delay_s=max(cfg.dem_retry_max_s, cfg.dem_retry_s),
+        )
+        self.dem = dem = got.value
         self.log.info(
             "DEM %dx%d over %.0f m received after %.1f s (%d attempts)",
-            self.dem.n,
-            self.dem.n,
-            self.dem.size_m,
-            time.monotonic() - t0,
-            attempts,
+            dem.n,
+            dem.n,
+            dem.size_m,
+            got.elapsed_s,
+            got.attempts,
         )
 
     async def _classify(self, msg: Image) -> Classification:
