@@ -290,6 +290,31 @@ def save(fig: Figure, out: str | Path, stem: str) -> list[Path]:
 # From data: the report's view of the mission and the Phi_c snapshots
 
 
+def figure_name(minute: float) -> str:
+    """``30`` -> ``fig_030min``; ``7.5`` -> ``fig_007.5min``."""
+    return f"fig_{minute:03.0f}min" if float(minute).is_integer() else f"fig_{minute:05.1f}min"
+
+
+@dataclass
+class Snapshot:
+    """Phi_c as it stood when mission time crossed a figure mark (or at the end)."""
+
+    name: str
+    minute: float
+    t_s: float
+    phi: np.ndarray | None
+    phi_version: int | None
+
+    def entry(self) -> dict[str, Any]:
+        """The report's record of it (its Phi_c is in ``<name>.npz``)."""
+        return {
+            "name": self.name,
+            "minute": self.minute,
+            "t_s": self.t_s,
+            "data": f"{self.name}.npz",
+        }
+
+
 def save_snapshot(
     out: str | Path, name: str, t_s: float, phi: np.ndarray | None, phi_version: int | None
 ) -> Path:

@@ -58,7 +58,7 @@ def test_method_and_an_early_end_of_mission_are_caught() -> None:
 
 
 def test_the_outcome_tells_a_mission_that_ran_its_length_from_an_aborted_one() -> None:
-    from services.evaluator.service import outcome
+    from services.evaluator.report import outcome
 
     ran = MissionDone(
         time_s=5400.0, method="bl-eto", reason="end of mission", images=1, detections=0,
