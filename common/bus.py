@@ -1,4 +1,5 @@
-"""asyncio façade over zenoh-python (the only module that imports zenoh).
+"""asyncio façade over zenoh-python: the session (with `common.router`, the only modules that
+import zenoh).
 
 zenoh-python 1.x has no asyncio API: its callbacks run on zenoh threads, must not block and must
 not call zenoh. Here they only hand bytes to the event loop: subscriptions append to a deque and
@@ -19,8 +20,9 @@ from the loop.
   from the session that holds the serving role's claim (`ClaimBook`, issue 28 item 4): a
   second session with the role's key is ignored and alarmed (`Bus.alarms`).
 
-Sessions are always closed (`async with Bus(...)`), since an open session's threads keep the
-interpreter from exiting.
+What a request means (ids, deadlines, the typed errors, the reply window) is
+`common.requests`; the configuration is `common.bus_config`. Sessions are always closed
+(`async with Bus(...)`), since an open session's threads keep the interpreter from exiting.
 """
 
 from __future__ import annotations
@@ -28,169 +30,49 @@ from __future__ import annotations
 import asyncio
 import collections
 import contextlib
-import contextvars
 import json
 import logging
-import math
-import secrets
 import time
 from collections.abc import AsyncIterator, Awaitable, Callable
 from dataclasses import dataclass
-from typing import Any, Generic, Literal, TypeVar
+from typing import Any, TypeVar
 
-import msgpack
 import zenoh
-from pydantic import BaseModel, Field, model_validator
 
+from common.bus_config import BusConfig
 from common.codec import DecodeError, safe_text
 from common.keys import RoverKeys
-from common.messages import MAX_REASON, ErrorCode, ErrorReply, Message, decode, encode
-from common.security import (
-    DEFAULT_ROVER,
-    ROUTER_ROLE,
-    Credentials,
-    SecurityError,
-    acl_config,
-    claim_key,
-    claims_of,
-    credentials,
-    identity_credentials,
-    probe,
-    serving_identity,
-    tls_connect_config,
-    tls_listen_config,
+from common.messages import ErrorCode, ErrorReply, Message, decode, encode
+from common.requests import (
+    PROBE_PAYLOAD,
+    HandlerError,
+    NoResponder,
+    RemoteError,
+    ReplyCache,
+    RequestMeta,
+    RequestTimeout,
+    error_payload,
+    handling,
+    new_request_id,
 )
+from common.security import Credentials, claim_key, claims_of, probe, serving_identity
 
 log = logging.getLogger("bus")
 
 M = TypeVar("M", bound=Message)
 R = TypeVar("R", bound=Message)
-V = TypeVar("V")
 
 _zenoh_log_initialised = False
 
 
-def _init_zenoh_log(directives: str = "error") -> None:
-    """zenoh's log (to stdout) with ``directives`` unless RUST_LOG is set; once a process."""
+def init_zenoh_log(directives: str = "error") -> None:
+    """zenoh's log (to stdout) with ``directives`` (e.g. `common.audit.LOG_DIRECTIVES`) unless
+    RUST_LOG is set; the first call of the process decides (a session or router opening calls
+    it with the default), later calls change nothing."""
     global _zenoh_log_initialised
     if not _zenoh_log_initialised:
         zenoh.init_log_from_env_or(directives)
         _zenoh_log_initialised = True
-
-
-def init_zenoh_log(directives: str) -> None:
-    """Initialise zenoh's log with ``directives`` (e.g. `common.audit.LOG_DIRECTIVES`) before
-    the first session of the process opens; later calls change nothing."""
-    _init_zenoh_log(directives)
-
-
-class BusSecurity(BaseModel):
-    """How a process proves who it is (docs/security.md)."""
-
-    mode: Literal["mtls", "insecure"] = Field(
-        "mtls",
-        description="mtls: TLS with a client certificate per role, access control at the "
-        "router (the default); insecure: plain tcp, no authentication (explicit opt-out)",
-    )
-    pki_dir: str = Field(
-        "runs/pki", description="directory of the deployment's CA and role credentials"
-    )
-    role: str | None = Field(
-        None, description="the role to authenticate as; default: the service's own name"
-    )
-    rover: str | None = Field(
-        None,
-        description="the rover of the identity (CN <role>.<rover>); default: the service's "
-        "rover_id (r1 for tools)",
-    )
-    identity_dir: str | None = Field(
-        None,
-        description="this process's own identity directory (ca.pem, cert.pem, key.pem), as "
-        "up.py passes it: the only credentials path the process gets; pki_dir is then unused",
-    )
-
-
-class BusConfig(BaseModel):
-    """How a process joins the Zenoh network."""
-
-    mode: Literal["client", "peer"] = Field("client", description="zenoh session mode")
-    connect: list[str] = Field(
-        default_factory=lambda: ["tls/127.0.0.1:7447"],
-        description="router endpoints; several for redundancy or multi-host setups",
-    )
-    listen: list[str] = Field(
-        default_factory=list, description="endpoints to listen on (peer mode only)"
-    )
-    lease_ms: int = Field(
-        3000, gt=0, description="transport lease [ms]: how fast a frozen peer is dropped"
-    )
-    connect_timeout_ms: int = Field(
-        -1, description="how long to wait for a router at start [ms]; -1 waits forever"
-    )
-    security: BusSecurity = Field(default_factory=BusSecurity)
-    vouched: dict[str, str] = Field(
-        default_factory=dict,
-        max_length=256,
-        description="service -> zenoh id of its session, as the launcher that started them "
-        "knows it: a role that two sessions claim when this process first looks is trusted "
-        "to the vouched one (`ClaimBook`)",
-    )
-    reply_window: int = Field(
-        64,
-        ge=0,
-        le=4096,
-        description="answers remembered per served key for repeated request ids [count]",
-    )
-
-    @model_validator(mode="after")
-    def _endpoints_match_security(self) -> BusConfig:
-        """mtls: only tls/ endpoints (a tcp/ one would be a silent downgrade). insecure (an
-        explicit opt-out): a tls/ endpoint means the same host and port over tcp/."""
-        if self.security.mode == "insecure":
-            self.connect = [_as_tcp(e) for e in self.connect]
-            self.listen = [_as_tcp(e) for e in self.listen]
-        want = "tls/" if self.security.mode == "mtls" else "tcp/"
-        for endpoint in [*self.connect, *self.listen]:
-            if not endpoint.startswith(want):
-                hint = (
-                    "mutual TLS needs tls/ endpoints (or security.mode = insecure)"
-                    if want == "tls/"
-                    else "an insecure bus uses tcp/ endpoints"
-                )
-                raise ValueError(f"endpoint {endpoint!r}: {hint}")
-        return self
-
-    def credentials(self, role: str | None, rover: str | None = None) -> Credentials | None:
-        """The credentials of the role on the rover (None when insecure): the identity
-        directory if one is given, else the PKI's; `SecurityError` if they are missing."""
-        if self.security.mode == "insecure":
-            return None
-        if self.security.identity_dir:
-            return identity_credentials(self.security.identity_dir)
-        who = self.security.role or role
-        if not who:
-            raise SecurityError("mutual TLS: no role to authenticate as (security.role)")
-        where = self.security.rover or rover or DEFAULT_ROVER
-        return credentials(self.security.pki_dir, who, where)
-
-    def zenoh_config(self, cred: Credentials | None = None) -> zenoh.Config:
-        conf: dict[str, Any] = {
-            "mode": self.mode,
-            "connect": {"endpoints": self.connect, "timeout_ms": self.connect_timeout_ms},
-            "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
-            "transport": {"link": {"tx": {"lease": self.lease_ms}}},
-            "queries_default_timeout": ROUTER_QUERY_TIMEOUT_MS,  # each request sets its own
-        }
-        if cred is not None:
-            conf["transport"]["link"]["tls"] = tls_connect_config(cred)
-        if self.mode == "peer":
-            default = "tls/127.0.0.1:0" if cred is not None else "tcp/127.0.0.1:0"
-            conf["listen"] = {"endpoints": self.listen or [default]}
-        return zenoh.Config.from_json5(json.dumps(conf))
-
-
-def _as_tcp(endpoint: str) -> str:
-    return "tcp/" + endpoint.removeprefix("tls/") if endpoint.startswith("tls/") else endpoint
 
 
 async def wait_for_router(config: BusConfig, cred: Credentials) -> None:
@@ -212,46 +94,6 @@ async def wait_for_router(config: BusConfig, cred: Credentials) -> None:
         delay = min(2 * delay, 0.5)
 
 
-class BusError(Exception):
-    """Base of the bus's typed errors."""
-
-
-class RequestTimeout(BusError):
-    def __init__(self, text: str, request_id: str | None = None) -> None:
-        super().__init__(text)
-        self.request_id = request_id  # retry with it: the server answers a repeat only once
-
-
-class NoResponder(BusError):
-    pass
-
-
-class RemoteError(BusError):
-    def __init__(self, key: str, code: str, reason: str) -> None:
-        super().__init__(f"{key}: {code}: {reason}")
-        self.key, self.code, self.reason = key, code, reason
-
-
-class HandlerError(Exception):
-    """Raised by a handler for a transient refusal; its ``code`` goes into the error reply
-    (not remembered for the request id, so a retry may succeed)."""
-
-    code: ErrorCode = "internal"
-
-
-class Unavailable(HandlerError):
-    """A dependency of the handler is missing (answered at once instead of waiting)."""
-
-    code: ErrorCode = "unavailable"
-
-
-class Expired(HandlerError):
-    """The request's deadline passed before the work could be committed."""
-
-    code: ErrorCode = "expired"
-
-
-_DEADLINE: contextvars.ContextVar[float | None] = contextvars.ContextVar("deadline", default=None)
 #: A query that zenoh ends with no reply after this fraction of its timeout timed out (zenoh's
 #: timer fired); earlier, nobody serves the key.
 NO_REPLY_AS_TIMEOUT = 0.9
@@ -259,106 +101,6 @@ NO_REPLY_AS_TIMEOUT = 0.9
 
 #: `Bus.request`'s default holder: the service of the wiring table that serves the key.
 AUTO = "auto"
-
-_REQUEST_ID: contextvars.ContextVar[str | None] = contextvars.ContextVar(
-    "request_id", default=None
-)
-
-
-def current_request_id() -> str | None:
-    """Inside a handler: the id the request carries (None outside a handler or without one).
-    A durable server keeps it with its committed answer, so a retry that reaches it after a
-    restart gets that answer instead of the work done twice (`common.durable`)."""
-    return _REQUEST_ID.get()
-
-
-def check_deadline(what: str) -> None:
-    """Inside a handler: raise `Expired` if the request's deadline has passed (call it just
-    before committing a state change, so late work is dropped instead of applied late)."""
-    deadline = _DEADLINE.get()
-    if deadline is not None and time.time() > deadline:
-        raise Expired(f"{what}: {time.time() - deadline:.2f} s past the request's deadline")
-
-
-def new_request_id() -> str:
-    return secrets.token_hex(8)
-
-
-#: A readiness probe's payload: not msgpack of any message (0xc1 is msgpack's never-used
-#: byte), so every server's intake answers it with a decode error before any work.
-PROBE_PAYLOAD = b"\xc1readiness-probe"
-
-
-@dataclass(frozen=True)
-class RequestMeta:
-    """What travels in a query's attachment: the request id and its deadline (wall clock,
-    seconds since the epoch; hosts of one deployment keep their clocks in sync)."""
-
-    request_id: str | None = None
-    deadline: float | None = None
-
-    def pack(self) -> bytes:
-        return msgpack.packb({"id": self.request_id, "deadline": self.deadline})
-
-    @classmethod
-    def unpack(cls, data: bytes | None) -> RequestMeta:
-        """None (a client of another kind, e.g. the zenoh CLI) means no id and no deadline."""
-        if data is None:
-            return cls()
-        if len(data) > MAX_ATTACHMENT:
-            raise DecodeError(f"attachment of {len(data)} bytes (at most {MAX_ATTACHMENT})")
-        try:
-            obj = msgpack.unpackb(data, raw=False)
-        except Exception as exc:
-            raise DecodeError("attachment is not request metadata") from exc
-        if not isinstance(obj, dict):
-            raise DecodeError("attachment is not request metadata")
-        rid, deadline = obj.get("id"), obj.get("deadline")
-        if rid is not None and (not isinstance(rid, str) or not 0 < len(rid) <= 64):
-            raise DecodeError("request id must be a string of 1 to 64 characters")
-        if deadline is not None and (
-            isinstance(deadline, bool)
-            or not isinstance(deadline, int | float)
-            or not math.isfinite(deadline)
-        ):
-            raise DecodeError("deadline must be a finite number")
-        return cls(rid, None if deadline is None else float(deadline))
-
-    def expired(self) -> bool:
-        return self.deadline is not None and time.time() > self.deadline
-
-    def late_s(self) -> float:
-        return 0.0 if self.deadline is None else time.time() - self.deadline
-
-
-#: Largest request attachment accepted [bytes] (an id and a deadline need ~40).
-MAX_ATTACHMENT = 256
-
-
-class ReplyCache(Generic[V]):
-    """The answers to the last ``size`` request ids (idempotent retries): the bus keeps one per
-    served key in memory, the map server rebuilds one from its journal (`AnswerWindow`)."""
-
-    def __init__(self, size: int) -> None:
-        self.size = size
-        self._items: collections.OrderedDict[str, V] = collections.OrderedDict()
-
-    def get(self, request_id: str | None) -> V | None:
-        if request_id is None or request_id not in self._items:
-            return None
-        self._items.move_to_end(request_id)
-        return self._items[request_id]
-
-    def put(self, request_id: str | None, answer: V) -> None:
-        if request_id is None or self.size <= 0:
-            return
-        self._items[request_id] = answer
-        self._items.move_to_end(request_id)
-        while len(self._items) > self.size:
-            self._items.popitem(last=False)
-
-    def __len__(self) -> int:
-        return len(self._items)
 
 
 def reply_handler(
@@ -375,10 +117,6 @@ def reply_handler(
     one long-lived thread each, whose queue absorbs bursts (measured no faster direct).
     """
     return zenoh.handlers.Callback(on_reply, on_drop, indirect=False)
-
-
-def _error(code: ErrorCode, reason: str) -> bytes:
-    return encode(ErrorReply(code=code, reason=safe_text(reason, MAX_REASON)))
 
 
 class _Inbox:
@@ -465,6 +203,98 @@ class Subscription(AsyncIterator[tuple[str, M]]):
                 pass
 
 
+@dataclass(frozen=True)
+class _Answer:
+    """A query's answer: a reply (``ok``) or an error reply, encoded. ``remember``: kept for
+    the request id so that a retry gets it again (a transient refusal is not)."""
+
+    ok: bool
+    payload: bytes
+    remember: bool = False
+
+    def send(self, query: Any) -> None:
+        if self.ok:
+            query.reply(str(query.key_expr), self.payload)
+        else:
+            query.reply_err(self.payload)
+
+
+def _refusal(code: ErrorCode, reason: str, remember: bool = False) -> _Answer:
+    return _Answer(False, error_payload(code, reason), remember)
+
+
+def _bytes(zbytes: Any) -> bytes | None:
+    """A query's payload or attachment as bytes (None when it has none)."""
+    return None if zbytes is None else zbytes.to_bytes()
+
+
+async def _reply_to(
+    query: Any,
+    qkey: str,
+    handler: Callable[[Any], Awaitable[Message]],
+    types: tuple[type[Message], ...],
+    cache: ReplyCache[_Answer],
+) -> _Answer:
+    """The intake of `Bus.serve`, cheapest check first: request metadata, deadline, a repeated
+    request id (its first answer again, nothing redone), the readiness probe; then the request
+    is decoded and handled (`_handled`), and that answer remembered unless it is transient."""
+    try:
+        meta = RequestMeta.unpack(_bytes(query.attachment))
+    except DecodeError as exc:
+        return _refusal("decode", str(exc))
+    if meta.expired():
+        log.warning("expired request on %s (%.2f s late)", qkey, meta.late_s())
+        return _refusal("expired", f"{meta.late_s():.2f} s past its deadline")
+    seen = cache.get(meta.request_id)
+    if seen is not None:
+        return seen
+    raw = _bytes(query.payload) or b""
+    if raw == PROBE_PAYLOAD:  # expected traffic (`Bus.probe`): answered, not logged
+        return _refusal("decode", "readiness probe: not a message")
+    answer = await _handled(query, qkey, raw, handler, types, meta)
+    if answer.remember:
+        cache.put(meta.request_id, answer)
+    return answer
+
+
+async def _handled(
+    query: Any,
+    qkey: str,
+    raw: bytes,
+    handler: Callable[[Any], Awaitable[Message]],
+    types: tuple[type[Message], ...],
+    meta: RequestMeta,
+) -> _Answer:
+    """The request decoded and handled within its id and deadline (`handling`). A decode error
+    or a `ValueError` is the request's fault (remembered); a `HandlerError` is transient and
+    any other exception "internal" (neither remembered); on cancellation the caller is told
+    "unavailable" before the cancellation goes on."""
+    try:
+        request = decode(raw)
+        if not isinstance(request, types):
+            names = ", ".join(t.SCHEMA for t in types)
+            raise DecodeError(f"expected schema {names}, got {request.SCHEMA}")
+    except DecodeError as exc:
+        log.warning("rejected request on %s: %s", qkey, safe_text(str(exc)))
+        return _refusal("decode", str(exc), remember=True)
+    try:
+        with handling(meta.request_id, meta.deadline):
+            reply = await handler(request)
+    except HandlerError as exc:
+        log.warning("%s on %s: %s", exc.code, qkey, safe_text(str(exc)))
+        return _refusal(exc.code, str(exc))
+    except ValueError as exc:
+        log.warning("invalid request on %s: %s", qkey, safe_text(str(exc)))
+        return _refusal("invalid", str(exc), remember=True)
+    except asyncio.CancelledError:
+        _refusal("unavailable", "shutting down").send(query)
+        raise
+    except Exception as exc:
+        log.exception("handler for %s failed", qkey)
+        return _refusal("internal", f"{type(exc).__name__}: {exc}")
+    return _Answer(True, encode(reply), remember=True)
+
+
 Handler = Callable[[Any], Awaitable[Message]]
 
 
@@ -493,12 +323,12 @@ class Bus:
 
     # lifecycle -------------------------------------------------------------------------
     async def open(self) -> Bus:
-        _init_zenoh_log()
+        init_zenoh_log()
         self.loop = asyncio.get_running_loop()
         cred = self.config.credentials(self.role, self.rover)  # SecurityError: no fallback
         if cred is not None:
             await wait_for_router(self.config, cred)
-        conf = self.config.zenoh_config(cred)
+        conf = zenoh.Config.from_json5(json.dumps(self.config.zenoh_settings(cred)))
         self.session = await asyncio.to_thread(zenoh.open, conf)
         self.zid = str(self.session.zid())
         log.info("session %s as %s", self.zid, cred.role if cred is not None else "(insecure)")
@@ -641,9 +471,9 @@ class Bus:
             size = len(query.payload) if query.payload is not None else 0
             if limit is not None and size > limit:
                 try:
-                    query.reply_err(
-                        _error("too_large", f"payload of {size} bytes, this key takes {limit}")
-                    )
+                    query.reply_err(error_payload(
+                        "too_large", f"payload of {size} bytes, this key takes {limit}"
+                    ))
                 finally:
                     query.drop()
                 return
@@ -659,7 +489,7 @@ class Bus:
 
         self._closables.append(_Closer())
         types = request_type if isinstance(request_type, tuple) else (request_type,)
-        cache: ReplyCache[tuple[bool, bytes]] = ReplyCache(self.config.reply_window)
+        cache: ReplyCache[_Answer] = ReplyCache(self.config.reply_window)
         self._spawn(self._serve_loop(key, inbox, handler, types, cache))
 
     async def _serve_loop(
@@ -668,7 +498,7 @@ class Bus:
         inbox: _Inbox,
         handler: Callable[[Any], Awaitable[Message]],
         types: tuple[type[Message], ...],
-        cache: ReplyCache[tuple[bool, bytes]],
+        cache: ReplyCache[_Answer],
     ) -> None:
         async for batch in inbox.batches():
             while batch:
@@ -680,71 +510,14 @@ class Bus:
         query: Any,
         handler: Callable[[Any], Awaitable[Message]],
         types: tuple[type[Message], ...],
-        cache: ReplyCache[tuple[bool, bytes]],
+        cache: ReplyCache[_Answer],
     ) -> None:
+        """Answer one query and drop it (zenoh's final reply) whatever happens: a failure to
+        answer is logged, only a cancellation goes on."""
         qkey = str(query.key_expr)
         try:
-            try:
-                meta = RequestMeta.unpack(
-                    query.attachment.to_bytes() if query.attachment is not None else None
-                )
-            except DecodeError as exc:
-                query.reply_err(_error("decode", str(exc)))
-                return
-            if meta.expired():
-                log.warning("expired request on %s (%.2f s late)", qkey, meta.late_s())
-                query.reply_err(_error("expired", f"{meta.late_s():.2f} s past its deadline"))
-                return
-            seen = cache.get(meta.request_id)
-            if seen is not None:  # a retry: the first answer again, nothing is redone
-                ok, payload = seen
-                if ok:
-                    query.reply(qkey, payload)
-                else:
-                    query.reply_err(payload)
-                return
-            raw = query.payload.to_bytes() if query.payload is not None else b""
-            if raw == PROBE_PAYLOAD:  # expected traffic (`Bus.probe`): answered, not logged
-                query.reply_err(_error("decode", "readiness probe: not a message"))
-                return
-            try:
-                request = decode(raw)
-                if not isinstance(request, types):
-                    names = ", ".join(t.SCHEMA for t in types)
-                    raise DecodeError(f"expected schema {names}, got {request.SCHEMA}")
-            except DecodeError as exc:
-                log.warning("rejected request on %s: %s", qkey, safe_text(str(exc)))
-                answer = _error("decode", str(exc))
-                cache.put(meta.request_id, (False, answer))
-                query.reply_err(answer)
-                return
-            token = _DEADLINE.set(meta.deadline)
-            id_token = _REQUEST_ID.set(meta.request_id)
-            try:
-                reply = await handler(request)
-            except HandlerError as exc:  # transient (expired, unavailable): not remembered
-                log.warning("%s on %s: %s", exc.code, qkey, safe_text(str(exc)))
-                query.reply_err(_error(exc.code, str(exc)))
-                return
-            except ValueError as exc:
-                log.warning("invalid request on %s: %s", qkey, safe_text(str(exc)))
-                answer = _error("invalid", str(exc))
-                cache.put(meta.request_id, (False, answer))
-                query.reply_err(answer)
-                return
-            except asyncio.CancelledError:
-                query.reply_err(_error("unavailable", "shutting down"))
-                raise
-            except Exception as exc:
-                log.exception("handler for %s failed", qkey)
-                query.reply_err(_error("internal", f"{type(exc).__name__}: {exc}"))
-                return
-            finally:
-                _DEADLINE.reset(token)
-                _REQUEST_ID.reset(id_token)
-            payload = encode(reply)
-            cache.put(meta.request_id, (True, payload))
-            query.reply(qkey, payload)
+            answer = await _reply_to(query, qkey, handler, types, cache)
+            answer.send(query)
         except asyncio.CancelledError:
             raise
         except Exception:
@@ -1209,137 +982,3 @@ class ClaimBook:
             self._inbox.close()
             with contextlib.suppress(Exception):
                 self._sub.undeclare()
-
-
-#: How long the router lets a query run before it ends it [ms]: longer than any request's
-#: own timeout (the executive's longest, a drive, is 120 s).
-ROUTER_QUERY_TIMEOUT_MS = 600_000
-
-
-class RouterSecurity(BaseModel):
-    """The router's side of mutual TLS and the access rules it enforces."""
-
-    pki_dir: str = "runs/pki"
-    rover_ids: list[str] = Field(default_factory=lambda: ["r1"])
-    identity_dir: str | None = Field(
-        None, description="the router's own identity directory (up.py passes it); else pki_dir's"
-    )
-
-
-class RouterLimits(BaseModel):
-    """What a connection may hold at the router before it is a session (issue 28, item 6).
-
-    Set explicitly, not left to zenoh's defaults (`ZENOH_DEFAULT_LIMITS`). They do not stop a
-    flood of connections that never finish TLS: zenoh 1.10's TLS listener sleeps 100 ms after
-    every failed handshake (``TLS_ACCEPT_THROTTLE_TIME``, fixed when zenoh is built), so each
-    such connection, idle until the handshake timeout or closed at once, stops new sessions
-    for 100 ms; docs/security.md has the measurement (`python -m deploy.bench flood`).
-    """
-
-    tls_handshake_timeout_ms: int = Field(
-        10_000,
-        gt=0,
-        description="time a new connection has to finish the TLS handshake [ms]; zenoh's "
-        "value: a shorter one makes an idle connection fail (and cost its 100 ms) sooner",
-    )
-    accept_timeout_ms: int = Field(
-        5000,
-        gt=0,
-        description="time a TLS link has to finish zenoh's session handshake [ms]: an honest "
-        "client needs milliseconds, a silent authenticated one holds an accept_pending slot",
-    )
-    accept_pending: int = Field(
-        100, gt=0, description="links in zenoh's session handshake at once (after TLS) [count]"
-    )
-    max_sessions: int = Field(
-        256,
-        gt=0,
-        description="sessions the router holds at once [count]: a deployment has about 15 per "
-        "rover (services, recorder, tools)",
-    )
-
-    def transport(self) -> dict[str, Any]:
-        """``transport/unicast`` of the router's zenoh configuration."""
-        return {
-            "accept_timeout": self.accept_timeout_ms,
-            "accept_pending": self.accept_pending,
-            "max_sessions": self.max_sessions,
-        }
-
-    def endpoint(self, endpoint: str) -> str:
-        """A tls/ listen endpoint with the TLS handshake timeout in its configuration part
-        (zenoh reads it per endpoint, after ``#``); one that sets it itself is left alone."""
-        if not endpoint.startswith("tls/") or "tls_handshake_timeout_ms" in endpoint:
-            return endpoint
-        sep = ";" if "#" in endpoint else "#"
-        return f"{endpoint}{sep}tls_handshake_timeout_ms={self.tls_handshake_timeout_ms}"
-
-
-#: zenoh 1.10's own values of `RouterLimits` (its DEFAULT_CONFIG and zenoh-link-tls).
-ZENOH_DEFAULT_LIMITS = RouterLimits(
-    tls_handshake_timeout_ms=10_000, accept_timeout_ms=10_000, accept_pending=100,
-    max_sessions=1000,
-)
-
-
-class Router:
-    """An in-process Zenoh router (zenohd is on neither PyPI nor Debian here).
-
-    With ``security`` it listens on tls/ endpoints, demands a client certificate from the
-    deployment's CA and enforces the access rules generated from the wiring table
-    (`common.security.acl_config`); ``extra_roles`` adds roles beyond the table (tests).
-    ``limits`` bound what a connection may hold before it is a session (default
-    `RouterLimits()`; `ZENOH_DEFAULT_LIMITS` for comparison in `deploy.benchmarks.flood`).
-    """
-
-    def __init__(
-        self,
-        listen: list[str],
-        admin: bool = True,
-        security: RouterSecurity | None = None,
-        extra_roles: dict[str, Any] | None = None,
-        extra_grants: dict[str, Any] | None = None,
-        limits: RouterLimits | None = None,
-    ) -> None:
-        _init_zenoh_log()
-        limits = limits or RouterLimits()
-        listen = [limits.endpoint(e) for e in listen]
-        conf: dict[str, Any] = {
-            "mode": "router",
-            "listen": {"endpoints": listen},
-            "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
-            "adminspace": {"enabled": admin},
-            # the router would end a query after its default 10 s with no reply at all: the
-            # caller's own timeout (a drive may take minutes on a slow machine) decides
-            "queries_default_timeout": ROUTER_QUERY_TIMEOUT_MS,
-        }
-        if security is not None:
-            bad = [e for e in listen if not e.startswith("tls/")]
-            if bad:
-                raise SecurityError(f"a secured router listens on tls/ endpoints, not {bad}")
-            cred = (identity_credentials(security.identity_dir) if security.identity_dir
-                    else credentials(security.pki_dir, ROUTER_ROLE))
-            conf["transport"] = {"link": {"tls": tls_listen_config(cred)}}
-            conf["access_control"] = acl_config(security.rover_ids, extra_roles, extra_grants)
-        conf.setdefault("transport", {})["unicast"] = limits.transport()
-        self.secured = security is not None
-        self.session = zenoh.open(zenoh.Config.from_json5(json.dumps(conf)))
-
-    @property
-    def locators(self) -> list[str]:
-        """Endpoints the router really listens on (port 0 resolved), from the admin space."""
-        zid = str(self.session.zid())
-        for reply in self.session.get(f"@/{zid}/router", timeout=2.0):
-            if reply.ok is not None:
-                return list(json.loads(reply.ok.payload.to_bytes()).get("locators", []))
-        return []
-
-    def close(self) -> None:
-        if not self.session.is_closed():
-            self.session.close()
-
-    def __enter__(self) -> Router:
-        return self
-
-    def __exit__(self, *exc: Any) -> None:
-        self.close()

@@ -47,13 +47,13 @@ PAGE_BYTES = 2 * 1024 * 1024
 
 def current_request_id() -> str | None:
     """The id of the request being handled, inside a handler (None outside one): the bus's
-    `common.bus.current_request_id`. A durable server stores it with its committed answer, so
+    `common.requests.current_request_id`. A durable server stores it with its committed answer, so
     the retry of a request it committed and died before answering gets that answer again (a
     request it died in before committing is redone from the last checkpoint, which is the same
     as doing it once)."""
-    from common import bus
+    from common import requests
 
-    return bus.current_request_id()
+    return requests.current_request_id()
 
 
 class ForeignState(RuntimeError):

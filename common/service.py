@@ -31,7 +31,8 @@ from typing import Any, ClassVar, TypeVar
 
 from pydantic import BaseModel, Field
 
-from common.bus import Bus, BusConfig, Subscription
+from common.bus import Bus, Subscription
+from common.bus_config import BusConfig
 from common.clock import ClockLimits, MissionClock
 from common.keys import RoverKeys
 from common.messages import MAX_REASON, Heartbeat, Message

@@ -41,7 +41,8 @@ from typing import Any
 import numpy as np
 from mcap.reader import make_reader
 
-from common.bus import Bus, BusConfig, BusSecurity, Router, RouterSecurity, Unavailable
+from common.bus import Bus
+from common.bus_config import BusConfig, BusSecurity, RouterSecurity
 from common.clock_guard import ClockLimits
 from common.keys import RoverKeys
 from common.messages import (
@@ -58,6 +59,8 @@ from common.messages import (
     decode,
 )
 from common.rawjson import recorded_payload
+from common.requests import Unavailable
+from common.router import Router
 from common.security import SecurityError, ensure_pki, zenoh_client_file
 from common.service import apply_overrides, load_config
 from common.wiring import NODES, WATCH, Port, Role, roles

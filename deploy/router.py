@@ -22,7 +22,9 @@ import threading
 from pathlib import Path
 
 from common.audit import LOG_DIRECTIVES, StdoutAudit
-from common.bus import Router, RouterSecurity, init_zenoh_log
+from common.bus import init_zenoh_log
+from common.bus_config import RouterSecurity
+from common.router import Router
 from common.security import SecurityError
 from common.service import add_security_arguments
 

@@ -16,7 +16,8 @@ import asyncio
 import json
 import sys
 
-from common.bus import Bus, BusConfig, BusSecurity
+from common.bus import Bus
+from common.bus_config import BusConfig, BusSecurity
 from common.codec import DecodeError
 from common.keys import RoverKeys, service_from_alive_key
 from common.messages import REGISTRY, describe

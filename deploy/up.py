@@ -35,7 +35,8 @@ from rich.console import Console
 from rich.logging import RichHandler
 
 from common import runinfo
-from common.bus import Bus, BusConfig, BusSecurity
+from common.bus import Bus
+from common.bus_config import BusConfig, BusSecurity
 from common.keys import RoverKeys
 from common.messages import Heartbeat, Method
 from common.security import (

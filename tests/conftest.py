@@ -12,7 +12,9 @@ from pathlib import Path
 
 import pytest
 
-from common.bus import Bus, BusConfig, BusSecurity, Router, RouterSecurity
+from common.bus import Bus
+from common.bus_config import BusConfig, BusSecurity, RouterSecurity
+from common.router import Router
 from common.security import ANY_ROVER, ensure_pki
 from common.wiring import roles
 from tests.support.roles import TEST_GRANTS, TEST_ROLES

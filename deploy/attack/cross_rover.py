@@ -20,7 +20,6 @@ import time
 from collections.abc import Awaitable, Callable
 from typing import Any
 
-from common.bus import BusError
 from common.keys import RoverKeys
 from common.messages import (
     AdvanceReply,
@@ -32,6 +31,7 @@ from common.messages import (
     PointCameraReply,
     PointCameraRequest,
 )
+from common.requests import BusError
 from common.security import identity
 from deploy.attack._unjudged import unjudged
 from deploy.attack.target import Outcome, Target

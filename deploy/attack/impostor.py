@@ -33,8 +33,10 @@ from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
-from common.bus import Bus, BusConfig, BusError, BusSecurity
+from common.bus import Bus
+from common.bus_config import BusConfig, BusSecurity
 from common.messages import Message, PhiCReply, PhiCRequest
+from common.requests import BusError
 from common.security import SecurityError, ca_key_path, identity, identity_dir
 from common.wiring import NODES
 from deploy.attack.target import Outcome, Target, compare

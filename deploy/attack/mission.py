@@ -14,7 +14,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from common.bus import Bus, BusConfig, BusSecurity
+from common.bus import Bus
+from common.bus_config import BusConfig, BusSecurity
 from common.keys import RoverKeys
 from common.readiness import wait_ready
 from deploy.attack import Attack

@@ -25,7 +25,10 @@ import tempfile
 from collections.abc import Awaitable, Callable
 from pathlib import Path
 
-from common.bus import Bus, BusConfig, BusError, BusSecurity, Router, RouterSecurity
+from common.bus import Bus
+from common.bus_config import BusConfig, BusSecurity, RouterSecurity
+from common.requests import BusError
+from common.router import Router
 from common.security import ANY_ROVER, ROUTER_ROLE, SecurityError, identity_dir
 from deploy.attack._unjudged import unjudged
 from deploy.attack.target import Outcome, Target

@@ -11,7 +11,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from common.bus import Bus, BusConfig, BusSecurity
+from common.bus import Bus
+from common.bus_config import BusConfig, BusSecurity
 from common.keys import RoverKeys
 from common.messages import ClockTick, Detection, MissionDone
 from common.runinfo import outcome

@@ -37,17 +37,12 @@ from typing import Any
 import zenoh
 from pydantic import StrictInt
 
-from common.bus import (
-    Bus,
-    BusConfig,
-    BusSecurity,
-    RemoteError,
-    Router,
-    RouterSecurity,
-    reply_handler,
-)
+from common.bus import Bus, reply_handler
+from common.bus_config import BusConfig, BusSecurity, RouterSecurity
 from common.codec import pack
 from common.messages import Ack, Message
+from common.requests import RemoteError
+from common.router import Router
 from common.security import ensure_pki
 from common.wiring import Role, roles
 from deploy.benchmarks.report import ratio, report

@@ -34,17 +34,17 @@ import time
 from pathlib import Path
 from typing import Any
 
-from common.bus import (
+from common.bus import Bus
+from common.bus_config import (
     ZENOH_DEFAULT_LIMITS,
-    Bus,
     BusConfig,
     BusSecurity,
-    Router,
     RouterLimits,
     RouterSecurity,
 )
 from common.keys import RoverKeys
 from common.messages import Heartbeat
+from common.router import Router
 from common.security import ensure_pki
 
 KEYS = RoverKeys("r1")

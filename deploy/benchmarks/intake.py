@@ -29,10 +29,13 @@ import time
 from pathlib import Path
 from typing import Any
 
-from common.bus import Bus, BusConfig, BusSecurity, RequestMeta, Router, RouterSecurity
+from common.bus import Bus
+from common.bus_config import BusConfig, BusSecurity, RouterSecurity
 from common.codec import DecodeError, pack
 from common.keys import RoverKeys
 from common.messages import ErrorReply, MapUpdateReply, PriorUpdate, Region, decode, encode
+from common.requests import RequestMeta
+from common.router import Router
 from common.security import ensure_pki
 from common.wiring import NODES
 

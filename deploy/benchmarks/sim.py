@@ -42,7 +42,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from common.bus import Bus, BusConfig, BusSecurity, Router, RouterSecurity
+from common.bus import Bus
+from common.bus_config import BusConfig, BusSecurity, RouterSecurity
 from common.keys import RoverKeys
 from common.messages import (
     DriveReply,
@@ -53,6 +54,7 @@ from common.messages import (
     PointCameraRequest,
     RoverState,
 )
+from common.router import Router
 from common.security import ensure_pki
 from common.wiring import roles
 from deploy.benchmarks import sim_core

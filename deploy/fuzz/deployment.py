@@ -18,7 +18,8 @@ import logging
 from dataclasses import dataclass
 from pathlib import Path
 
-from common.bus import Bus, BusConfig, BusSecurity
+from common.bus import Bus
+from common.bus_config import BusConfig, BusSecurity
 from common.keys import RoverKeys
 from common.security import ensure_pki
 from deploy.launcher import REPO, Deployment, ServiceSpec, Supervisor, python_argv

@@ -3,7 +3,7 @@
 A `Case` is a recipe, not bytes: arrays are `ArrayRecipe`s built when the case is sent, so
 ten thousand cases of megabyte images cost nothing until each is sent. `Case.payload` packs
 it (`common.codec.pack`), `Case.attachment` gives its request metadata, and `verdict` asks
-the contract itself (`common.messages.decode`, `common.bus.RequestMeta`) what the answer
+the contract itself (`common.messages.decode`, `common.requests.RequestMeta`) what the answer
 must be: ``too_large`` over the port's limit, ``decode`` for a malformed payload or
 attachment, ``expired`` past its deadline, else the handler decides (``ok``, ``invalid`` or
 ``unavailable``).
@@ -19,9 +19,9 @@ from typing import Any
 import msgpack
 import numpy as np
 
-from common.bus import RequestMeta, new_request_id
 from common.codec import DecodeError, pack
 from common.messages import Message, decode
+from common.requests import RequestMeta, new_request_id
 
 #: Codes a contract-valid request may get: the handler decides.
 HANDLER_CODES = frozenset({"ok", "invalid", "unavailable"})

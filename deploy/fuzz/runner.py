@@ -26,10 +26,11 @@ import zlib
 from dataclasses import dataclass
 from typing import Any
 
-from common.bus import Bus, BusError
+from common.bus import Bus
 from common.codec import DecodeError
 from common.keys import RoverKeys
 from common.messages import ErrorReply, Message, PriorUpdate, Region, decode, encode
+from common.requests import BusError
 from deploy.fuzz.deployment import Connection
 from deploy.fuzz.payloads import Case, contract_message, request_id, verdict
 from deploy.fuzz.probes import Probes, Publications, Snapshot, appended_records, file_digest

@@ -29,7 +29,6 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, Field, model_validator
 
-from common.bus import BusError, NoResponder, RemoteError, RequestTimeout
 from common.durable import Checkpoint, PublicationLog
 from common.keys import service_from_alive_key
 from common.messages import (
@@ -67,6 +66,7 @@ from common.messages import (
     decode,
     encode,
 )
+from common.requests import BusError, NoResponder, RemoteError, RequestTimeout
 from common.service import Service, ServiceConfig
 from common.wiring import server_of
 from common.workspace import adopt

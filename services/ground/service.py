@@ -22,7 +22,6 @@ from typing import Any
 
 from pydantic import Field, model_validator
 
-from common.bus import BusError
 from common.durable import (
     Checkpoint,
     PublicationLog,
@@ -41,6 +40,7 @@ from common.messages import (
     decode,
     encode,
 )
+from common.requests import BusError
 from common.service import Service, ServiceConfig
 from common.workspace import WORKSPACE
 from services.ground.station import GroundLedger, prior_from_orbital

@@ -32,11 +32,11 @@ from typing import Any, ClassVar, Literal
 
 from pydantic import Field, model_validator
 
-from common.bus import BusError
 from common.codec import DecodeError
 from common.durable import PublicationLog, Receipts, check_mission, read_history
 from common.journal import Journal
 from common.messages import HistoryReply, HistoryRequest, LinkFrame, Message, decode, encode
+from common.requests import BusError
 from common.service import Service, ServiceConfig
 from common.wiring import server_of
 from common.workspace import WORKSPACE, adopt

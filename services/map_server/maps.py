@@ -26,7 +26,6 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, field_validator, model_validator
 
-from common.bus import ReplyCache
 from common.coarse_map import (  # Phi_c, shared with the evaluator
     CoarseConfig,
     CoarseMap,
@@ -47,6 +46,7 @@ from common.mast import (  # the fine map's grid (conventions.md "Grids"), re-ex
     YAW_MAX_DEG,
     YAW_MIN_DEG,
 )
+from common.requests import ReplyCache
 from common.workspace import WorkspaceMismatch
 
 log = logging.getLogger(__name__)

@@ -6,11 +6,12 @@ import asyncio
 
 import pytest
 
-from common.bus import Bus, NoResponder, RemoteError, RequestTimeout
+from common.bus import Bus
 from common.clock import ClockLimits, ClockSource, MissionClock
 from common.codec import pack
 from common.keys import RoverKeys
 from common.messages import Ack, ClockTick, DriveRequest, Empty, ErrorReply, decode
+from common.requests import NoResponder, RemoteError, RequestTimeout
 from tests.support.patience import patient
 
 

@@ -16,9 +16,12 @@ from pathlib import Path
 
 import pytest
 
-from common.bus import Bus, BusConfig, BusSecurity, NoResponder, Router, RouterSecurity
+from common.bus import Bus
+from common.bus_config import BusConfig, BusSecurity, RouterSecurity
 from common.keys import RoverKeys
 from common.messages import Ack, DriveRequest
+from common.requests import NoResponder
+from common.router import Router
 from common.security import ca_key_path, ensure_pki
 from deploy import up
 from tests.support.patience import patient

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common.bus import Bus, RemoteError, RequestTimeout
+from common.bus import Bus
 from common.codec import pack
 from common.geometry import PinholeIntrinsics, camera_rotation, rotation_z
 from common.journal import Journal
@@ -43,6 +43,7 @@ from common.messages import (
     decode,
 )
 from common.readiness import wait_ready
+from common.requests import RemoteError, RequestTimeout
 from common.wiring import NODES
 from tests.support.patience import patient
 

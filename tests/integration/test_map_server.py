@@ -8,7 +8,7 @@ import signal
 import numpy as np
 import pytest
 
-from common.bus import Bus, RemoteError
+from common.bus import Bus
 from common.codec import pack
 from common.geometry import PinholeIntrinsics, camera_rotation, rotation_z
 from common.keys import RoverKeys
@@ -31,6 +31,7 @@ from common.messages import (
     decode,
 )
 from common.readiness import wait_ready
+from common.requests import RemoteError
 from tests.support.patience import patient
 
 RID = "map1"

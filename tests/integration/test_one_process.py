@@ -15,9 +15,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common.bus import Bus, NoResponder
+from common.bus import Bus
 from common.keys import RoverKeys
 from common.messages import Heartbeat, PhiCReply, PhiCRequest
+from common.requests import NoResponder
 from common.security import claims_of
 from deploy import up
 from deploy.launcher import Supervisor

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common.bus import Bus, RemoteError
+from common.bus import Bus
 from common.keys import RoverKeys
 from common.messages import (
     CameraPose,
@@ -30,6 +30,7 @@ from common.messages import (
     Intrinsics,
 )
 from common.readiness import wait_ready
+from common.requests import RemoteError
 from services.perception.registry import WEIGHTS_DIR
 from tests.support.patience import patient
 

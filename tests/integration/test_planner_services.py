@@ -7,10 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from common.bus import Bus, RemoteError
+from common.bus import Bus
 from common.keys import RoverKeys
 from common.messages import CoarsePlanReply, CoarsePlanRequest, FinePlanReply, FinePlanRequest
 from common.readiness import wait_ready
+from common.requests import RemoteError
 
 KEYS = RoverKeys("plan1")
 

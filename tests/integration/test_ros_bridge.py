@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 from rosbags.typesys import Stores, get_typestore
 
-from common.bus import Bus, NoResponder, RequestTimeout
+from common.bus import Bus
 from common.keys import RoverKeys
 from common.messages import (
     CameraPose,
@@ -35,6 +35,7 @@ from common.messages import (
     PlanEvent,
     RoverState,
 )
+from common.requests import NoResponder, RequestTimeout
 from services.ros_bridge.rmw_zenoh import (
     NODE,
     PUBLISHER,

@@ -7,7 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from common.bus import Router, RouterLimits, RouterSecurity
+from common.bus_config import RouterLimits, RouterSecurity
+from common.router import Router
 from common.security import ensure_pki
 from deploy.benchmarks.flood import JOIN_LIMIT_S, idle_drop_s, measure
 

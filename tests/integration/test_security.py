@@ -23,16 +23,8 @@ import pytest
 from cryptography import x509
 from cryptography.x509.oid import ExtendedKeyUsageOID
 
-from common.bus import (
-    Bus,
-    BusConfig,
-    BusSecurity,
-    NoResponder,
-    RemoteError,
-    RequestTimeout,
-    Router,
-    RouterSecurity,
-)
+from common.bus import Bus
+from common.bus_config import BusConfig, BusSecurity, RouterSecurity
 from common.keys import RoverKeys
 from common.messages import (
     Ack,
@@ -56,6 +48,8 @@ from common.messages import (
     encode,
 )
 from common.readiness import wait_ready
+from common.requests import NoResponder, RemoteError, RequestTimeout
+from common.router import Router
 from common.security import (
     ANY_ROVER,
     SecurityError,

@@ -9,10 +9,11 @@ from pathlib import Path
 
 import pytest
 
-from common.bus import Bus, RemoteError
+from common.bus import Bus
 from common.keys import RoverKeys
 from common.messages import Ack, ClockTick, DriveRequest, Heartbeat
 from common.readiness import wait_ready
+from common.requests import RemoteError
 from tests.conftest import config_as
 from tests.support.patience import patient
 

@@ -9,7 +9,7 @@ import signal
 import numpy as np
 import pytest
 
-from common.bus import Bus, BusError, RemoteError
+from common.bus import Bus
 from common.durable import read_history
 from common.keys import RoverKeys
 from common.messages import (
@@ -32,6 +32,7 @@ from common.messages import (
     encode,
 )
 from common.readiness import wait_ready
+from common.requests import BusError, RemoteError
 from tests.conftest import config_as
 from tests.support.patience import patient
 
@@ -216,7 +217,7 @@ async def test_a_retry_after_a_restart_gets_the_committed_answer(
 ) -> None:
     """A request the bridge committed before it died (here: answered, then killed -9), retried
     under its name after the restart, gets the checkpoint's answer: the work is not done twice
-    (the bus hands the request's id to the handler: `common.bus.current_request_id`)."""
+    (the bus hands the request's id to the handler: `common.requests.current_request_id`)."""
     keys = RoverKeys("simretry")
     mission = ("--set", 'mission_id="sim-retry"')
     proc = start_service("sim_bridge", *mission, rover_id="simretry")

@@ -10,7 +10,6 @@ import msgpack
 import numpy as np
 import pytest
 
-from common.bus import RequestMeta
 from common.codec import pack
 from common.messages import (
     REGISTRY,
@@ -24,6 +23,7 @@ from common.messages import (
     RoverState,
     decode,
 )
+from common.requests import RequestMeta
 from common.wiring import NODES
 from deploy.fuzz.deployment import Connection
 from deploy.fuzz.payloads import ArrayRecipe, Attachment, Case, envelope, verdict
