@@ -35,7 +35,7 @@ import logging
 import time
 from collections.abc import AsyncIterator, Awaitable, Callable
 from dataclasses import dataclass
-from typing import Any, TypeVar
+from typing import Any, Literal, TypeVar
 
 import zenoh
 
@@ -293,6 +293,22 @@ async def _handled(
         log.exception("handler for %s failed", qkey)
         return _refusal("internal", f"{type(exc).__name__}: {exc}")
     return _Answer(True, encode(reply), remember=True)
+
+
+#: What a query's reply is: a queryable's reply ("ok") or error reply ("err"), or the error
+#: reply by which zenoh itself ends the query ("ended": in zenoh 1.10, at its timeout).
+ReplyKind = Literal["ok", "err", "ended"]
+
+
+def _reply_kind(reply: Any) -> ReplyKind:
+    """By where the reply comes from, not by its text: zenoh's own error reply comes from no
+    queryable, with no replier when the caller's session ends the query and with entity id 0
+    when a router's or the server's zenoh runtime does (measured, zenoh 1.10.2: both at the
+    query's timeout, payload "Timeout"); a queryable's replies carry its entity id (>= 1)."""
+    if reply.ok is not None:
+        return "ok"
+    source = reply.replier_id
+    return "ended" if source is None or source.eid == 0 else "err"
 
 
 Handler = Callable[[Any], Awaitable[Message]]
@@ -574,9 +590,9 @@ class Bus:
                 fut.set_result(found)
 
         def on_reply(reply: Any) -> None:  # zenoh thread
-            got = (("ok", reply.ok.payload.to_bytes()) if reply.ok is not None
-                   else ("err", reply.err.payload.to_bytes()))
-            if trusted is None:
+            kind = _reply_kind(reply)
+            got = (kind, (reply.ok if kind == "ok" else reply.err).payload.to_bytes())
+            if trusted is None or kind == "ended":  # "ended" is zenoh's, no session's answer
                 replies.append(got)
                 return
             source = reply.replier_id
@@ -584,8 +600,6 @@ class Bus:
             if zid == trusted:
                 with contextlib.suppress(RuntimeError):
                     loop.call_soon_threadsafe(resolve, [got])
-            elif zid is None and got[0] == "err":
-                replies.append(got)  # zenoh's own (a timeout): no session's answer
             else:
                 foreign.append(zid or "?")
 
@@ -616,8 +630,9 @@ class Bus:
                 self._foreign_replies(key, holder, trusted, foreign)
         if not results:
             # zenoh ends a query that nobody serves at once; one it ends at its timeout
-            # usually carries a "Timeout" error reply, but not always (a query queued behind
-            # a busy server got none in one CI run): that is a timeout, not a missing server
+            # usually carries its own error reply ("ended"), but not always (a query queued
+            # behind a busy server got none in one CI run): that is a timeout, not a missing
+            # server
             if time.monotonic() - sent >= NO_REPLY_AS_TIMEOUT * timeout:
                 raise timed_out()
             if foreign:
@@ -625,14 +640,14 @@ class Bus:
                                   f"from {', '.join(sorted(set(foreign)))}")
             raise NoResponder(f"{key}: no service answers this key")
         kind, payload = results[0]
+        if kind == "ended":
+            raise timed_out()
         if kind == "err":
             try:
                 err = decode(payload, ErrorReply)
-            except DecodeError:
-                text = payload.decode(errors="replace")
-                if "timeout" in text.lower():
-                    raise timed_out() from None
-                raise RemoteError(key, "unknown", safe_text(text)) from None
+            except DecodeError:  # not a service of ours (the zenoh CLI, a ROS node)
+                text = safe_text(payload.decode(errors="replace"))
+                raise RemoteError(key, "unknown", text) from None
             if err.code == "timeout":
                 raise RequestTimeout(f"{key}: {err.reason}", meta.request_id)
             raise RemoteError(key, err.code, err.reason)

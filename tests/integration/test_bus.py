@@ -3,15 +3,27 @@
 from __future__ import annotations
 
 import asyncio
+from pathlib import Path
 
+import numpy as np
 import pytest
 
 from common.bus import Bus
 from common.clock import ClockLimits, ClockSource, MissionClock
 from common.codec import pack
 from common.keys import RoverKeys
-from common.messages import Ack, ClockTick, DriveRequest, Empty, ErrorReply, decode
+from common.messages import (
+    Ack,
+    ClockTick,
+    DriveRequest,
+    Empty,
+    ErrorReply,
+    PhiCReply,
+    PhiCRequest,
+    decode,
+)
 from common.requests import NoResponder, RemoteError, RequestTimeout
+from tests.conftest import config_as
 from tests.support.patience import patient
 
 
@@ -122,6 +134,29 @@ async def test_timeout_and_no_responder(bus: Bus, bus_config) -> None:
         assert await bus.wait_queryable("test/slow")
         with pytest.raises(RequestTimeout):
             await bus.request("test/slow", Empty(), Ack, timeout=0.5)
+
+
+async def test_a_served_role_that_answers_late_times_out_without_an_alarm(
+    endpoint: str, pki: Path
+) -> None:
+    """zenoh ends a late query with its own error replies, one from the router (attributed to
+    the router's session): a timeout, not a reply from a session in the role's place."""
+    keys = RoverKeys("late1")
+    async with (
+        Bus(config_as(endpoint, pki, "map_server"), rover="late1") as server,
+        Bus(config_as(endpoint, pki, "evaluator"), rover="late1") as caller,
+    ):
+
+        async def slow(_: PhiCRequest) -> PhiCReply:
+            await asyncio.sleep(patient(5.0))
+            return PhiCReply(version=1, phi=np.ones((4, 4)))
+
+        server.serve(keys.phi_c, slow, PhiCRequest)
+        assert await caller.wait_queryable(keys.phi_c, patient(10.0))
+        for _ in range(3):
+            with pytest.raises(RequestTimeout):
+                await caller.request(keys.phi_c, PhiCRequest(), PhiCReply, timeout=0.5)
+        assert caller.alarms == {}
 
 
 async def test_mission_clock_follows_source(bus: Bus, bus_config) -> None:
