@@ -5,7 +5,7 @@ What two services share lives in ``common/`` (the map arithmetic the evaluator r
 parsed (not imported) and each import it makes, at any depth (inside functions and
 ``TYPE_CHECKING`` blocks too, relative ones resolved), must name ``services.<a>`` or no service
 at all. The exceptions still standing are listed in `KNOWN`, each with its reason; one that no
-longer occurs must be taken off the list.
+longer occurs must be taken off the list. And ``common/`` imports no service.
 """
 
 from __future__ import annotations
@@ -84,6 +84,18 @@ def test_no_service_imports_another_services_internals() -> None:
     )
     stale = sorted(set(KNOWN) - set(found))
     assert not stale, f"known exceptions that no longer occur, take them off KNOWN: {stale}"
+
+
+def test_common_imports_no_service() -> None:
+    """What the services share must not lean on one of them (common/ sits below services/)."""
+    common = REPO / "common"
+    found = {
+        str(path.relative_to(REPO)): sorted(
+            m for m in imported_modules(path, common) if m.split(".")[0] == "services"
+        )
+        for path in sorted(common.rglob("*.py"))
+    }
+    assert {k: v for k, v in found.items() if v} == {}
 
 
 def _tree(root: Path, files: dict[str, str]) -> Path:
