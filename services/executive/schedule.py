@@ -12,12 +12,14 @@ Algorithm 1 and Sec. IV-B/C. One coarse step of `Mission.run`:
 until the mission clock reaches ``minutes``. The camera sweep is the method's (paper Sec. V-B,
 Table I; one module each in `services.executive.methods`): ``bl-eto`` plans T =
 ``images_per_sweep`` camera poses on Phi_f and replans after a detection, ``fixed`` takes one
-image straight ahead, ``random`` T images at random poses. Each image is one `Mission.image_at`
-(point, capture, classify, imaged ground, map update), which returns an `ImageOutcome` and
-counts it; `Counters` builds the mission's `MissionStatus` and `MissionDone`. The parameters
-are `MissionConfig` (services/executive/config.py).
+image straight ahead, ``random`` T images at random poses, and so on. A method sees one sweep
+through a `SweepContext` (services/executive/sweep_context.py; `_Sweep` here builds it), never
+the `Mission`. Each image is one `Mission.image_at` (point, capture, classify, imaged ground,
+map update), which returns an `ImageOutcome` and counts it; `Counters` builds the mission's
+`MissionStatus` and `MissionDone`. The parameters are `MissionConfig` (services/executive/
+config.py).
 
-Body replanning after detections applies to all three methods (same ETO body planner), and
+Body replanning after detections applies to every method (same ETO body planner), and
 so does the imaged-ground report: every classified image of every method is sent to the map
 server (`Rover.imaged`) before its detection, which lowers Phi_c on the ground it showed
 (``miss_factor``, docs/design.md).
@@ -85,6 +87,7 @@ from services.executive.config import MissionConfig
 from services.executive.methods import METHODS, CameraMethod
 from services.executive.rover import Rover, RoverError, ServiceGone
 from services.executive.spiral import route_plan, spiral_route
+from services.executive.sweep_context import ImageOutcome
 
 log = logging.getLogger("executive.schedule")
 
@@ -101,18 +104,6 @@ MAX_ADVANCE_S = 600.0
 # --------------------------------------------------------------------------------------------
 # The mission
 # --------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class ImageOutcome:
-    """What one camera step gave (`Mission.image_at`); all False: no image (skipped)."""
-
-    captured: bool = False  # an image was taken (pointing and capture worked)
-    classified: bool = False  # ... and classified
-    ground_lowered: bool = False  # ... and its ground lowered Phi_c (imaged-ground update)
-    detection: bool = False  # ... and it showed a rock
-    phi_c_changed: bool = False  # ... whose update raised Phi_c (not clipped)
-    phi_f_changed: bool = False  # ... and raised the sweep's Phi_f (not clipped there)
 
 
 @dataclass
@@ -602,7 +593,7 @@ class Mission:
     async def _sweep(self) -> bool:
         """The camera sweep of this coarse step; True if a detection changed Phi_c."""
         applied0 = self.count.detections_applied
-        await self.camera.sweep(self)
+        await self.camera.sweep(_Sweep(self))
         return self.count.detections_applied > applied0
 
     def fan_targets(self, n: int) -> np.ndarray:
@@ -612,16 +603,6 @@ class Mission:
         pitch = np.full(n, self.config.fixed_pitch_deg)
         return np.radians(np.stack([yaw, pitch], axis=1))
 
-    def camera_position(self) -> np.ndarray:
-        """Camera optical centre in the world (3,) [m], as the simulator reports it."""
-        assert self.state is not None
-        return np.asarray(self.state.camera_position, dtype=float)
-
-    async def phi_f(self, sweep_id: str) -> np.ndarray | None:
-        """Phi_f of sweep ``sweep_id`` from the current body pose; None on failure."""
-        reply = await self.sweep_map(sweep_id)
-        return None if reply is None else reply.phi
-
     async def sweep_map(
         self, sweep_id: str, kind: PhiFKind = "paper", with_view: bool = False
     ) -> PhiFReply | None:
@@ -629,7 +610,9 @@ class Mission:
         from this stop if ``with_view``) from the current body pose; None on failure."""
         assert self.state is not None
         state = self.state
-        position, R_wb = self.camera_position(), np.asarray(state.R_world_body)
+        # the camera's optical centre in the world (3,) [m], as the simulator reports it
+        position = np.asarray(state.camera_position, dtype=float)
+        R_wb = np.asarray(state.R_world_body)
         if kind == "paper" and not with_view:  # the paper's request, as it always was
             return await self._attempt(
                 f"phi_f {sweep_id}", lambda: self.rover.phi_f(sweep_id, position, R_wb)
@@ -759,6 +742,27 @@ class Mission:
         True if the map server applied it."""
         reply = await self._attempt(f"imaged {image.image_id}", lambda: self.rover.imaged(image))
         return reply is not None and reply.applied
+
+
+class _Sweep:
+    """One sweep of ``mission`` as its camera method sees it (`SweepContext`): the mission's
+    camera operations, the camera's pose and the sweep's name, nothing else of the mission."""
+
+    def __init__(self, mission: Mission) -> None:
+        self._mission = mission
+        self.step = mission.count.coarse_steps
+        self.sweep_id = f"s{self.step:05d}-t{mission.rover.now():.1f}"
+        self.over = mission.over
+        self.image_at = mission.image_at
+        self.sweep_map = mission.sweep_map
+        self.fine_plan = mission.fine_plan
+        self.fan_targets = mission.fan_targets
+        self.fallback = mission.fallback
+        self.charge_camera_plan = mission.charge_camera_plan
+
+    @property
+    def mast(self) -> tuple[float, float] | None:
+        return self._mission.mast
 
 
 def _check_coarse_plan(states: np.ndarray) -> None:

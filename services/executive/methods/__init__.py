@@ -4,8 +4,10 @@ Every module of this package defines one method: a class that follows `CameraMet
 by its ``name`` and exported as the module's ``METHOD``. `METHODS` collects them from the
 modules it finds here, so a new method is one new module (the mission config accepts its
 name; the message contracts' ``method`` fields and the deploy tools list the names too).
-A method sees the mission through `Mission`'s camera operations (`image_at`, `phi_f`,
-`fine_plan`, `fan_targets`, `fallback`, `over`), which count what every image gave.
+A method sees one sweep through a `SweepContext` (services/executive/sweep_context.py: the
+camera's pose, the sweep's name and the camera operations `image_at`, `sweep_map`,
+`fine_plan`, `fan_targets`, `fallback`, `over`, which count what every image gave) and its
+parameters through a `CameraConfig`; it imports nothing else of the executive.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ import pkgutil
 from typing import TYPE_CHECKING, ClassVar, Protocol
 
 if TYPE_CHECKING:
-    from services.executive.schedule import Mission, MissionConfig
+    from services.executive.sweep_context import CameraConfig, SweepContext
 
 
 class CameraMethod(Protocol):
@@ -27,9 +29,9 @@ class CameraMethod(Protocol):
 
     name: ClassVar[str]
 
-    def __init__(self, config: MissionConfig) -> None: ...
+    def __init__(self, config: CameraConfig) -> None: ...
 
-    async def sweep(self, mission: Mission) -> None:
+    async def sweep(self, mission: SweepContext) -> None:
         """Image from the current body pose (the mission has not ended when it is called)."""
         ...
 

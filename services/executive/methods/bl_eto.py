@@ -8,7 +8,7 @@ steps left, the poses imaged so far held in c_k, so a sweep always spends T imag
 A sighting the map server clipped (Phi_f unchanged) needs no replan: the rest of the plan is
 already the optimum of the remaining steps on that map.
 
-Fallbacks: no Phi_f or no fine plan: a fan of poses (`Mission.fan_targets`); a plan shorter
+Fallbacks: no Phi_f or no fine plan: a fan of poses (`SweepContext.fan_targets`); a plan shorter
 than asked: the fan for the steps it lacks; a failed replan: the rest of the current plan.
 
 `BlEtoCamera` is also the frame of ``bl-eto+`` (methods/bl_eto_plus.py), which changes
@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING, ClassVar
 
 if TYPE_CHECKING:
     from common.messages import PhiFKind, PhiFReply
-    from services.executive.schedule import Mission, MissionConfig
+    from services.executive.sweep_context import CameraConfig, SweepContext
 
 log = logging.getLogger("executive.schedule")
 
@@ -40,7 +40,7 @@ class BlEtoCamera:
     #: Whether a replan holds the sweep's images so far in c_k (Algorithm 1 on a frozen map).
     replan_keeps_visited: ClassVar[bool] = True
 
-    def __init__(self, config: MissionConfig) -> None:
+    def __init__(self, config: CameraConfig) -> None:
         self.steps = config.images_per_sweep
         self.fan_pitch_deg = config.fixed_pitch_deg
         self.max_slew_deg: float | None = None  # None: the fine planner's own bound
@@ -56,9 +56,9 @@ class BlEtoCamera:
             math.degrees(2.0 * math.atan(c.height / (2.0 * c.fy))),
         )
 
-    async def sweep(self, mission: Mission) -> None:
+    async def sweep(self, mission: SweepContext) -> None:
         T = self.steps
-        sweep_id = f"s{mission.count.coarse_steps:05d}-t{mission.rover.now():.1f}"
+        sweep_id = mission.sweep_id
         visited: list[tuple[float, float]] = []  # poses imaged so far in this sweep [rad]
         reply = await mission.sweep_map(sweep_id, self.phi_f_kind)
         footprint = self.footprint_deg(reply)

@@ -37,7 +37,7 @@ from services.executive.methods.bl_eto import BlEtoCamera
 
 if TYPE_CHECKING:
     from common.messages import PhiCKind, PhiFKind
-    from services.executive.schedule import MissionConfig
+    from services.executive.sweep_context import CameraConfig
 
 
 class BlEtoPlusCamera(BlEtoCamera):
@@ -47,7 +47,7 @@ class BlEtoPlusCamera(BlEtoCamera):
     replan_keeps_visited: ClassVar[bool] = False
     body_map: ClassVar[PhiCKind] = "unseen"
 
-    def __init__(self, config: MissionConfig) -> None:
+    def __init__(self, config: CameraConfig) -> None:
         super().__init__(config)
         self.max_slew_deg = config.plus_max_slew_deg
 

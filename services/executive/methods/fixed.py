@@ -11,16 +11,16 @@ import math
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from services.executive.schedule import Mission, MissionConfig
+    from services.executive.sweep_context import CameraConfig, SweepContext
 
 
 class FixedCamera:
     name = "fixed"
 
-    def __init__(self, config: MissionConfig) -> None:
+    def __init__(self, config: CameraConfig) -> None:
         self.pitch = math.radians(config.fixed_pitch_deg)
 
-    async def sweep(self, mission: Mission) -> None:
+    async def sweep(self, mission: SweepContext) -> None:
         await mission.image_at(0.0, self.pitch)
 
 

@@ -11,7 +11,7 @@ no slew bound (the mast can point anywhere; the time model charges slews where c
 ``nbv_weight = "phi_c"`` weighs the ground by Phi_c instead of area. When nothing in view is
 left unseen, an image goes where it shows the most ground in view (re-imaging).
 
-It plans, so it is charged as a fine plan once per sweep (`Mission.charge_camera_plan`, the
+It plans, so it is charged as a fine plan once per sweep (`SweepContext.charge_camera_plan`, the
 time model's ``fine_plan_s``), like the ergodic camera; same body planner as every method.
 No replan after a detection: the greedy choice does not depend on what the images show.
 """
@@ -31,7 +31,7 @@ from common.mast import YAW_MAX_DEG
 
 if TYPE_CHECKING:
     from common.messages import GroundInView, Intrinsics
-    from services.executive.schedule import Mission, MissionConfig
+    from services.executive.sweep_context import CameraConfig, SweepContext
 
 log = logging.getLogger("executive.schedule")
 
@@ -86,16 +86,16 @@ class NbvCamera:
     name = "nbv"
     body_map = "unseen"  # the coverage methods' body map (bl_eto_plus.py)
 
-    def __init__(self, config: MissionConfig) -> None:
+    def __init__(self, config: CameraConfig) -> None:
         self.steps = config.images_per_sweep
         self.weight = config.nbv_weight
         self.poses = pose_grid(
             config.view_pose_step_deg, config.baseline_pitch_deg, YAW_MAX_DEG - 1.0
         )
 
-    async def sweep(self, mission: Mission) -> None:
+    async def sweep(self, mission: SweepContext) -> None:
         T = self.steps
-        sweep_id = f"s{mission.count.coarse_steps:05d}-t{mission.rover.now():.1f}"
+        sweep_id = mission.sweep_id
         reply = await mission.sweep_map(sweep_id, "unseen", with_view=True)
         plan = None
         if reply is not None and reply.view is not None and reply.camera is not None:

@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:
-    from services.executive.schedule import Mission, MissionConfig
+    from services.executive.sweep_context import CameraConfig, SweepContext
 
 
 def reflect(x: float, lo: float, hi: float) -> float:
@@ -36,7 +36,7 @@ def reflect(x: float, lo: float, hi: float) -> float:
 
 
 def random_targets(
-    config: MissionConfig, step: int, start: tuple[float, float] = (0.0, 0.0)
+    config: CameraConfig, step: int, start: tuple[float, float] = (0.0, 0.0)
 ) -> np.ndarray:
     """(T, 2) yaw, pitch [rad] of the random camera at coarse step ``step``; ``start`` is the
     camera's pose [rad] (where the walk goes on from)."""
@@ -68,12 +68,12 @@ def random_targets(
 class RandomCamera:
     name = "random"
 
-    def __init__(self, config: MissionConfig) -> None:
+    def __init__(self, config: CameraConfig) -> None:
         self.config = config
 
-    async def sweep(self, mission: Mission) -> None:
+    async def sweep(self, mission: SweepContext) -> None:
         start = mission.mast or (0.0, 0.0)
-        for yaw, pitch in random_targets(self.config, mission.count.coarse_steps, start):
+        for yaw, pitch in random_targets(self.config, mission.step, start):
             if mission.over():
                 break
             await mission.image_at(yaw, pitch)

@@ -24,7 +24,7 @@ from services.executive.methods.nbv import intrinsics
 
 if TYPE_CHECKING:
     from common.messages import GroundInView
-    from services.executive.schedule import Mission, MissionConfig
+    from services.executive.sweep_context import CameraConfig, SweepContext
 
 
 def fan_yaws(n: int, hfov_deg: float, limit_deg: float = YAW_MAX_DEG - 1.0) -> NDArray:
@@ -54,15 +54,15 @@ class SweepCamera:
     name = "sweep"
     body_map = "unseen"  # the coverage methods' body map (bl_eto_plus.py)
 
-    def __init__(self, config: MissionConfig) -> None:
+    def __init__(self, config: CameraConfig) -> None:
         self.steps = config.images_per_sweep
         lo, hi = config.baseline_pitch_deg
         step = config.view_pose_step_deg
         self.pitches = np.unique(np.clip(np.append(np.arange(lo, hi, step), hi), lo, hi))
         self.fallback_pitch = config.fixed_pitch_deg
 
-    async def sweep(self, mission: Mission) -> None:
-        sweep_id = f"s{mission.count.coarse_steps:05d}-t{mission.rover.now():.1f}"
+    async def sweep(self, mission: SweepContext) -> None:
+        sweep_id = mission.sweep_id
         reply = await mission.sweep_map(sweep_id, "unseen", with_view=True)
         pitch, yaws = self.fallback_pitch, fan_yaws(self.steps, 45.0)
         if reply is not None and reply.camera is not None:
