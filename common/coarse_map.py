@@ -33,6 +33,7 @@ __all__ = [
     "Detection",
     "MapUpdateError",
     "Region",
+    "checked_phi_c",
     "sample_grid",
 ]
 
@@ -283,3 +284,12 @@ def sample_grid(phi_c: FloatArray, size_m: float, x: ArrayLike, y: ArrayLike) ->
     ix = np.clip((np.asarray(x, dtype=float) * (n / size_m)).astype(np.intp), 0, n - 1)
     iy = np.clip((np.asarray(y, dtype=float) * (n / size_m)).astype(np.intp), 0, n - 1)
     return phi_c[ix, iy]
+
+
+def checked_phi_c(phi_c: ArrayLike, config: CoarseConfig) -> FloatArray:
+    """``phi_c`` as a float array; MapUpdateError unless a positive finite (n, n) grid."""
+    phi = np.asarray(phi_c, dtype=float)
+    n = config.n_cells
+    if phi.shape != (n, n) or not np.all(np.isfinite(phi)) or not np.all(phi > 0.0):
+        raise MapUpdateError(f"phi_c must be a positive finite ({n}, {n}) array")
+    return phi

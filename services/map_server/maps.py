@@ -32,6 +32,7 @@ from common.coarse_map import (  # Phi_c, shared with the evaluator
     Detection,
     MapUpdateError,
     Region,
+    checked_phi_c,
     sample_grid,
 )
 from common.coverage import Grid, View
@@ -336,7 +337,7 @@ def unseen_coarse_map(
     keeps imaged ground above a floor), then renormalised. Where nothing was seen it is Phi_c.
     """
     config = config or MapConfig()
-    phi = _checked_phi_c(phi_c, config)
+    phi = checked_phi_c(phi_c, config)
     grid = config.seen_grid
     seen_a = np.asarray(seen, dtype=bool)
     if seen_a.shape != (grid.n * grid.n,):
@@ -424,15 +425,6 @@ def ground_area_per_sr(
     return r2 * n[:, 2] / grazing
 
 
-def _checked_phi_c(phi_c: ArrayLike, config: MapConfig) -> FloatArray:
-    """``phi_c`` as a float array; MapUpdateError unless a positive finite (n, n) grid."""
-    phi = np.asarray(phi_c, dtype=float)
-    n = config.n_cells
-    if phi.shape != (n, n) or not np.all(np.isfinite(phi)) or not np.all(phi > 0.0):
-        raise MapUpdateError(f"phi_c must be a positive finite ({n}, {n}) array")
-    return phi
-
-
 def _normalise_fine(phi: FloatArray) -> FloatArray:
     return phi / (phi.sum() * FINE_CELL_AREA_RAD2)
 
@@ -467,7 +459,7 @@ def build_fine_map(
         phi_f: (270, 180) density over (yaw, pitch) [1/rad^2], strictly positive, integral 1.
     """
     config = config or MapConfig()
-    phi_c = _checked_phi_c(phi_c, config)
+    phi_c = checked_phi_c(phi_c, config)
     cam_pos = np.asarray(cam_pos, dtype=float).reshape(-1)
     if cam_pos.shape != (3,) or not np.all(np.isfinite(cam_pos)):
         raise MapUpdateError(f"cam_pos must be a finite (3,) vector, got {cam_pos}")
@@ -522,7 +514,7 @@ def build_unseen_fine_map(
         phi_f: (270, 180) density over (yaw, pitch) [1/rad^2], strictly positive, integral 1.
     """
     config = config or MapConfig()
-    phi_c = _checked_phi_c(phi_c, config)
+    phi_c = checked_phi_c(phi_c, config)
     seen_a = np.asarray(seen, dtype=bool)
     grid = config.seen_grid
     if seen_a.shape != (grid.n * grid.n,):
