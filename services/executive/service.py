@@ -70,8 +70,9 @@ from common.requests import BusError, NoResponder, RemoteError, RequestTimeout
 from common.service import Service, ServiceConfig
 from common.wiring import server_of
 from common.workspace import adopt
+from services.executive.config import MissionConfig
 from services.executive.rover import RoverError, ServiceGone
-from services.executive.schedule import Counters, Mission, MissionConfig
+from services.executive.schedule import Counters, Mission
 
 
 class CallTimeouts(BaseModel):
