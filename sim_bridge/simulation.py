@@ -340,6 +340,30 @@ class Simulation:
         m = self.config.edge_margin_m
         return min(max(x, m), size - m), min(max(y, m), size - m), timeout_s, odometry_period_s
 
+    def _drive_plan(
+        self, start: NDArray[np.float64], goal: tuple[float, float], budget_s: float
+    ) -> tuple[list[tuple[float, float]], DriveLimits]:
+        """The points [m] a drive from ``start`` to ``goal`` passes (with hazard avoidance on,
+        `drive_legs`: detour points, then the goal moved out of any keep-out) and its limits
+        (``budget_s`` [s] of mission time; the geofence as of ``start``)."""
+        cfg, size = self.config, self.world.size_m
+        if cfg.hazard_avoidance:
+            bounds = (cfg.edge_margin_m, size - cfg.edge_margin_m)
+            legs = drive_legs(start, goal, self._rock_discs, cfg.hazard_clearance_m, bounds)
+        else:
+            legs = [goal]
+        limits = DriveLimits(
+            arrival_m=cfg.arrival_tolerance_m,
+            via_m=cfg.via_tolerance_m,
+            cos_flip=math.cos(math.radians(cfg.flip_limit_deg)),
+            fence_m=geofence(start, size, self.spec.footprint_radius),
+            size_m=size,
+            budget_s=budget_s,
+            steer_step=math.radians(cfg.steer_rate_deg_s) / cfg.control_hz,
+            align=math.radians(cfg.steer_align_deg),
+        )
+        return legs, limits
+
     def drive_to(
         self,
         x: float,
@@ -388,21 +412,7 @@ class Simulation:
         if timeout_s is None:
             straight_s = cfg.timeout_factor * track.length / self.time_model.drive_speed_m_s
             timeout_s = straight_s + cfg.timeout_margin_s
-        if cfg.hazard_avoidance:
-            bounds = (cfg.edge_margin_m, self.world.size_m - cfg.edge_margin_m)
-            legs = drive_legs(start, (gx, gy), self._rock_discs, cfg.hazard_clearance_m, bounds)
-        else:
-            legs = [(gx, gy)]
-        limits = DriveLimits(
-            arrival_m=cfg.arrival_tolerance_m,
-            via_m=cfg.via_tolerance_m,
-            cos_flip=math.cos(math.radians(cfg.flip_limit_deg)),
-            fence_m=geofence(start, self.world.size_m, self.spec.footprint_radius),
-            size_m=self.world.size_m,
-            budget_s=timeout_s,
-            steer_step=math.radians(cfg.steer_rate_deg_s) / cfg.control_hz,
-            align=math.radians(cfg.steer_align_deg),
-        )
+        legs, limits = self._drive_plan(start, (gx, gy), timeout_s)
         state = DriveState(tuple(legs), turning=False, steer=self._steer)
         next_odometry = t0 + odometry_period_s
         while True:
@@ -410,17 +420,8 @@ class Simulation:
             self._odometer += track.step(pos[:2])
             heading = math.atan2(R[1, 0], R[0, 0])
             elapsed = self.time_s - t0
-            step = drive_step(
-                state,
-                pos[0],
-                pos[1],
-                heading,
-                R[2, 2],
-                elapsed,
-                limits,
-                self._pursuit,
-                self._wheels,
-            )
+            pose = (pos[0], pos[1], heading, R[2, 2])
+            step = drive_step(state, *pose, elapsed, limits, self._pursuit, self._wheels)
             state = step.state
             if step.stop is not None:
                 break
