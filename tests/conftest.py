@@ -38,6 +38,8 @@ SLOW_UNIT = (
     "tests/unit/test_truth.py",
     "tests/unit/test_schedule.py::test_steps_since_the_last_plan_stay_within_the_request_bound",
     "tests/unit/test_geometry_model.py::test_the_cli_writes_the_tables_and_ceilings_bound_the_",
+    "tests/unit/test_sim_probe.py",
+    "tests/unit/test_import_rules.py",
 )
 
 

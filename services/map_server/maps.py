@@ -266,7 +266,7 @@ def journal_record(
 class AnswerWindow(ReplyCache[Answer]):
     """The answers to the last map-update requests, by request id, as journaled.
 
-    The bus's reply window (`common.bus.ReplyCache`) is in memory: a map server killed after
+    The bus's reply window (`common.requests.ReplyCache`) is in memory: a map server killed after
     journaling an update but before its answer left would, restarted, apply the client's
     retry a second time. This window is rebuilt from the journal (`from_records`), so the
     retry gets the first answer instead.

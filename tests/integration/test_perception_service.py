@@ -130,7 +130,7 @@ async def test_bad_input_gets_error_replies_and_the_service_survives(
                 setattr(msg, k, v)
         return msg
 
-    # refused by the contract itself (common/messages.py), before perception sees them
+    # refused by the contract itself (common/messages/), before perception sees them
     cases = [
         (variant(rgb=good.rgb.astype(np.float32)), "dtype"),
         (variant(rgb=np.zeros((128, 128, 4), np.uint8)), "shape"),
