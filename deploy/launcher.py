@@ -353,7 +353,7 @@ class Supervisor:
     def vouched_args(self, child: Child) -> list[str]:
         """``--set bus.vouched={...}`` for ``child``: the sessions this launcher started, so a
         service that starts (or restarts) while an impostor claims a role beside the real one
-        knows which to trust (`common.bus.ClaimBook`)."""
+        knows which to trust (`common.claims.ClaimBook`)."""
         known = {n: z for n, z in self.vouched().items() if n != child.spec.name}
         if not self.vouch or not child.spec.liveliness or not known:
             return []

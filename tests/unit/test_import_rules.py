@@ -28,6 +28,7 @@ PURE = (
     "common.ergodic",
     "common.requests",
     "common.bus_config",
+    "common.inbox",
 )
 
 
