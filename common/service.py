@@ -27,7 +27,7 @@ import time
 import tomllib
 from collections.abc import Awaitable, Callable
 from pathlib import Path
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar, TypeVar, overload
 
 from pydantic import BaseModel, Field
 
@@ -38,19 +38,37 @@ from common.keys import RoverKeys
 from common.messages import MAX_REASON, Heartbeat, Message
 from common.security import SecurityError
 from common.time_model import TimeModel
-from common.wiring import NODES, Port, chunks_intersect, server_of
+from common.wiring import NODES, Call, Port, Pub, Serve, Sub, chunks_intersect, server_of
 from common.workspace import Workspace
 
-__all__ = ["Port", "Service", "ServiceConfig", "run_service"]
+__all__ = ["Call", "Port", "Pub", "Serve", "Service", "ServiceConfig", "Sub", "run_service"]
 
 log = logging.getLogger("service")
 
 C = TypeVar("C", bound="ServiceConfig")
 M = TypeVar("M", bound=Message)
+Q = TypeVar("Q", bound=Message)
 R = TypeVar("R", bound=Message)
 
 _T_START = time.monotonic()
 DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "deploy" / "mission.toml"
+
+
+class _OneOf(Subscription[M]):
+    """A subscription to a port of a few message types: any other type is dropped, logged."""
+
+    def __init__(
+        self, bus: Bus, key: str, types: tuple[type[Message], ...], max_bytes: int | None
+    ) -> None:
+        super().__init__(bus, key, None, max_bytes)
+        self.types = types
+
+    async def __anext__(self) -> tuple[str, M]:
+        while True:
+            key, msg = await super().__anext__()
+            if isinstance(msg, self.types):
+                return key, msg
+            log.error("dropped %s on %s: not one of the port's types", msg.SCHEMA, key)
 
 
 class ServiceConfig(BaseModel):
@@ -133,39 +151,79 @@ class Service:
         """Release resources (called once, after `run` ends or a signal arrives)."""
 
     # declared connections ----------------------------------------------------------------
-    def _port(self, kind: str, key_attr: str) -> tuple[Port, str]:
-        for port in self.ports:
-            if port.kind == kind and port.key == key_attr:
-                return port, getattr(self.keys, key_attr)
-        raise LookupError(f"{self.name}: {kind} on {key_attr!r} is not declared in ports")
+    # A typed port (`common.wiring.Pub` ... `Call`, e.g. ``ExecutivePorts.pose``) gives mypy
+    # the message types; it must be one of ``ports`` (same key, kind and types). A `KEYS` name
+    # (the older, untyped form) finds the declared port of that kind.
+    def _port(self, kind: str, port: Port | str) -> tuple[Port, str]:
+        if isinstance(port, Port):
+            if port.kind == kind and port in self.ports:
+                return port, self.keys.key(port.key)
+            raise LookupError(f"{self.name}: {port} is not declared in ports")
+        for declared in self.ports:
+            if declared.kind == kind and declared.key == port:
+                return declared, self.keys.key(port)
+        raise LookupError(f"{self.name}: {kind} on {port!r} is not declared in ports")
 
-    def serve(self, key_attr: str, handler: Callable[[Any], Awaitable[Message]]) -> None:
-        port, key = self._port("serve", key_attr)
-        assert port.msg is not None
-        self.bus.serve(key, handler, port.msg, max_bytes=port.limit)
+    @overload
+    def serve(self, port: Serve[Q, R], handler: Callable[[Q], Awaitable[R]]) -> None: ...
+    @overload
+    def serve(self, port: str, handler: Callable[[Any], Awaitable[Message]]) -> None: ...
+    def serve(
+        self, port: Serve[Any, Any] | str, handler: Callable[[Any], Awaitable[Message]]
+    ) -> None:
+        declared, key = self._port("serve", port)
+        assert declared.msg is not None
+        self.bus.serve(key, handler, declared.msg, max_bytes=declared.limit)
 
-    def publish(self, key_attr: str, msg: Message, key: str | None = None) -> None:
-        """Publish on a declared key; ``key`` names one concrete key of a wildcard port."""
-        port, declared = self._port("pub", key_attr)
-        if not port.relay and not isinstance(msg, port.types):
-            raise TypeError(f"{self.name}: {type(msg).__name__} is not declared for {key_attr}")
-        if key is not None and not chunks_intersect(key, declared):
-            raise ValueError(f"{self.name}: {key} is not under the declared {declared}")
-        self.bus.publish(key or declared, msg)
+    @overload
+    def publish(self, port: Pub[M], msg: M, key: str | None = None) -> None: ...
+    @overload
+    def publish(self, port: str, msg: Message, key: str | None = None) -> None: ...
+    def publish(self, port: Pub[Any] | str, msg: Message, key: str | None = None) -> None:
+        """Publish on a declared port; ``key`` names one concrete key of a wildcard port."""
+        declared, expr = self._port("pub", port)
+        if not declared.relay and not isinstance(msg, declared.types):
+            raise TypeError(f"{self.name}: {type(msg).__name__} is not declared for {declared.key}")
+        if key is not None and not chunks_intersect(key, expr):
+            raise ValueError(f"{self.name}: {key} is not under the declared {expr}")
+        self.bus.publish(key or expr, msg)
 
-    def subscribe(self, key_attr: str) -> Subscription[Any]:
-        port, key = self._port("sub", key_attr)
-        msg = port.msg if not isinstance(port.msg, tuple) and not port.relay else None
-        return self.bus.subscribe(key, msg, max_bytes=port.limit)
+    @overload
+    def subscribe(self, port: Sub[M]) -> Subscription[M]: ...
+    @overload
+    def subscribe(self, port: str) -> Subscription[Any]: ...
+    def subscribe(self, port: Sub[Any] | str) -> Subscription[Any]:
+        """Messages on a declared port: of its one type, of one of its types (others are
+        dropped, logged), or of any type on a relay's."""
+        declared, key = self._port("sub", port)
+        if declared.relay:
+            return self.bus.subscribe(key, None, max_bytes=declared.limit)
+        if isinstance(declared.msg, type):
+            return self.bus.subscribe(key, declared.msg, max_bytes=declared.limit)
+        return _OneOf(self.bus, key, declared.types, declared.limit)
 
+    @overload
     async def call(
-        self, key_attr: str, msg: Message, timeout: float = 10.0, request_id: str | None = None
+        self, port: Call[Q, R], msg: Q, timeout: float = 10.0, request_id: str | None = None
+    ) -> R: ...
+    @overload
+    async def call(
+        self, port: str, msg: Message, timeout: float = 10.0, request_id: str | None = None
+    ) -> Any: ...
+    async def call(
+        self,
+        port: Call[Any, Any] | str,
+        msg: Message,
+        timeout: float = 10.0,
+        request_id: str | None = None,
     ) -> Any:
-        """Request on a declared key; reuse ``request_id`` to retry without redoing the work."""
-        port, key = self._port("call", key_attr)
-        assert port.reply is not None
+        """Request on a declared port; reuse ``request_id`` to retry without redoing the work."""
+        declared, key = self._port("call", port)
+        assert declared.reply is not None
+        if not isinstance(msg, declared.types):
+            raise TypeError(f"{self.name}: {type(msg).__name__} is not declared for {declared.key}")
         return await self.bus.request(
-            key, msg, port.reply, timeout=timeout, request_id=request_id
+            key, msg, declared.reply, timeout=timeout, request_id=request_id
         )
 
     def spawn(self, coro: Awaitable[Any], what: str) -> asyncio.Task[Any]:

@@ -7,7 +7,9 @@ Two declarations, each fact once:
 - `NODES`: every service and its `Port`s: what it publishes, subscribes to, serves and
   calls, with message types and the largest payload it accepts. `roles` adds the tool roles
   (the ``observer`` of people and tools, the ``recorder``, the ROS 2 ``ros_bridge`` and
-  ``ros_viewer``), whose ports follow from `NODES`.
+  ``ros_viewer``), whose ports follow from `NODES`. Its rows are written as `Node` classes
+  (``ExecutivePorts.pose``), whose ports are typed (`Pub`, `Sub`, `Serve`, `Call`), so mypy
+  checks every message a service sends and receives through them.
 
 Generated from them: the key expressions services use (`common.keys.RoverKeys`), each
 service's ports (`Service.ports`), who answers a request (`server_of`), the key table of
@@ -19,7 +21,7 @@ every call a server of the same types (tests/unit/test_wiring.py).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, ClassVar, Generic, Literal, TypeVar, overload
 
 from common.messages import (
     AdvanceReply,
@@ -198,130 +200,234 @@ class Port:
         return max((t.MAX_BYTES for t in carried), default=Message.MAX_BYTES)
 
 
-def pub(key: str, msg: type[Message] | tuple[type[Message], ...]) -> Port:
-    return Port("pub", key, msg)
+M = TypeVar("M", bound=Message)
+Q = TypeVar("Q", bound=Message)
+R = TypeVar("R", bound=Message)
+_A = TypeVar("_A", bound=Message)
+_B = TypeVar("_B", bound=Message)
+_C = TypeVar("_C", bound=Message)
+#: One message type or a few (a port carrying any of them: their union).
+Types = type[Message] | tuple[type[Message], ...]
 
 
-def sub(key: str, msg: type[Message] | tuple[type[Message], ...]) -> Port:
-    return Port("sub", key, msg)
+# Typed ports (rclpy's typed handles): the same `Port`, its message types also in its static
+# type, so `Service.publish`, `subscribe`, `serve` and `call` are checked by mypy. Invariant:
+# a ``Pub[ClockTick]`` takes a ClockTick, not any Message.
+class Pub(Port, Generic[M]):
+    """A ``pub`` port: `Service.publish` sends an ``M`` on it."""
 
 
-def serve(key: str, msg: type[Message] | tuple[type[Message], ...], reply: type[Message]) -> Port:
-    return Port("serve", key, msg, reply)
+class Sub(Port, Generic[M]):
+    """A ``sub`` port: `Service.subscribe` yields ``M``."""
 
 
-def call(key: str, msg: type[Message] | tuple[type[Message], ...], reply: type[Message]) -> Port:
-    return Port("call", key, msg, reply)
+class Serve(Port, Generic[Q, R]):
+    """A ``serve`` port: its handler takes a ``Q`` and answers an ``R``."""
+
+
+class Call(Port, Generic[Q, R]):
+    """A ``call`` port: `Service.call` sends a ``Q`` and returns the ``R`` replied."""
+
+
+@overload
+def pub(key: str, msg: type[M]) -> Pub[M]: ...
+@overload
+def pub(key: str, msg: tuple[type[_A], type[_B]]) -> Pub[_A | _B]: ...
+def pub(key: str, msg: Types) -> Pub[Any]:
+    return Pub("pub", key, msg)
+
+
+@overload
+def sub(key: str, msg: type[M]) -> Sub[M]: ...
+@overload
+def sub(key: str, msg: tuple[type[_A], type[_B]]) -> Sub[_A | _B]: ...
+def sub(key: str, msg: Types) -> Sub[Any]:
+    return Sub("sub", key, msg)
+
+
+@overload
+def serve(key: str, msg: type[Q], reply: type[R]) -> Serve[Q, R]: ...
+@overload
+def serve(key: str, msg: tuple[type[_A], type[_B]], reply: type[R]) -> Serve[_A | _B, R]: ...
+@overload
+def serve(
+    key: str, msg: tuple[type[_A], type[_B], type[_C]], reply: type[R]
+) -> Serve[_A | _B | _C, R]: ...
+def serve(key: str, msg: Types, reply: type[Message]) -> Serve[Any, Any]:
+    return Serve("serve", key, msg, reply)
+
+
+@overload
+def call(key: str, msg: type[Q], reply: type[R]) -> Call[Q, R]: ...
+@overload
+def call(key: str, msg: tuple[type[_A], type[_B]], reply: type[R]) -> Call[_A | _B, R]: ...
+def call(key: str, msg: Types, reply: type[Message]) -> Call[Any, Any]:
+    return Call("call", key, msg, reply)
+
+
+def relay_pub(key: str, msg: Types) -> Pub[Message]:
+    """A relay's ``pub``: any message goes (``msg`` names what is carried today)."""
+    return Pub("pub", key, msg, relay=True)
+
+
+def relay_sub(key: str, msg: Types) -> Sub[Message]:
+    """A relay's ``sub``: any message comes (``msg`` names what is carried today)."""
+    return Sub("sub", key, msg, relay=True)
 
 
 #: Watching the liveliness tokens of the services (``alive/*``): waits and health views.
 WATCH = Port("watch", "alive")
 CLOCK = sub("clock", ClockTick)
 
-NODES: dict[str, tuple[Port, ...]] = {
-    "sim_bridge": (
-        pub("clock", ClockTick),
-        pub("odometry", RoverState),
-        pub("image_truth", ImageTruth),
-        pub("images", Image),
-        serve("drive", DriveRequest, DriveReply),
-        serve("point_camera", PointCameraRequest, PointCameraReply),
-        serve("capture", Empty, Image),
-        serve("pose", Empty, RoverState),
-        serve("dem", Empty, DemReply),
-        serve("advance", AdvanceRequest, AdvanceReply),
-        serve("orbital", Empty, OrbitalData),
-        serve("truth", Empty, GroundTruth),
-        serve("sim_history", HistoryRequest, HistoryReply),
-    ),
-    "perception": (  # image messages carry their own mission time
-        serve("classify", Image, Classification),
-        pub("detections", Detection),
-        pub("image_labels", ImageLabel),
-        serve("perception_history", HistoryRequest, HistoryReply),
-        pub("classifications", Classification),
-        call("dem", Empty, DemReply),
-    ),
-    "map_server": (
-        CLOCK,
-        serve("map_update", (PriorUpdate, DetectionUpdate, GroundImaged), MapUpdateReply),
-        serve("phi_c", PhiCRequest, PhiCReply),
-        serve("phi_f", SweepRequest, PhiFReply),
-        pub("map_events", MapEvent),
-        serve("map_history", HistoryRequest, HistoryReply),
-        pub("phi_c_versions", PhiCReply),
-        pub("phi_f_sweeps", PhiFReply),
-        sub("uplink_prior", PriorUpdate),
-        call("dem", Empty, DemReply),
-    ),
-    "coarse_planner": (serve("coarse_plan", CoarsePlanRequest, CoarsePlanReply),),
-    "fine_planner": (serve("fine_plan", FinePlanRequest, FinePlanReply),),
-    "executive": (
-        CLOCK,
-        WATCH,
-        call("pose", Empty, RoverState),
-        call("drive", DriveRequest, DriveReply),
-        call("point_camera", PointCameraRequest, PointCameraReply),
-        call("capture", Empty, Image),
-        call("advance", AdvanceRequest, AdvanceReply),
-        call("classify", Image, Classification),
-        call("phi_c", PhiCRequest, PhiCReply),
-        call("phi_f", SweepRequest, PhiFReply),
-        call("map_update", (DetectionUpdate, GroundImaged), MapUpdateReply),
-        call("coarse_plan", CoarsePlanRequest, CoarsePlanReply),
-        call("fine_plan", FinePlanRequest, FinePlanReply),
-        pub("mission_status", MissionStatus),
-        pub("downlink_status", MissionStatus),
-        pub("downlink_detections", Detection),
-        pub("mission_done", MissionDone),
-        pub("plan_events", PlanEvent),
-        serve("executive_history", HistoryRequest, HistoryReply),
-        pub("fine_plan_events", FinePlanEvent),
-    ),
-    # The link relays any topic; the types name what is carried today (wiring check).
-    "link": (
-        CLOCK,
-        WATCH,
-        Port("sub", "ground_uplink_all", (LinkFrame, PriorUpdate), relay=True),
-        Port("sub", "downlink_all", (MissionStatus, Detection), relay=True),
-        Port("pub", "uplink_all", PriorUpdate, relay=True),
-        Port("pub", "ground_received_all", (MissionStatus, Detection), relay=True),
-        serve("link_history", HistoryRequest, HistoryReply),
-        call("executive_history", HistoryRequest, HistoryReply),
-        call("ground_history", HistoryRequest, HistoryReply),
-    ),
-    "ground": (
-        CLOCK,
-        WATCH,
-        call("orbital", Empty, OrbitalData),
-        pub("ground_prior", (LinkFrame, PriorUpdate)),
-        sub("ground_received_all", (MissionStatus, Detection)),
-        serve("ground_history", HistoryRequest, HistoryReply),
-        call("link_history", HistoryRequest, HistoryReply),
-    ),
-    "evaluator": (
-        CLOCK,
-        WATCH,  # which publishers are up: whose history to read at start
-        call("truth", Empty, GroundTruth),
-        call("pose", Empty, RoverState),
-        call("phi_c", PhiCRequest, PhiCReply),
-        call("dem", Empty, DemReply),
-        sub("uplink_prior", PriorUpdate),
-        sub("odometry", RoverState),
-        sub("detections", Detection),
-        sub("image_truth", ImageTruth),
-        sub("image_labels", ImageLabel),
-        sub("mission_status", MissionStatus),
-        sub("plan_events", PlanEvent),
-        sub("map_events", MapEvent),
-        sub("mission_done", MissionDone),
-        call("sim_history", HistoryRequest, HistoryReply),
-        call("perception_history", HistoryRequest, HistoryReply),
-        call("map_history", HistoryRequest, HistoryReply),
-        call("executive_history", HistoryRequest, HistoryReply),
-        call("link_history", HistoryRequest, HistoryReply),
-    ),
-}
+
+class Node:
+    """One row of `NODES`: a service's ports as typed class attributes, each named after its
+    `KEYS` entry, in the order declared (``ExecutivePorts.pose`` is a ``Call[Empty,
+    RoverState]``). A service passes them to `Service.call` and the others."""
+
+    service: ClassVar[str]
+
+    def __init_subclass__(cls, service: str = "", **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        cls.service = service
+        for attr, port in cls._named():
+            if attr != (port.key if port.kind != "watch" else "alive"):
+                raise ValueError(f"{cls.__name__}.{attr} names the port on {port.key!r}")
+
+    @classmethod
+    def _named(cls) -> list[tuple[str, Port]]:
+        return [(a, p) for a, p in vars(cls).items() if isinstance(p, Port)]
+
+    @classmethod
+    def row(cls) -> tuple[Port, ...]:
+        return tuple(p for _, p in cls._named())
+
+
+class SimBridgePorts(Node, service="sim_bridge"):
+    clock = pub("clock", ClockTick)
+    odometry = pub("odometry", RoverState)
+    image_truth = pub("image_truth", ImageTruth)
+    images = pub("images", Image)
+    drive = serve("drive", DriveRequest, DriveReply)
+    point_camera = serve("point_camera", PointCameraRequest, PointCameraReply)
+    capture = serve("capture", Empty, Image)
+    pose = serve("pose", Empty, RoverState)
+    dem = serve("dem", Empty, DemReply)
+    advance = serve("advance", AdvanceRequest, AdvanceReply)
+    orbital = serve("orbital", Empty, OrbitalData)
+    truth = serve("truth", Empty, GroundTruth)
+    sim_history = serve("sim_history", HistoryRequest, HistoryReply)
+
+
+class PerceptionPorts(Node, service="perception"):  # image messages carry their own time
+    classify = serve("classify", Image, Classification)
+    detections = pub("detections", Detection)
+    image_labels = pub("image_labels", ImageLabel)
+    perception_history = serve("perception_history", HistoryRequest, HistoryReply)
+    classifications = pub("classifications", Classification)
+    dem = call("dem", Empty, DemReply)
+
+
+class MapServerPorts(Node, service="map_server"):
+    clock = CLOCK
+    map_update = serve(
+        "map_update", (PriorUpdate, DetectionUpdate, GroundImaged), MapUpdateReply
+    )
+    phi_c = serve("phi_c", PhiCRequest, PhiCReply)
+    phi_f = serve("phi_f", SweepRequest, PhiFReply)
+    map_events = pub("map_events", MapEvent)
+    map_history = serve("map_history", HistoryRequest, HistoryReply)
+    phi_c_versions = pub("phi_c_versions", PhiCReply)
+    phi_f_sweeps = pub("phi_f_sweeps", PhiFReply)
+    uplink_prior = sub("uplink_prior", PriorUpdate)
+    dem = call("dem", Empty, DemReply)
+
+
+class CoarsePlannerPorts(Node, service="coarse_planner"):
+    coarse_plan = serve("coarse_plan", CoarsePlanRequest, CoarsePlanReply)
+
+
+class FinePlannerPorts(Node, service="fine_planner"):
+    fine_plan = serve("fine_plan", FinePlanRequest, FinePlanReply)
+
+
+class ExecutivePorts(Node, service="executive"):
+    clock = CLOCK
+    alive = WATCH
+    pose = call("pose", Empty, RoverState)
+    drive = call("drive", DriveRequest, DriveReply)
+    point_camera = call("point_camera", PointCameraRequest, PointCameraReply)
+    capture = call("capture", Empty, Image)
+    advance = call("advance", AdvanceRequest, AdvanceReply)
+    classify = call("classify", Image, Classification)
+    phi_c = call("phi_c", PhiCRequest, PhiCReply)
+    phi_f = call("phi_f", SweepRequest, PhiFReply)
+    map_update = call("map_update", (DetectionUpdate, GroundImaged), MapUpdateReply)
+    coarse_plan = call("coarse_plan", CoarsePlanRequest, CoarsePlanReply)
+    fine_plan = call("fine_plan", FinePlanRequest, FinePlanReply)
+    mission_status = pub("mission_status", MissionStatus)
+    downlink_status = pub("downlink_status", MissionStatus)
+    downlink_detections = pub("downlink_detections", Detection)
+    mission_done = pub("mission_done", MissionDone)
+    plan_events = pub("plan_events", PlanEvent)
+    executive_history = serve("executive_history", HistoryRequest, HistoryReply)
+    fine_plan_events = pub("fine_plan_events", FinePlanEvent)
+
+
+class LinkPorts(Node, service="link"):
+    """The link relays any topic; the types name what is carried today (wiring check)."""
+
+    clock = CLOCK
+    alive = WATCH
+    ground_uplink_all = relay_sub("ground_uplink_all", (LinkFrame, PriorUpdate))
+    downlink_all = relay_sub("downlink_all", (MissionStatus, Detection))
+    uplink_all = relay_pub("uplink_all", PriorUpdate)
+    ground_received_all = relay_pub("ground_received_all", (MissionStatus, Detection))
+    link_history = serve("link_history", HistoryRequest, HistoryReply)
+    executive_history = call("executive_history", HistoryRequest, HistoryReply)
+    ground_history = call("ground_history", HistoryRequest, HistoryReply)
+
+
+class GroundPorts(Node, service="ground"):
+    clock = CLOCK
+    alive = WATCH
+    orbital = call("orbital", Empty, OrbitalData)
+    ground_prior = pub("ground_prior", (LinkFrame, PriorUpdate))
+    ground_received_all = sub("ground_received_all", (MissionStatus, Detection))
+    ground_history = serve("ground_history", HistoryRequest, HistoryReply)
+    link_history = call("link_history", HistoryRequest, HistoryReply)
+
+
+class EvaluatorPorts(Node, service="evaluator"):
+    clock = CLOCK
+    alive = WATCH  # which publishers are up: whose history to read at start
+    truth = call("truth", Empty, GroundTruth)
+    pose = call("pose", Empty, RoverState)
+    phi_c = call("phi_c", PhiCRequest, PhiCReply)
+    dem = call("dem", Empty, DemReply)
+    uplink_prior = sub("uplink_prior", PriorUpdate)
+    odometry = sub("odometry", RoverState)
+    detections = sub("detections", Detection)
+    image_truth = sub("image_truth", ImageTruth)
+    image_labels = sub("image_labels", ImageLabel)
+    mission_status = sub("mission_status", MissionStatus)
+    plan_events = sub("plan_events", PlanEvent)
+    map_events = sub("map_events", MapEvent)
+    mission_done = sub("mission_done", MissionDone)
+    sim_history = call("sim_history", HistoryRequest, HistoryReply)
+    perception_history = call("perception_history", HistoryRequest, HistoryReply)
+    map_history = call("map_history", HistoryRequest, HistoryReply)
+    executive_history = call("executive_history", HistoryRequest, HistoryReply)
+    link_history = call("link_history", HistoryRequest, HistoryReply)
+
+
+#: The rows of the wiring table, in order.
+TABLE: tuple[type[Node], ...] = (
+    SimBridgePorts, PerceptionPorts, MapServerPorts, CoarsePlannerPorts, FinePlannerPorts,
+    ExecutivePorts, LinkPorts, GroundPorts, EvaluatorPorts,
+)
+#: The wiring table: every service and its ports (the `Node` classes above, as plain data).
+NODES: dict[str, tuple[Port, ...]] = {node.service: node.row() for node in TABLE}
 
 
 @dataclass(frozen=True)
