@@ -213,7 +213,9 @@ class SimBridge(Service):
             self.commit_s,
             1e3 * self.commit_s / max(1, ck.commits),
         )
-        ck.close()
+        # the checkpoint's journal stays open: a commit cut off by a cancellation may still be
+        # running in its worker thread, and a closed descriptor's number could be reused by
+        # another file before it writes (the process's exit closes it)
         self.history.close()
         self.sim.close()
 
