@@ -54,23 +54,6 @@ _T_START = time.monotonic()
 DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "deploy" / "mission.toml"
 
 
-class _OneOf(Subscription[M]):
-    """A subscription to a port of a few message types: any other type is dropped, logged."""
-
-    def __init__(
-        self, bus: Bus, key: str, types: tuple[type[Message], ...], max_bytes: int | None
-    ) -> None:
-        super().__init__(bus, key, None, max_bytes)
-        self.types = types
-
-    async def __anext__(self) -> tuple[str, M]:
-        while True:
-            key, msg = await super().__anext__()
-            if isinstance(msg, self.types):
-                return key, msg
-            log.error("dropped %s on %s: not one of the port's types", msg.SCHEMA, key)
-
-
 class ServiceConfig(BaseModel):
     """Fields every service has; services subclass it with their own parameters."""
 
@@ -193,14 +176,11 @@ class Service:
     @overload
     def subscribe(self, port: str) -> Subscription[Any]: ...
     def subscribe(self, port: Sub[Any] | str) -> Subscription[Any]:
-        """Messages on a declared port: of its one type, of one of its types (others are
-        dropped, logged), or of any type on a relay's."""
+        """Messages on a declared port: of its one type, else of any type (a relay's, or a
+        port of a few types)."""
         declared, key = self._port("sub", port)
-        if declared.relay:
-            return self.bus.subscribe(key, None, max_bytes=declared.limit)
-        if isinstance(declared.msg, type):
-            return self.bus.subscribe(key, declared.msg, max_bytes=declared.limit)
-        return _OneOf(self.bus, key, declared.types, declared.limit)
+        one = declared.msg if isinstance(declared.msg, type) and not declared.relay else None
+        return self.bus.subscribe(key, one, max_bytes=declared.limit)
 
     @overload
     async def call(

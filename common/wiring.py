@@ -240,8 +240,9 @@ def pub(key: str, msg: Types) -> Pub[Any]:
 @overload
 def sub(key: str, msg: type[M]) -> Sub[M]: ...
 @overload
-def sub(key: str, msg: tuple[type[_A], type[_B]]) -> Sub[_A | _B]: ...
+def sub(key: str, msg: tuple[type[Message], ...]) -> Sub[Message]: ...
 def sub(key: str, msg: Types) -> Sub[Any]:
+    """Of a few types, any message is decoded (the link relays what comes): a ``Sub[Message]``."""
     return Sub("sub", key, msg)
 
 
