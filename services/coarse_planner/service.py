@@ -19,6 +19,7 @@ from pydantic import Field, model_validator
 from common.durable import Checkpoint
 from common.messages import CoarsePlanReply, CoarsePlanRequest
 from common.service import Service, ServiceConfig
+from common.wiring import CoarsePlannerPorts
 from common.workspace import settle
 from services.coarse_planner.planner import CoarsePlanner, CoarsePlannerConfig
 
@@ -55,7 +56,7 @@ class CoarsePlannerService(Service):
         if saved is not None:
             self.planner.restore_warm_start(saved["warm_start"])
             self.log.warning("restored the warm start of the last plan from the checkpoint")
-        self.serve("coarse_plan", self._on_plan)
+        self.serve(CoarsePlannerPorts.coarse_plan, self._on_plan)
 
     async def _on_plan(self, req: CoarsePlanRequest) -> CoarsePlanReply:
         # not thread-safe, and needs no lock: the bus answers this key one query at a time

@@ -13,6 +13,7 @@ from pydantic import Field
 
 from common.messages import FinePlanReply, FinePlanRequest
 from common.service import Service, ServiceConfig
+from common.wiring import FinePlannerPorts
 from services.fine_planner.planner import FinePlanner, FinePlannerConfig
 
 
@@ -30,7 +31,7 @@ class FinePlannerService(Service):
 
     async def start(self) -> None:
         self.planner = await asyncio.to_thread(FinePlanner, self.config.planner)
-        self.serve("fine_plan", self._on_plan)
+        self.serve(FinePlannerPorts.fine_plan, self._on_plan)
 
     async def _on_plan(self, req: FinePlanRequest) -> FinePlanReply:
         yaw, pitch = req.start

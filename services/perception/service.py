@@ -25,7 +25,7 @@ perception service answers a retried image again, identically (inference is dete
 from __future__ import annotations
 
 import asyncio
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING, Literal, TypeVar
 
 from pydantic import Field
 
@@ -34,7 +34,6 @@ from common.fetch import fetch_retrying
 from common.geometry import DEM
 from common.messages import (
     Classification,
-    DemReply,
     Empty,
     HistoryReply,
     HistoryRequest,
@@ -45,10 +44,14 @@ from common.messages import (
 )
 from common.requests import BusError
 from common.service import Service, ServiceConfig
+from common.wiring import PerceptionPorts as P
+from common.wiring import Pub
 from services.perception.registry import WEIGHTS_DIR
 
 if TYPE_CHECKING:
     from common.bus import Bus
+
+M = TypeVar("M", bound=Message)
 
 
 class PerceptionConfig(ServiceConfig):
@@ -134,8 +137,8 @@ class PerceptionService(Service):
             cfg.mission_id,
             ("image_labels", "detections"),
         )
-        self.serve("classify", self._classify)
-        self.serve("perception_history", self._history)
+        self.serve(P.classify, self._classify)
+        self.serve(P.perception_history, self._history)
         fetch = self.spawn(self._fetch_dem(), "DEM fetch")
         done, _ = await asyncio.wait({fetch}, timeout=cfg.dem_wait_s)
         if not done:
@@ -157,9 +160,9 @@ class PerceptionService(Service):
     async def _history(self, req: HistoryRequest) -> HistoryReply:
         return self._log().page(req)
 
-    def _publish_logged(self, topic: str, msg: Message, t_s: float) -> None:
-        self._log().record(topic, self.keys.key(topic), msg, t_s)
-        self.publish(topic, msg)
+    def _publish_logged(self, port: Pub[M], msg: M, t_s: float) -> None:
+        self._log().record(port.key, self.keys.key(port.key), msg, t_s)
+        self.publish(port, msg)
 
     async def _fetch_dem(self) -> None:
         """The terrain model from the simulator bridge, asked again with a patient backoff
@@ -167,7 +170,7 @@ class PerceptionService(Service):
         cfg = self.config
 
         async def ask() -> DEM:
-            reply: DemReply = await self.call("dem", Empty(), timeout=cfg.dem_retry_s)
+            reply = await self.call(P.dem, Empty(), timeout=cfg.dem_retry_s)
             return DEM(reply.heights, reply.size_m)
 
         got = await fetch_retrying(
@@ -209,7 +212,7 @@ class PerceptionService(Service):
         reply = reply.model_copy(update={"image_sha256": digest, "detection": detection})
         self.images += 1
         self._publish_logged(
-            "image_labels",
+            P.image_labels,
             ImageLabel(
                 image_id=msg.image_id,
                 image_sha256=digest,
@@ -219,10 +222,10 @@ class PerceptionService(Service):
             ),
             msg.time_s,
         )
-        self.publish("classifications", reply)  # for observers: the answer as the caller gets it
+        self.publish(P.classifications, reply)  # for observers: the answer as the caller gets it
         if reply.detection is not None:
             self.detections += 1
-            self._publish_logged("detections", reply.detection, msg.time_s)
+            self._publish_logged(P.detections, reply.detection, msg.time_s)
             self.log.info(
                 "%s: %s %.2f at %s",
                 msg.image_id,
