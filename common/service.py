@@ -179,8 +179,7 @@ class Service:
         """Messages on a declared port: of its one type, else of any type (a relay's, or a
         port of a few types)."""
         declared, key = self._port("sub", port)
-        one = declared.msg if isinstance(declared.msg, type) and not declared.relay else None
-        return self.bus.subscribe(key, one, max_bytes=declared.limit)
+        return self.bus.subscribe(key, declared.decodes, max_bytes=declared.limit)
 
     @overload
     async def call(

@@ -21,7 +21,7 @@ every call a server of the same types (tests/unit/test_wiring.py).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, Generic, Literal, TypeVar, overload
+from typing import Any, ClassVar, Generic, Literal, TypeVar, cast, overload
 
 from common.messages import (
     AdvanceReply,
@@ -63,6 +63,7 @@ from common.messages import (
     PriorUpdate,
     RoverState,
     SweepRequest,
+    decode,
 )
 
 #: ``rover``/``ground``: under ``rover/<id>/`` or ``ground/<id>/``; ``ros``: a ROS 2 key of
@@ -192,6 +193,12 @@ class Port:
         return self.msg if isinstance(self.msg, tuple) else (self.msg,)
 
     @property
+    def decodes(self) -> type[Message] | None:
+        """The one type a subscription to this port decodes; None: any message (a relay's
+        port, or one of a few types)."""
+        return self.msg if isinstance(self.msg, type) and not self.relay else None
+
+    @property
     def limit(self) -> int:
         """Largest payload [bytes] the receiving side of this port accepts."""
         if self.max_bytes is not None:
@@ -219,6 +226,10 @@ class Pub(Port, Generic[M]):
 
 class Sub(Port, Generic[M]):
     """A ``sub`` port: `Service.subscribe` yields ``M``."""
+
+    def decode(self, payload: bytes) -> M:
+        """A payload heard on this port (a history's entry), decoded as a subscription does."""
+        return cast(M, decode(payload, self.decodes))  # M is what `sub` inferred from msg
 
 
 class Serve(Port, Generic[Q, R]):
