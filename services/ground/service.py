@@ -18,10 +18,10 @@ from __future__ import annotations
 
 import asyncio
 import time
-from typing import Any
 
 from pydantic import Field, model_validator
 
+from common.bus import Subscription
 from common.durable import (
     Checkpoint,
     PublicationLog,
@@ -42,6 +42,7 @@ from common.messages import (
 )
 from common.requests import BusError
 from common.service import Service, ServiceConfig
+from common.wiring import GroundPorts as G
 from common.workspace import WORKSPACE
 from services.ground.station import GroundLedger, prior_from_orbital
 
@@ -86,14 +87,14 @@ class GroundService(Service):
         self.history = PublicationLog(
             self.state_path("published.journal"), cfg.mission_id, ("ground_prior",)
         )
-        self.serve("ground_history", self._history)
-        heard = self.subscribe("ground_received_all")  # declared first, taken after the catch-up
+        self.serve(G.ground_history, self._history)
+        heard = self.subscribe(G.ground_received_all)  # declared first, taken after the catch-up
         await self._catch_up(restarted)
         self.spawn(self._listen(heard), "downlink listener")
         sent = self.history.entries["ground_prior"]
         if sent:  # sent before a restart: again, at least once (the link takes it once)
             for entry in sent:
-                self.publish("ground_prior", decode(entry.payload))
+                self.publish(G.ground_prior, decode(entry.payload, LinkFrame))
             self.log.info("restarted: the prior was uplinked before, sent again (taken once)")
         elif cfg.send_prior:
             self.spawn(self._uplink_prior(cfg), "prior uplink")
@@ -122,7 +123,7 @@ class GroundService(Service):
             return
 
         async def page(req: HistoryRequest) -> HistoryReply:
-            return await self.call("link_history", req, timeout=10.0)
+            return await self.call(G.link_history, req, timeout=10.0)
 
         try:
             entries = await read_history(page, "ground_received_all")
@@ -139,7 +140,7 @@ class GroundService(Service):
         delay = 0.2
         while True:
             try:
-                return await self.call("orbital", Empty(), timeout=5.0)
+                return await self.call(G.orbital, Empty(), timeout=5.0)
             except BusError as exc:
                 if time.monotonic() + delay > deadline:
                     raise
@@ -155,7 +156,7 @@ class GroundService(Service):
         frame = LinkFrame(sent_s=cfg.prior_sent_at_s, payload=encode(prior))
         self.history.record("ground_prior", self.keys.ground_prior, frame, self.clock.now)
         self.history.sync()
-        self.publish("ground_prior", frame)
+        self.publish(G.ground_prior, frame)
         self.log.info(
             "uplinked prior: %s x%g (counts as sent at %.1f min)",
             ", ".join(r.name for r in prior.regions),
@@ -163,7 +164,7 @@ class GroundService(Service):
             cfg.prior_sent_at_s / 60.0,
         )
 
-    async def _listen(self, sub: Any) -> None:
+    async def _listen(self, sub: Subscription[Message]) -> None:
         async for key, msg in sub:
             self._on_heard(key, msg, self.clock.now)
 

@@ -32,15 +32,20 @@ from typing import Any, ClassVar, Literal
 
 from pydantic import Field, model_validator
 
+from common.bus import Subscription
 from common.codec import DecodeError
 from common.durable import PublicationLog, Receipts, check_mission, read_history
 from common.journal import Journal
 from common.messages import HistoryReply, HistoryRequest, LinkFrame, Message, decode, encode
 from common.requests import BusError
 from common.service import Service, ServiceConfig
-from common.wiring import server_of
+from common.wiring import Call, server_of
+from common.wiring import LinkPorts as L
 from common.workspace import WORKSPACE, adopt
 from services.link.lighttime import Delivery, LightTimeQueue, LinkError
+
+#: A history query (``link_history`` and the ones it reads).
+History = Call[HistoryRequest, HistoryReply]
 
 
 class LinkConfig(ServiceConfig):
@@ -78,11 +83,12 @@ class LinkService(Service):
     name = "link"
     config_type = LinkConfig
 
-    #: Histories read at start: history key -> (topic, direction) sent while the link was down.
-    SOURCES: ClassVar[dict[str, tuple[tuple[str, str], ...]]] = {
-        "executive_history": (("downlink_status", "downlink"), ("downlink_detections", "downlink")),
-        "ground_history": (("ground_prior", "uplink"),),
-    }
+    #: Histories read at start: history query -> (topic, direction) sent while the link was down.
+    SOURCES: ClassVar[tuple[tuple[History, tuple[tuple[str, str], ...]], ...]] = (
+        (L.executive_history,
+         (("downlink_status", "downlink"), ("downlink_detections", "downlink"))),
+        (L.ground_history, (("ground_prior", "uplink"),)),
+    )
 
     async def start(self) -> None:
         cfg: LinkConfig = self.config  # type: ignore[assignment]
@@ -102,10 +108,10 @@ class LinkService(Service):
         )
         self.journal = Journal(self.state_path("link.journal"))
         self._messages = self._restore()
-        self.serve("link_history", self._history)
+        self.serve(L.link_history, self._history)
         subs = {  # wildcards, any message type; declared first, taken after the catch-up
-            "uplink": self.subscribe("ground_uplink_all"),
-            "downlink": self.subscribe("downlink_all"),
+            "uplink": self.subscribe(L.ground_uplink_all),
+            "downlink": self.subscribe(L.downlink_all),
         }
         await self._catch_up()
         for direction, sub in subs.items():
@@ -208,13 +214,13 @@ class LinkService(Service):
 
     async def _catch_up(self) -> None:
         """What the executive and the ground sent while the link was down (those that are up)."""
-        for key_attr, topics in self.SOURCES.items():
-            owner = server_of(key_attr)
+        for port, topics in self.SOURCES:
+            owner = server_of(port.key)
             if not await self.bus.alive(self.keys.alive(owner)):
                 continue
 
-            async def page(req: HistoryRequest, key_attr: str = key_attr) -> HistoryReply:
-                return await self.call(key_attr, req, timeout=10.0)
+            async def page(req: HistoryRequest, port: History = port) -> HistoryReply:
+                return await self.call(port, req, timeout=10.0)
 
             for topic, direction in topics:
                 try:
@@ -256,16 +262,16 @@ class LinkService(Service):
         self._uplink_open.set()
         self._wake.set()
 
-    async def _receive(self, direction: str, sub: object) -> None:
-        async for key, msg in sub:  # type: ignore[attr-defined]
+    async def _receive(self, direction: str, sub: Subscription[Message]) -> None:
+        async for key, msg in sub:
             self._heard(direction, key, msg, self.clock.now)
 
     def _deliver(self, direction: str, d: Delivery, now: float) -> None:
         """Publish a due message (logged first), then journal its delivery."""
         n, msg = d.payload
-        topic = "uplink_all" if direction == "uplink" else "ground_received_all"
-        self.history.record(topic, d.key, msg, now)
-        self.publish(topic, msg, key=d.key)
+        port = L.uplink_all if direction == "uplink" else L.ground_received_all
+        self.history.record(port.key, d.key, msg, now)
+        self.publish(port, msg, key=d.key)
         self.journal.append({"mission": self.config.mission_id, "kind": "delivered", "n": n})
         self.log.log(
             logging.INFO if direction == "uplink" else logging.DEBUG,

@@ -33,7 +33,6 @@ from common.journal import Journal
 from common.mast import fine_cell_bearing
 from common.messages import (
     MAX_TEXT,
-    DemReply,
     DetectionUpdate,
     Empty,
     GroundImaged,
@@ -54,6 +53,7 @@ from common.messages import (
 )
 from common.requests import BusError, Unavailable, check_deadline, current_request_id
 from common.service import Service, ServiceConfig
+from common.wiring import MapServerPorts as P
 from common.workspace import WorkspaceMismatch, settle
 from services.map_server.maps import (
     Answer,
@@ -160,17 +160,17 @@ class MapServer(Service):
                     time_s=self.clock.now,
                 )
             )
-            self.publish("phi_c_versions", self._phi_c_reply())
-        self.serve("map_update", self._on_update)
-        self.serve("map_history", self._history)
-        self.serve("phi_c", self._on_phi_c)
-        self.serve("phi_f", self._on_phi_f)
+            self.publish(P.phi_c_versions, self._phi_c_reply())
+        self.serve(P.map_update, self._on_update)
+        self.serve(P.map_history, self._history)
+        self.serve(P.phi_c, self._on_phi_c)
+        self.serve(P.phi_f, self._on_phi_f)
         fetch = self.spawn(self._fetch_dem(), "DEM fetch")
         done, _ = await asyncio.wait({fetch}, timeout=self.config.dem_wait_s)
         if not done:
             self.log.warning("no DEM after %.0f s: live without it", self.config.dem_wait_s)
         # declared before the liveliness token, so a peer that sees the token can publish
-        uplink = self.subscribe("uplink_prior")
+        uplink = self.subscribe(P.uplink_prior)
         self.spawn(self._follow_uplink(uplink), "uplink listener")
 
     async def run(self) -> None:
@@ -184,7 +184,7 @@ class MapServer(Service):
 
     def _publish_event(self, event: MapEvent) -> None:
         self.history.record("map_events", self.keys.map_events, event, event.time_s)
-        self.publish("map_events", event)
+        self.publish(P.map_events, event)
 
     async def _history(self, req: HistoryRequest) -> HistoryReply:
         return self.history.page(req)
@@ -222,7 +222,7 @@ class MapServer(Service):
                 )
             )
         if applied:  # for observers: every version of Phi_c, as the query answers it
-            self.publish("phi_c_versions", self._phi_c_reply())
+            self.publish(P.phi_c_versions, self._phi_c_reply())
         return MapUpdateReply(version=self.state.version, applied=applied, detail=detail)
 
     async def _on_update(
@@ -336,7 +336,7 @@ class MapServer(Service):
         cfg = self.config
 
         async def ask() -> tuple[DEM, Intrinsics | None]:
-            reply: DemReply = await self.call("dem", Empty(), timeout=cfg.dem_retry_s)
+            reply = await self.call(P.dem, Empty(), timeout=cfg.dem_retry_s)
             check_dem_size(reply.size_m, cfg.maps)
             return DEM(reply.heights, reply.size_m), reply.camera  # malformed: asked again
 
@@ -476,6 +476,6 @@ class MapServer(Service):
             view=self._view_message(view, state) if req.with_view and view is not None else None,
         )
         if built:  # for observers: each sweep's Phi_f once, as frozen for the sweep (no view)
-            self.publish("phi_f_sweeps", reply.model_copy(update={"view": None}))
+            self.publish(P.phi_f_sweeps, reply.model_copy(update={"view": None}))
         await asyncio.to_thread(self._mark, request_id, self.sweep_mark)
         return reply
