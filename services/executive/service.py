@@ -24,7 +24,7 @@ import asyncio
 import hashlib
 import time
 from collections import defaultdict
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 from pydantic import BaseModel, Field, model_validator
@@ -68,11 +68,16 @@ from common.messages import (
 )
 from common.requests import BusError, NoResponder, RemoteError, RequestTimeout
 from common.service import Service, ServiceConfig
-from common.wiring import server_of
+from common.wiring import Call, Pub, server_of
+from common.wiring import ExecutivePorts as P
 from common.workspace import adopt
 from services.executive.config import MissionConfig
 from services.executive.rover import RoverError, ServiceGone
 from services.executive.schedule import Counters, Mission
+
+M = TypeVar("M", bound=Message)
+Q = TypeVar("Q", bound=Message)
+R = TypeVar("R", bound=Message)
 
 
 class CallTimeouts(BaseModel):
@@ -198,28 +203,27 @@ class BusRover:
     def now(self) -> float:
         return self.time_s
 
-    async def _call(self, key_attr: str, msg: Message) -> Any:
+    async def _call(self, port: Call[Q, R], msg: Q) -> R:
         """One request; a vanished service is waited for (once) before giving up.
 
         Raises:
             RoverError: timeout, remote error, or no responder although the service is alive.
             ServiceGone: no responder and no liveliness token for ``service_wait_s``.
         """
-        request_id, digest = self._request_id(key_attr, msg)
-        self._failed = (key_attr, digest, request_id)  # until it succeeds
-        reply = await self._call_as(key_attr, msg, request_id)
+        request_id, digest = self._request_id(port.key, msg)
+        self._failed = (port.key, digest, request_id)  # until it succeeds
+        reply = await self._call_as(port, msg, request_id)
         self._failed = None
         return reply
 
-    async def _call_as(self, key_attr: str, msg: Message, request_id: str) -> Any:
+    async def _call_as(self, port: Call[Q, R], msg: Q, request_id: str) -> R:
+        key_attr = port.key
         timeout = getattr(self.config.timeouts, key_attr)
         owner = server_of(key_attr)
         for waited in (False, True):
             t0 = time.perf_counter()
             try:
-                return await self.svc.call(
-                    key_attr, msg, timeout=timeout, request_id=request_id
-                )
+                return await self.svc.call(port, msg, timeout=timeout, request_id=request_id)
             except RequestTimeout as exc:
                 await self._wait_for(owner, key_attr, "no answer", exc)
                 raise RoverError(key_attr, str(exc)) from exc
@@ -252,12 +256,12 @@ class BusRover:
         self.time_s = max(self.time_s, time_s)
 
     async def pose(self) -> RoverState:
-        state: RoverState = await self._call("pose", Empty())
+        state = await self._call(P.pose, Empty())
         self._stamp(state.time_s)
         return state
 
     async def phi_c(self, kind: PhiCKind = "paper") -> PhiCReply:
-        return await self._call("phi_c", PhiCRequest(kind=kind))
+        return await self._call(P.phi_c, PhiCRequest(kind=kind))
 
     async def coarse_plan(
         self,
@@ -269,7 +273,7 @@ class BusRover:
         req = CoarsePlanRequest(
             phi=phi, start=start, steps_executed=steps_executed, visited=visited
         )
-        return await self._call("coarse_plan", req)
+        return await self._call(P.coarse_plan, req)
 
     async def phi_f(
         self,
@@ -288,7 +292,7 @@ class BusRover:
             body_position=body_position,
             with_view=with_view,
         )
-        return await self._call("phi_f", req)
+        return await self._call(P.phi_f, req)
 
     async def fine_plan(
         self,
@@ -307,9 +311,9 @@ class BusRover:
             footprint_deg=footprint_deg,
             max_slew_deg=max_slew_deg,
         )
-        reply: FinePlanReply = await self._call("fine_plan", req)
+        reply = await self._call(P.fine_plan, req)
         self.svc.publish(  # for observers: the camera plan as it came back
-            "fine_plan_events",
+            P.fine_plan_events,
             FinePlanEvent(
                 time_s=self.now(),
                 start=start,
@@ -321,26 +325,24 @@ class BusRover:
         return reply
 
     async def point(self, yaw: float, pitch: float) -> PointCameraReply:
-        reply: PointCameraReply = await self._call(
-            "point_camera", PointCameraRequest(yaw=yaw, pitch=pitch)
-        )
+        reply = await self._call(P.point_camera, PointCameraRequest(yaw=yaw, pitch=pitch))
         self._stamp(reply.time_s)
         return reply
 
     async def capture(self) -> Image:
-        image: Image = await self._call("capture", Empty())
+        image = await self._call(P.capture, Empty())
         self._stamp(image.time_s if image.ready_s is None else image.ready_s)
         return image
 
     async def classify(self, image: Image) -> Classification:
-        reply: Classification = await self._call("classify", image)
+        reply = await self._call(P.classify, image)
         if reply.detection is not None:  # the ground hears of every rock, a light time later
-            self.svc.publish_logged("downlink_detections", reply.detection)
+            self.svc.publish_logged(P.downlink_detections, reply.detection)
         return reply
 
     async def update(self, detection: Detection, sweep_id: str | None) -> MapUpdateReply:
         return await self._call(
-            "map_update", DetectionUpdate(detection=detection, sweep_id=sweep_id)
+            P.map_update, DetectionUpdate(detection=detection, sweep_id=sweep_id)
         )
 
     async def imaged(self, image: Image) -> MapUpdateReply:
@@ -350,26 +352,24 @@ class BusRover:
             pose=image.pose,
             intrinsics=image.intrinsics,
         )
-        return await self._call("map_update", msg)
+        return await self._call(P.map_update, msg)
 
     async def drive(self, x: float, y: float, timeout_s: float) -> DriveReply:
-        reply: DriveReply = await self._call("drive", DriveRequest(x=x, y=y, timeout_s=timeout_s))
+        reply = await self._call(P.drive, DriveRequest(x=x, y=y, timeout_s=timeout_s))
         self._stamp(reply.state.time_s)
         return reply
 
     async def advance(self, seconds: float, reason: str) -> AdvanceReply:
-        reply: AdvanceReply = await self._call(
-            "advance", AdvanceRequest(seconds=seconds, reason=reason)
-        )
+        reply = await self._call(P.advance, AdvanceRequest(seconds=seconds, reason=reason))
         self._stamp(reply.time_s)
         return reply
 
     def plan_adopted(self, event: PlanEvent) -> None:
-        self.svc.publish_logged("plan_events", event)
+        self.svc.publish_logged(P.plan_events, event)
 
     def status(self, status: MissionStatus) -> None:
-        self.svc.publish_logged("mission_status", status)
-        self.svc.publish_logged("downlink_status", status)
+        self.svc.publish_logged(P.mission_status, status)
+        self.svc.publish_logged(P.downlink_status, status)
 
 
 class ExecutiveService(Service):
@@ -388,7 +388,7 @@ class ExecutiveService(Service):
         if self.saved is not None:
             self.history.rewind(self.saved["published"])
         self.rover = BusRover(self)
-        self.serve("executive_history", self._history)
+        self.serve(P.executive_history, self._history)
 
     async def shutdown(self) -> None:
         self.history.close()
@@ -396,10 +396,10 @@ class ExecutiveService(Service):
     async def _history(self, req: HistoryRequest) -> HistoryReply:
         return self.history.page(req)
 
-    def publish_logged(self, topic: str, msg: Message) -> None:
-        """Publish on ``topic``, logged first (``executive_history``)."""
-        self.history.record(topic, self.keys.key(topic), msg, self.rover.now())
-        self.publish(topic, msg)
+    def publish_logged(self, port: Pub[M], msg: M) -> None:
+        """Publish on ``port``, logged first (``executive_history``)."""
+        self.history.record(port.key, self.keys.key(port.key), msg, self.rover.now())
+        self.publish(port, msg)
 
     def _save(self, progress: dict[str, Any] | None, done: MissionDone | None = None) -> None:
         """Checkpoint the mission's progress (or its end), after the log it goes with."""
@@ -417,7 +417,7 @@ class ExecutiveService(Service):
         deadline = asyncio.get_running_loop().time() + wait_s
         while wait_s > 0:
             try:
-                reply = await self.call("phi_c", PhiCRequest(), timeout=5.0)
+                reply = await self.call(P.phi_c, PhiCRequest(), timeout=5.0)
                 if reply.version >= 1:
                     self.log.info("science prior on board (map version %d)", reply.version)
                     return
@@ -470,7 +470,7 @@ class ExecutiveService(Service):
             done = await mission.run()
             self._save(mission.progress(), done)
             self.log.info(self.rover.wall_summary())
-        self.publish_logged("mission_done", done)
+        self.publish_logged(P.mission_done, done)
         if config.stay_after_done:
             self.log.info("mission done: serving the history until stopped")
             await self._serve_history_while_read(config.history_idle_s)
