@@ -32,9 +32,10 @@ import asyncio
 import json
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Generic, Protocol, TypeVar
 
 import numpy as np
 
@@ -46,17 +47,19 @@ from common.messages import (
     END_OF_MISSION,
     Empty,
     GroundTruth,
+    HistoryReply,
     HistoryRequest,
     ImageTruth,
     Message,
     MissionDone,
     PhiCReply,
     PhiCRequest,
-    decode,
+    RoverState,
 )
 from common.requests import BusError
 from common.service import Service
-from common.wiring import server_of
+from common.wiring import Call, Port, Sub, server_of
+from common.wiring import EvaluatorPorts as E
 from services.evaluator import figures, report
 from services.evaluator.config import EvaluatorConfig
 from services.evaluator.consistency import Observed, disagreements, may_still_land
@@ -69,16 +72,48 @@ from services.evaluator.series import metric_series
 
 __all__ = ["EvaluatorConfig", "EvaluatorService"]
 
-#: Where the evaluator's inputs are logged: history key -> the inputs it reads there.
-HISTORIES: dict[str, tuple[str, ...]] = {
-    "sim_history": ("odometry", "image_truth"),
-    "perception_history": ("image_labels", "detections"),
-    "map_history": ("map_events",),
-    "executive_history": ("mission_status", "plan_events", "mission_done"),
-    "link_history": ("uplink_prior",),
+M = TypeVar("M", bound=Message)
+R = TypeVar("R", bound=Message)
+
+#: A history query (`HISTORIES`).
+History = Call[HistoryRequest, HistoryReply]
+#: Where the evaluator's inputs are logged: history query -> the inputs it reads there.
+HISTORIES: dict[History, tuple[str, ...]] = {
+    E.sim_history: ("odometry", "image_truth"),
+    E.perception_history: ("image_labels", "detections"),
+    E.map_history: ("map_events",),
+    E.executive_history: ("mission_status", "plan_events", "mission_done"),
+    E.link_history: ("uplink_prior",),
 }
 #: Inputs logged under another topic (the link logs all it delivers on board as one).
 LOGGED_AS = {"uplink_prior": "uplink_all"}
+
+
+class Listener(Protocol):
+    """An input as the catch-up and the listeners see it, whatever its message type."""
+
+    @property
+    def port(self) -> Port: ...
+
+    async def listen(self) -> None: ...
+    def replay(self, payload: bytes) -> None: ...
+
+
+class Input(Generic[M]):
+    """One input: subscribed at once (nothing published from then on is missed, it waits in
+    the queue), heard live (`listen`) or read from a history (`replay`), each message handed
+    to ``take`` (which takes it once)."""
+
+    def __init__(self, svc: Service, port: Sub[M], take: Callable[[M], None]) -> None:
+        self.port, self.take = port, take
+        self.sub = svc.subscribe(port)
+
+    async def listen(self) -> None:
+        async for _key, msg in self.sub:
+            self.take(msg)
+
+    def replay(self, payload: bytes) -> None:
+        self.take(self.port.decode(payload))
 
 
 @dataclass(frozen=True)
@@ -130,38 +165,44 @@ class EvaluatorService(Service):
             return
         if not restarted:
             marker.save({"started": True})
-        self.inputs = {
-            "odometry": self.heard.on_odometry,
-            "detections": self.heard.on_detection,
-            "image_truth": self._on_image_truth,
-            "image_labels": self.heard.on_image_label,
-            "mission_status": self.heard.on_status,
-            "plan_events": self.heard.on_plan,
-            "map_events": self.heard.on_map_event,
-            "mission_done": self._on_done,
-            "uplink_prior": self.heard.on_prior,
-        }
-        # declared first: from here on nothing published is missed, it waits in the queue
-        subs = {attr: self.subscribe(attr) for attr in self.inputs}
+        heard = self.heard
+        odometry = self._input(E.odometry, heard.on_odometry)
+        inputs: list[Listener] = [  # subscribed first: from here on nothing published is missed
+            odometry,
+            self._input(E.detections, heard.on_detection),
+            self._input(E.image_truth, self._on_image_truth),
+            self._input(E.image_labels, heard.on_image_label),
+            self._input(E.mission_status, heard.on_status),
+            self._input(E.plan_events, heard.on_plan),
+            self._input(E.map_events, heard.on_map_event),
+            self._input(E.mission_done, self._on_done),
+            self._input(E.uplink_prior, heard.on_prior),
+        ]
+        self.inputs = {i.port.key: i for i in inputs}
         self.spawn(self._fetch_truth(), "ground truth")
         self.spawn(self._map_footprints(), "image footprints")
         if not restarted:  # after a restart the start is in the simulator's history
-            await self._initial_pose()
+            await self._initial_pose(odometry)
         late = await self._catch_up(restarted)
-        held = {name for key_attr in late for name in HISTORIES[key_attr]}
-        for attr, handler in self.inputs.items():
-            if attr not in held:
-                self.spawn(self._consume(subs[attr], handler), f"{attr} listener")
-        for key_attr in late:
-            self.spawn(self._late_catch_up(key_attr, subs), f"{key_attr} catch-up")
+        held = {name for history in late for name in HISTORIES[history]}
+        for name, listener in self.inputs.items():
+            if name not in held:
+                self.spawn(listener.listen(), f"{name} listener")
+        for history in late:
+            self.spawn(self._late_catch_up(history), f"{history.key} catch-up")
         self.spawn(self._figure_marks(restarted), "figure marks")
 
-    def _take(self, msg: Message, handler: Any) -> None:
-        """Hand ``msg`` to ``handler`` the first time it is heard (live or from a history)."""
-        if self.receipts.first(msg):
-            handler(msg)
+    def _input(self, port: Sub[M], handler: Callable[[M], None]) -> Input[M]:
+        """``port``'s messages, each handed to ``handler`` the first time it is heard (live
+        or from a history)."""
 
-    async def _catch_up(self, restarted: bool) -> list[str]:
+        def take(msg: M) -> None:
+            if self.receipts.first(msg):
+                handler(msg)
+
+        return Input(self, port, take)
+
+    async def _catch_up(self, restarted: bool) -> list[History]:
         """Everything the mission published before the live messages are taken: each
         publisher's history (`HISTORIES`), in publication order. At a first start only the
         publishers already up can have published. After a restart a publisher not up yet is
@@ -169,35 +210,34 @@ class EvaluatorService(Service):
         service's token is declared, since the launcher may start it only after that token (a
         whole deployment resumed at once: the executive starts after the evaluator)."""
         late = []
-        for key_attr in HISTORIES:
-            if not await self.bus.alive(self.keys.alive(server_of(key_attr))):
+        for history in HISTORIES:
+            if not await self.bus.alive(self.keys.alive(server_of(history.key))):
                 if restarted:
-                    late.append(key_attr)
+                    late.append(history)
                 continue  # at a first start: not up yet, it has published nothing
-            await self._read_history(key_attr, restarted)
+            await self._read_history(history, restarted)
         return late
 
-    async def _late_catch_up(self, key_attr: str, subs: dict[str, Any]) -> None:
+    async def _late_catch_up(self, history: History) -> None:
         """A late publisher's history, once it is up (``history_wait_s``), then its live
         messages, which waited in their subscriptions meanwhile (publication order kept)."""
-        owner = server_of(key_attr)
+        owner = server_of(history.key)
         if await self.bus.wait_alive([self.keys.alive(owner)], self.cfg.history_wait_s):
             self.log.error("no history from %s: it stayed away", owner)
             self.history_missing.append(owner)
         else:
-            await self._read_history(key_attr, True)
-        for attr in HISTORIES[key_attr]:
-            self.spawn(self._consume(subs[attr], self.inputs[attr]), f"{attr} listener")
+            await self._read_history(history, True)
+        for name in HISTORIES[history]:
+            self.spawn(self.inputs[name].listen(), f"{name} listener")
 
-    async def _read_history(self, key_attr: str, restarted: bool) -> None:
+    async def _read_history(self, history: History, restarted: bool) -> None:
         """One publisher's history of its `HISTORIES` topics, each entry taken once."""
-        types = {p.key: p.msg for p in self.ports if p.kind == "sub"}
-        owner, names = server_of(key_attr), HISTORIES[key_attr]
+        owner, names = server_of(history.key), HISTORIES[history]
         counts = []
         for name in names:
 
-            async def page(req: HistoryRequest, key_attr: str = key_attr) -> Any:
-                return await self.call(key_attr, req, self.cfg.request_timeout_s)
+            async def page(req: HistoryRequest) -> HistoryReply:
+                return await self.call(history, req, self.cfg.request_timeout_s)
 
             try:
                 entries = await read_history(page, LOGGED_AS.get(name, name))
@@ -206,31 +246,25 @@ class EvaluatorService(Service):
                 self.history_missing.append(f"{owner}:{name}")
                 continue
             entries = [e for e in entries if e.key == self.keys.key(name)]
-            expected = types[name]
-            assert isinstance(expected, type)  # a subscription takes one message type
             for entry in entries:
-                self._take(decode(entry.payload, expected), self.inputs[name])
+                self.inputs[name].replay(entry.payload)
             counts.append(f"{name} {len(entries)}")
         if restarted or any(not c.endswith(" 0") for c in counts):
             self.log.info("history from %s: %s", owner, ", ".join(counts))
 
-    async def _initial_pose(self) -> None:
+    async def _initial_pose(self, odometry: Input[RoverState]) -> None:
         """The rover's pose before the executive moves it (it starts after this token), so the
         path starts where the rover does, whenever the simulator published its first state."""
         deadline = time.monotonic() + self.cfg.pose_wait_s
         while time.monotonic() < deadline:
             try:
-                pose = await self.call("pose", Empty(), self.cfg.request_timeout_s)
-                self._take(pose, self.heard.on_odometry)
+                pose = await self.call(E.pose, Empty(), self.cfg.request_timeout_s)
+                odometry.take(pose)
                 return
             except BusError as exc:
                 self.log.debug("pose not available yet: %s", exc)
                 await asyncio.sleep(0.2)
         self.log.warning("no initial pose: the path starts at the first odometry heard")
-
-    async def _consume(self, sub: Any, handler: Any) -> None:
-        async for _key, msg in sub:
-            self._take(msg, handler)
 
     def _on_image_truth(self, m: ImageTruth) -> None:
         """Heard, and its footprint queued for the worker thread (`_map_footprints`)."""
@@ -312,13 +346,13 @@ class EvaluatorService(Service):
             clock, moved = self.clock.now, time.monotonic()
 
     # -- queries -----------------------------------------------------------------------------
-    async def _call_until(self, key: str, what: str) -> Message | None:
-        """Ask ``key`` until it answers or ``truth_timeout_s`` of wall time has passed."""
+    async def _call_until(self, port: Call[Empty, R], what: str) -> R | None:
+        """Ask ``port`` until it answers or ``truth_timeout_s`` of wall time has passed."""
         deadline = time.monotonic() + self.cfg.truth_timeout_s
         delay = 0.2
         while True:
             try:
-                return await self.call(key, Empty(), self.cfg.request_timeout_s)
+                return await self.call(port, Empty(), self.cfg.request_timeout_s)
             except BusError as exc:
                 if time.monotonic() > deadline:
                     self.log.error("no %s after %.0f s: %s", what, self.cfg.truth_timeout_s, exc)
@@ -328,7 +362,7 @@ class EvaluatorService(Service):
 
     async def _fetch_truth(self) -> GroundTruth | None:
         if self.heard.truth is None:
-            self.heard.truth = await self._call_until("truth", "ground truth")  # type: ignore[assignment]
+            self.heard.truth = await self._call_until(E.truth, "ground truth")
             if self.heard.truth is not None:
                 self.log.info(
                     "ground truth: %d rocks, %d regions",
@@ -339,7 +373,7 @@ class EvaluatorService(Service):
 
     async def _phi_c(self) -> PhiCReply | None:
         try:
-            return await self.call("phi_c", PhiCRequest(), self.cfg.request_timeout_s)
+            return await self.call(E.phi_c, PhiCRequest(), self.cfg.request_timeout_s)
         except BusError as exc:
             self.log.warning("no Phi_c for the figure (%s): drawing without it", exc)
             return None
@@ -347,12 +381,12 @@ class EvaluatorService(Service):
     # -- image footprints --------------------------------------------------------------------
     async def _map_footprints(self) -> None:
         """Map every image's footprint on the DEM, in batches, in a worker thread."""
-        reply = await self._call_until("dem", "DEM")
+        reply = await self._call_until(E.dem, "DEM")
         dem: DEM | None = None
         if reply is None:
             self.log.error("no DEM: the imaged-ground metrics will be missing")
         else:
-            dem = DEM(reply.heights, reply.size_m)  # type: ignore[attr-defined]
+            dem = DEM(reply.heights, reply.size_m)
             self.imaged = ImagedGround(Grid(dem.size_m, self.cfg.footprint_cell_m))
         while True:
             batch = [await self._pending.get()]
