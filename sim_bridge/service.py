@@ -54,7 +54,6 @@ from common.messages import (
     HistoryReply,
     HistoryRequest,
     Image,
-    ImageTruth,
     Intrinsics,
     Message,
     OrbitalData,
@@ -63,6 +62,8 @@ from common.messages import (
     RoverState,
 )
 from common.service import Service, ServiceConfig
+from common.wiring import Pub
+from common.wiring import SimBridgePorts as S
 from common.workspace import settle
 from sim_bridge import simulation as sim_mod
 from sim_bridge.checkpoint import SimCheckpoint
@@ -72,6 +73,7 @@ from sim_bridge.world import World, WorldConfig
 
 T = TypeVar("T")
 R = TypeVar("R", bound=Message)
+M = TypeVar("M", bound=Message)
 
 
 #: What `SimConfig` once had that [common.time_model] owns -> the time model's field.
@@ -178,23 +180,20 @@ class SimBridge(Service):
                 s.y,
                 self.checkpoint.images,
             )
-        for key, handler in (
-            ("drive", self._drive),
-            ("point_camera", self._point),
-            ("capture", self._capture),
-            ("pose", self._pose),
-            ("dem", self._dem),
-            ("advance", self._advance),
-            ("orbital", self._orbital),
-            ("truth", self._truth),
-            ("sim_history", self._history),
-        ):
-            self.serve(key, handler)
+        self.serve(S.drive, self._drive)
+        self.serve(S.point_camera, self._point)
+        self.serve(S.capture, self._capture)
+        self.serve(S.pose, self._pose)
+        self.serve(S.dem, self._dem)
+        self.serve(S.advance, self._advance)
+        self.serve(S.orbital, self._orbital)
+        self.serve(S.truth, self._truth)
+        self.serve(S.sim_history, self._history)
         if restored is None:
             self._publish_time()
         else:  # the state of the last checkpoint again: published (and logged) before
-            self.publish("clock", ClockTick(mission_time_s=self.sim.time_s))
-            self.publish("odometry", self._state(self.sim.pose()))
+            self.publish(S.clock, ClockTick(mission_time_s=self.sim.time_s))
+            self.publish(S.odometry, self._state(self.sim.pose()))
         self.spawn(self._clock_ticks(), "clock ticks")
 
     async def shutdown(self) -> None:
@@ -257,14 +256,14 @@ class SimBridge(Service):
         )
         self.commit_s += time.perf_counter() - t0
 
-    def _publish_logged(self, topic: str, msg: RoverState | ImageTruth) -> None:
+    def _publish_logged(self, port: Pub[M], msg: M) -> None:
         """Publish what the evaluator scores from, logged first (`sim_history`)."""
-        self.history.record(topic, self.keys.key(topic), msg, self.sim.time_s)
-        self.publish(topic, msg)
+        self.history.record(port.key, self.keys.key(port.key), msg, self.sim.time_s)
+        self.publish(port, msg)
 
     def _publish_time(self) -> None:
-        self.publish("clock", ClockTick(mission_time_s=self.sim.time_s))
-        self._publish_logged("odometry", self._state(self.sim.pose()))
+        self.publish(S.clock, ClockTick(mission_time_s=self.sim.time_s))
+        self._publish_logged(S.odometry, self._state(self.sim.pose()))
 
     async def _clock_ticks(self) -> None:
         """The mission clock while the rover is idle, every ``heartbeat_s``. (It was called
@@ -273,13 +272,13 @@ class SimBridge(Service):
         while True:
             await asyncio.sleep(self.config.heartbeat_s)
             if not self.lock.locked():
-                self.publish("clock", ClockTick(mission_time_s=self.sim.time_s))
+                self.publish(S.clock, ClockTick(mission_time_s=self.sim.time_s))
 
     def _odometry_from_thread(self, state: sim_mod.RoverState) -> None:
         msg = self._state(state)
-        self.loop.call_soon_threadsafe(self._publish_logged, "odometry", msg)
+        self.loop.call_soon_threadsafe(self._publish_logged, S.odometry, msg)
         self.loop.call_soon_threadsafe(
-            self.publish, "clock", ClockTick(mission_time_s=state.time_s)
+            self.publish, S.clock, ClockTick(mission_time_s=state.time_s)
         )
 
     # handlers ------------------------------------------------------------------------------
@@ -340,7 +339,7 @@ class SimBridge(Service):
         image_id = f"{self.config.rover_id}-img{self.checkpoint.images:05d}"
         pose, intrinsics = capture_pose(cap)
         self._publish_logged(
-            "image_truth",
+            S.image_truth,
             image_truth(
                 self.world, image_id, cap.time_s, cap.segmentation, pose, intrinsics, cap.rgb
             ),
@@ -353,7 +352,7 @@ class SimBridge(Service):
             pose=pose,
             intrinsics=intrinsics,
         )
-        self.publish("images", image)  # for observers: the capture as the executive gets it
+        self.publish(S.images, image)  # for observers: the capture as the executive gets it
         return image
 
     async def _pose(self, _: Empty) -> RoverState:
