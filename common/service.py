@@ -38,7 +38,17 @@ from common.keys import RoverKeys
 from common.messages import MAX_REASON, Heartbeat, Message
 from common.security import SecurityError
 from common.time_model import TimeModel
-from common.wiring import NODES, Call, Port, Pub, Serve, Sub, chunks_intersect, server_of
+from common.wiring import (
+    CLOCK,
+    NODES,
+    Call,
+    Port,
+    Pub,
+    Serve,
+    Sub,
+    chunks_intersect,
+    server_of,
+)
 from common.workspace import Workspace
 
 __all__ = ["Call", "Port", "Pub", "Serve", "Service", "ServiceConfig", "Sub", "run_service"]
@@ -174,7 +184,7 @@ class Service:
     @overload
     def subscribe(self, port: Sub[M]) -> Subscription[M]: ...
     @overload
-    def subscribe(self, port: str) -> Subscription[Any]: ...
+    def subscribe(self, port: str) -> Subscription[Message]: ...
     def subscribe(self, port: Sub[Any] | str) -> Subscription[Any]:
         """Messages on a declared port: of its one type, else of any type (a relay's, or a
         port of a few types)."""
@@ -188,7 +198,7 @@ class Service:
     @overload
     async def call(
         self, port: str, msg: Message, timeout: float = 10.0, request_id: str | None = None
-    ) -> Any: ...
+    ) -> Message: ...
     async def call(
         self,
         port: Call[Any, Any] | str,
@@ -287,7 +297,7 @@ class Service:
             # know who holds the services it calls before any impostor comes
             await asyncio.gather(*(self.bus.claims(self.keys.alive(s)) for s in self.servers()))
             if self.follows_clock():
-                self.clock.follow(self.subscribe("clock"))
+                self.clock.follow(self.subscribe(CLOCK))
             await self.start()
             for port in self.ports:
                 key = self.keys.key(port.key) if port.kind == "pub" else ""

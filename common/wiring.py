@@ -170,7 +170,7 @@ ALIVE_ALL_PATH = "alive/*"
 HEALTH_PATH = "health/{service}"
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Port:
     """One declared connection of a role: ``key`` names a `KEYS` entry.
 
@@ -185,6 +185,16 @@ class Port:
     reply: type[Message] | None = None
     max_bytes: int | None = None
     relay: bool = False  # carries any message; ``msg`` names what is carried today
+
+    def _fields(self) -> tuple[object, ...]:
+        return (self.kind, self.key, self.msg, self.reply, self.max_bytes, self.relay)
+
+    def __eq__(self, other: object) -> bool:
+        """A value: a typed port (`Sub` ...) equals the plain `Port` of the same declaration."""
+        return isinstance(other, Port) and self._fields() == other._fields()
+
+    def __hash__(self) -> int:
+        return hash(self._fields())
 
     @property
     def types(self) -> tuple[type[Message], ...]:
