@@ -29,7 +29,7 @@ from collections.abc import Awaitable, Callable, Iterable
 from pathlib import Path
 from typing import Any
 
-from common.journal import Journal, encode_record, scan
+from common.journal import Journal, encode_record, fsync_dir, scan
 from common.messages import (
     MAX_HISTORY_PAGE,
     HistoryEntry,
@@ -74,14 +74,6 @@ def check_mission(path: Path, found: Iterable[Any], mission_id: str) -> None:
         )
 
 
-def _fsync_dir(directory: Path) -> None:
-    fd = os.open(directory, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
 class Checkpoint:
     """The latest state of a service at ``path``, one record replaced atomically."""
 
@@ -120,7 +112,7 @@ class Checkpoint:
         finally:
             os.close(fd)
         os.replace(tmp, self.path)
-        _fsync_dir(self.path.parent)
+        fsync_dir(self.path.parent)
 
 
 class PublicationLog:

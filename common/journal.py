@@ -122,7 +122,8 @@ def _write_all(fd: int, data: bytes) -> None:
         view = view[os.write(fd, view) :]
 
 
-def _fsync_dir(directory: Path) -> None:
+def fsync_dir(directory: Path) -> None:
+    """fsync a directory, so a file created or renamed in it survives a host crash."""
     dfd = os.open(directory, os.O_RDONLY)
     try:
         os.fsync(dfd)
@@ -164,7 +165,7 @@ class Journal:
             os.close(fd)
             raise
         if created:  # make the new directory entry durable too
-            _fsync_dir(self.path.parent)
+            fsync_dir(self.path.parent)
         return fd
 
     def append(self, record: dict[str, Any], sync: bool = True) -> None:
@@ -219,7 +220,7 @@ class Journal:
             _write_all(fd, frames)
             os.fsync(fd)
             os.replace(tmp, self.path)
-            _fsync_dir(self.path.parent)
+            fsync_dir(self.path.parent)
         except BaseException:
             os.close(fd)
             raise

@@ -21,7 +21,6 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import subprocess
 import sys
 import tempfile
 from collections.abc import Callable
@@ -31,10 +30,10 @@ from typing import Any
 import numpy as np
 import pytest
 
-from common import numerics
 from common.time_model import TimeModel
 from sim_bridge.simulation import DriveResult, SimConfig, Simulation
 from sim_bridge.world import World, WorldConfig
+from tests.support import pinned
 
 FIXTURE = Path(__file__).resolve().parent / "fixtures" / "drives.json"
 REPO = Path(__file__).resolve().parents[2]
@@ -168,18 +167,7 @@ def expected() -> dict[str, list[Record]]:
 
 def run_pinned() -> dict[str, list[Record]]:
     """Every scenario, run in a child process with the numeric paths pinned."""
-    proc = subprocess.run(
-        [sys.executable, "-m", "tests.unit.test_drive_regression", "--json"],
-        cwd=REPO,
-        env=numerics.pinned_env(),
-        capture_output=True,
-        text=True,
-        check=False,
-        timeout=600,
-    )
-    if proc.returncode != 0:
-        raise RuntimeError(f"drive child failed ({proc.returncode}):\n{proc.stderr[-3000:]}")
-    return json.loads(proc.stdout.splitlines()[-1])
+    return pinned.run_pinned("tests.unit.test_drive_regression", timeout=600)
 
 
 def _run_all() -> dict[str, list[Record]]:

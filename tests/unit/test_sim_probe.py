@@ -21,7 +21,6 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -30,9 +29,9 @@ from typing import Any
 import numpy as np
 import pytest
 
-from common import numerics
 from sim_bridge.simulation import Capture, DriveResult, RoverState, SimConfig, Simulation
 from sim_bridge.world import World, WorldConfig
+from tests.support import pinned
 
 GOLDEN = Path(__file__).resolve().parent / "data" / "sim_probe.json"
 REPO = Path(__file__).resolve().parents[2]
@@ -142,18 +141,7 @@ def run_probe(cache_dir: str) -> list[Record]:
 
 def run_pinned() -> list[Record]:
     """`run_probe` in a child process with the numeric paths pinned."""
-    proc = subprocess.run(
-        [sys.executable, "-m", "tests.unit.test_sim_probe", "--json"],
-        cwd=REPO,
-        env=numerics.pinned_env(),
-        capture_output=True,
-        text=True,
-        check=False,
-        timeout=300,
-    )
-    if proc.returncode != 0:
-        raise RuntimeError(f"probe child failed ({proc.returncode}):\n{proc.stderr[-3000:]}")
-    return json.loads(proc.stdout.splitlines()[-1])
+    return pinned.run_pinned("tests.unit.test_sim_probe", timeout=300)
 
 
 @pytest.fixture(scope="module")
