@@ -49,6 +49,11 @@ Notes where this departs from the paper or the obvious implementation:
   solved as the plain metric with weights Lambda_k G_k^2 against phi_k / G_k (memory as above
   with that target). The plan's reported ``ergodic_metric`` stays the paper's E; ``cost`` is
   what was minimised.
+- A fleet (``others``; issue 32): the other rovers' positions (their driven tracks and current
+  plans) enter c_k as memory does, all of them, so E is the metric of the fleet's combined
+  time average (Eq. 3 over every rover's points; decentralised ergodic control shares the c_k
+  of each agent's trajectory the same way: Abraham & Murphey, RA-L 2018). Each rover then
+  plans where the others have not been and will not go.
 """
 
 from __future__ import annotations
@@ -438,6 +443,7 @@ class CoarsePlanner:
         phi_c: np.ndarray,
         start: np.ndarray | tuple[float, float, float],
         visited: np.ndarray | None = None,
+        others: np.ndarray | None = None,
     ) -> CoarsePlan:
         """Cold plan from `start` on the map `phi_c`; replaces any previous plan.
 
@@ -448,13 +454,16 @@ class CoarsePlanner:
             start: (x [m], y [m], heading [rad]) inside the workspace
             visited: (n, 2) past body positions [m], oldest first; the last
                 `config.memory_steps` of them stay in c_k (none when memory_steps is 0)
+            others: (m, 2) positions of the other rovers of a fleet [m] (their driven tracks
+                and their current plans): all of them stay in c_k, so E is the fleet's
+                (module docstring)
 
         Raises:
             ValueError: the map is invalid (see `validate_map`) or the start is outside the
                 workspace or not finite.
         """
         t_begin = time.perf_counter()
-        problem = self._setup(phi_c, start, visited)
+        problem = self._setup(phi_c, start, visited, others)
         best: _Solution | None = None
         iterations = 0
         for first_turn, fraction in _GUESS_VARIANTS[: self.config.n_starts]:
@@ -472,6 +481,7 @@ class CoarsePlanner:
         start: np.ndarray | tuple[float, float, float],
         steps_executed: int = 1,
         visited: np.ndarray | None = None,
+        others: np.ndarray | None = None,
     ) -> CoarsePlan:
         """Re-solve warm-started from the previous plan shifted by `steps_executed`.
 
@@ -486,15 +496,16 @@ class CoarsePlanner:
             start: the rover's actual state (x [m], y [m], heading [rad])
             steps_executed: steps of the previous plan executed since it was made [-]
             visited: past body positions, as for `plan`
+            others: the other rovers' positions, as for `plan`
         """
         if self._last is None or not 0 <= steps_executed < self._T:
-            return self.plan(phi_c, start, visited)
+            return self.plan(phi_c, start, visited, others)
         t_begin = time.perf_counter()
-        problem = self._setup(phi_c, start, visited)
+        problem = self._setup(phi_c, start, visited, others)
         guess = self._shifted(self._last, problem, steps_executed)
         sol = self._solve(self._solver_warm, problem, guess)
         if sol.status == "failed" or not sol.feasible:
-            cold = self.plan(phi_c, start, visited)
+            cold = self.plan(phi_c, start, visited, others)
             ms = (time.perf_counter() - t_begin) * 1e3
             return replace(cold, iterations=cold.iterations + sol.iterations, solve_ms=ms)
         return self._finish(sol, problem, sol.iterations, t_begin, warm=True)
@@ -557,12 +568,15 @@ class CoarsePlanner:
         phi_c: np.ndarray,
         start: np.ndarray | tuple[float, float, float],
         visited: np.ndarray | None = None,
+        others: np.ndarray | None = None,
     ) -> _Problem:
         """Validate the inputs and scale them into the NLP's units."""
         cfg, T = self.config, self._T
         p = validate_map(phi_c, cfg.map_shape)
         memory = validate_points(visited)
         memory = memory[len(memory) - min(len(memory), cfg.memory_steps) :] * self._scale
+        if others is not None:  # the fleet's other tracks and plans, all of them
+            memory = np.vstack([memory, validate_points(others, "others") * self._scale])
         start_a = np.asarray(start, dtype=float)
         if start_a.shape != (3,) or not np.all(np.isfinite(start_a)):
             raise ValueError(f"start must be three finite numbers (x, y, heading), got {start}")

@@ -276,6 +276,47 @@ def test_a_footprint_plan_minimises_the_blurred_metric_of_the_whole_track() -> N
     assert np.abs(other.states[:, :2] - plan.states[:, :2]).max() > 1.0
 
 
+def test_a_fleet_plan_minimises_the_metric_of_every_rover_s_points() -> None:
+    """Issue 32: with ``others`` (another rover's track and plan), the plan's cost is
+    ((m + T) / T)^2 x E of the concatenation of the others' points and this plan, plus the
+    control cost: the fleet's combined time average, by hand from the coefficients."""
+    from common.ergodic import ergodic_metric, map_coefficients
+
+    rng = np.random.default_rng(5)
+    other = np.column_stack([rng.uniform(50, 100, 80), rng.uniform(0, 100, 80)])
+    start = np.array([50.0, 50.0, 0.0])
+    phi = two_region_map()
+    cfg = CoarsePlannerConfig(min_step_m=3.0)
+    planner = CoarsePlanner(cfg)
+    plan = planner.plan(phi, start, others=other)
+    assert plan.feasible
+    basis, s = planner.basis, 1.0 / L
+    fleet = np.vstack([other, plan.states[1:, :2]]) * s
+    e = ergodic_metric(basis, fleet, map_coefficients(basis, phi / phi.sum()))
+    m, T = len(other), cfg.horizon
+    r_v, r_w = cfg.control_weight
+    control = float(np.sum(r_v * plan.controls[:, 0] ** 2 + r_w * plan.controls[:, 1] ** 2))
+    assert plan.cost == pytest.approx(((m + T) / T) ** 2 * e + control, rel=1e-6)
+    with pytest.raises(ValueError, match="others"):
+        planner.plan(phi, start, others=np.ones((2, 3)))
+
+
+def test_a_rover_plans_away_from_ground_another_rover_covers() -> None:
+    """Issue 32: on a uniform map, with another rover's track and plan in the east half, a
+    rover's plan goes west; planning alone it does not prefer the west. memory_steps = 0 (the
+    paper): the others are kept whatever this rover's own memory."""
+    rng = np.random.default_rng(6)
+    east = np.column_stack([rng.uniform(50, 100, 150), rng.uniform(0, 100, 150)])
+    start = np.array([50.0, 50.0, np.pi / 2])
+    flat = np.ones((100, 100))
+    planner = CoarsePlanner(CoarsePlannerConfig(min_step_m=3.0))
+    alone = planner.plan(flat, start)
+    fleet = planner.plan(flat, start, others=east)
+    west = np.mean(fleet.states[1:, 0] < 50.0)
+    assert west > 0.8
+    assert west > np.mean(alone.states[1:, 0] < 50.0) + 0.2
+
+
 def test_a_restored_warm_start_plans_as_the_planner_that_made_it(planner, tmp_path):
     """Issue #14: the warm start is the planner's only state; checkpointed and read back by a
     fresh planner it gives the same replan, bit for bit, as the planner that kept it (and a
