@@ -144,6 +144,9 @@ def build_seg_model(seed: int) -> RockSeg:
 # --------------------------------------------------------------------------------------------
 # From a predicted mask to the rule's count
 
+_DILATE = np.ones((3, 3), np.uint8)
+"""The one-pixel dilation of the counted blob (8-neighbourhood)."""
+
 
 def blob_count(prob: NDArray[np.floating]) -> tuple[float, NDArray[np.bool_]]:
     """Soft pixel count [px] and mask of the largest blob of a (H, W) rock-probability map.
@@ -152,14 +155,17 @@ def blob_count(prob: NDArray[np.floating]) -> tuple[float, NDArray[np.bool_]]:
     by one pixel so the soft boundary pixels count; the labelling rule counts the most visible
     single rock, so two separate rocks are not summed.
     """
-    hard = (prob > 0.5).astype(np.uint8)
+    hard = (prob > 0.5).view(np.uint8)  # bool and uint8 share their bytes: no copy
     n, lab = cv2.connectedComponents(hard, connectivity=8)
     if n <= 1:
         return 0.0, np.zeros(prob.shape, bool)
-    sums = np.bincount(lab.ravel(), weights=prob.ravel(), minlength=n)
-    sums[0] = -1.0
-    k = int(np.argmax(sums))
-    blob = cv2.dilate((lab == k).astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    if n == 2:  # one blob (the usual rock view): it is the largest, no soft count per label
+        k = 1
+    else:
+        sums = np.bincount(lab.ravel(), weights=prob.ravel(), minlength=n)
+        sums[0] = -1.0
+        k = int(np.argmax(sums))
+    blob = cv2.dilate((lab == k).view(np.uint8), _DILATE).view(bool)
     return float(prob[blob].sum()), blob
 
 
@@ -185,7 +191,7 @@ def decide(
     return probs
 
 
-def _fused(model: RockSeg) -> nn.Module:
+def _fused(model: RockSeg) -> RockSeg:
     """An inference copy of ``model`` with every BatchNorm folded into its convolution.
 
     (Not torch.fx's ``fuse``: importing it pulls in deprecated torch.jit modules.) Weights are
@@ -205,6 +211,65 @@ def _fused(model: RockSeg) -> nn.Module:
     return net.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
 
 
+def _scaled(rgb: NDArray[np.uint8]) -> torch.Tensor:
+    """(128, 128, 3) uint8 -> (1, 3, 128, 128) channels-last float32 in [-0.5, 0.5].
+
+    The same two correctly rounded float32 steps as `model.to_tensor` (x * (1/255), then
+    - 0.5), so the same values bit for bit, but the first writes the float tensor straight
+    from the uint8 one instead of converting it first (one pass fewer).
+    """
+    u8 = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1)[None]
+    return torch.mul(u8, 1.0 / 255.0).sub_(0.5)
+
+
+class _Forward:
+    """`RockSeg.forward` of a `_fused` network as one flat sequence of ATen calls.
+
+    Batch-1 inference spends a good part of its time outside the kernels: ~30 ``nn.Module``
+    calls (hooks, ``Sequential`` and ``Identity`` dispatch) and ``F.interpolate``'s argument
+    handling. These are the same operators on the same tensors (the fused modules' own
+    parameters, channels-last) in the same order, so every kernel, and hence every output bit,
+    is the module path's (tests/unit/test_perception_model.py compares them). Two steps are
+    reordered, both elementwise and exact to reorder: the sigmoid of the sub-pixel logits is
+    taken once, before the pixel shuffle, and serves both the class pooling weights and the
+    mask probabilities the caller would otherwise compute from the shuffled logits.
+
+    Returns (mask probabilities (B, 1, 128, 128), rock-class logits (B, 2)).
+    """
+
+    def __init__(self, net: RockSeg) -> None:
+        def conv(c: nn.Module) -> tuple[Any, ...]:
+            assert isinstance(c, nn.Conv2d) and c.padding_mode == "zeros" and c.groups == 1
+            return c.weight, c.bias, c.stride, c.padding
+
+        self.enc = [conv(layer[0]) for layer in cast(list[nn.Sequential], list(net.enc))]
+        self.top16, self.skip16 = conv(net.top16), conv(net.skip16)
+        self.dec16, self.dec32 = conv(net.dec16[0]), conv(net.dec32[0])
+        self.top32, self.skip32 = conv(net.top32), conv(net.skip32)
+        self.up = conv(net.up)
+        self.cls_weight, self.cls_bias = net.cls.weight, net.cls.bias
+        self.shuffle = net.shuffle.upscale_factor
+        self.factors = [2.0, 2.0]  # F.interpolate(scale_factor=2.0)'s scale factors
+
+    def __call__(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        conv2d, relu_ = torch.conv2d, torch.relu_
+        upsample = torch._C._nn.upsample_nearest2d  # what F.interpolate(mode="nearest") calls
+        feats = []
+        h = x
+        for args in self.enc:
+            h = relu_(conv2d(h, *args))
+            feats.append(h)
+        f32, f16, f8 = feats[1], feats[3], feats[5]
+        u = upsample(conv2d(f8, *self.top16), None, self.factors) + conv2d(f16, *self.skip16)
+        u = relu_(conv2d(u, *self.dec16))
+        u = upsample(conv2d(u, *self.top32), None, self.factors) + conv2d(f32, *self.skip32)
+        p = torch.sigmoid(conv2d(relu_(conv2d(u, *self.dec32)), *self.up))
+        w = F.avg_pool2d(p.mean(1, keepdim=True), 4)
+        pooled = (f8 * w).sum((2, 3)) / (w.sum((2, 3)) + 1e-3)
+        logits = F.linear(pooled, self.cls_weight, self.cls_bias)
+        return torch.pixel_shuffle(p, self.shuffle), logits
+
+
 class SegClassifier:
     """A trained `RockSeg` with its metadata (a `model.RockClassifier`, as `rocknet.Classifier`)."""
 
@@ -219,6 +284,8 @@ class SegClassifier:
         )
         self.scale = float(metadata.get("count_scale", 15.0))
         self.net = _fused(self.model)
+        self.forward1 = _Forward(self.net)
+        """`net`'s forward pass without the module machinery, for `predict` (same bits)."""
 
     def _outputs(self, images: NDArray[np.uint8]) -> tuple[NDArray[np.float32], NDArray]:
         with torch.inference_mode():
@@ -234,14 +301,23 @@ class SegClassifier:
                 NDArray[np.uint8],
                 cv2.resize(rgb, (self.input_size, self.input_size), interpolation=cv2.INTER_AREA),
             )
-        prob, cls = self._outputs(rgb)
-        count, blob = blob_count(prob[0])
-        probs = decide(count, cls[0], self.threshold, self.scale)
+        prob, cls = self.outputs1(rgb)
+        count, blob = blob_count(prob)
+        probs = decide(count, cls, self.threshold, self.scale)
         ms = (time.perf_counter() - t0) * 1e3
         k = int(np.argmax(probs))
-        rock_map = np.where(blob, prob[0], 0.0).astype(np.float32)
-        cam = np.stack([rock_map, rock_map, 1.0 - prob[0]]).astype(np.float32)
-        return Prediction(probs, self.classes[k], float(probs[k]), cam, prob[0], ms)
+        cam = np.zeros((3, *prob.shape), np.float32)  # rock, rock, background
+        np.copyto(cam[0], prob, where=blob)  # the rock probability inside the counted blob
+        cam[1] = cam[0]
+        np.subtract(1.0, prob, out=cam[2])
+        return Prediction(probs, self.classes[k], float(probs[k]), cam, prob, ms)
+
+    def outputs1(self, rgb: NDArray[np.uint8]) -> tuple[NDArray[np.float32], NDArray]:
+        """(128, 128) mask probabilities and (2,) rock-class logits of one capture: `_outputs`
+        of a batch of one, bit for bit, through `forward1`."""
+        with torch.inference_mode():
+            mask, cls = self.forward1(_scaled(rgb))
+            return mask[0, 0].numpy(), cls[0].numpy()
 
     def counts(
         self, images: NDArray[np.uint8], batch: int = 128

@@ -366,3 +366,114 @@ def test_seg_weights_round_trip_and_mismatch_is_refused(tmp_path: Path):
     (bad / "rockseg.json").write_text(json.dumps(rocknet))
     with pytest.raises(WeightsMismatchError):
         load_classifier(bad)
+
+
+# --------------------------------------------------------------------------------------------
+# Batch-1 inference (issue 33): `SegClassifier.predict` against the module path it replaced
+
+
+def _reference_blob_count(prob: np.ndarray) -> tuple[float, np.ndarray]:
+    """`rockseg.blob_count` as it was before issue 33 (every label's soft count, copies)."""
+    import cv2
+
+    hard = (prob > 0.5).astype(np.uint8)
+    n, lab = cv2.connectedComponents(hard, connectivity=8)
+    if n <= 1:
+        return 0.0, np.zeros(prob.shape, bool)
+    sums = np.bincount(lab.ravel(), weights=prob.ravel(), minlength=n)
+    sums[0] = -1.0
+    k = int(np.argmax(sums))
+    blob = cv2.dilate((lab == k).astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    return float(prob[blob].sum()), blob
+
+
+def _reference_predict(clf, rgb: np.ndarray, net: torch.nn.Module | None = None) -> tuple:
+    """`SegClassifier.predict` before issue 33: the fused net through its modules, the numpy
+    steps as they were. Returns what `_bits` returns, and the number of predicted blobs."""
+    import cv2
+
+    from services.perception.rockseg import decide
+
+    with torch.inference_mode():
+        x = to_tensor(rgb).contiguous(memory_format=torch.channels_last)
+        mask, cls = (net or clf.net)(x)
+        prob, logits = torch.sigmoid(mask[:, 0]).numpy(), cls.numpy()
+    count, blob = _reference_blob_count(prob[0])
+    probs = decide(count, logits[0], clf.threshold, clf.scale)
+    k = int(np.argmax(probs))
+    rock_map = np.where(blob, prob[0], 0.0).astype(np.float32)
+    cam = np.stack([rock_map, rock_map, 1.0 - prob[0]]).astype(np.float32)
+    n_blobs = cv2.connectedComponents((prob[0] > 0.5).astype(np.uint8), connectivity=8)[0] - 1
+    bits = (probs.tobytes(), clf.classes[k], float(probs[k]), cam.dtype, cam.shape,
+            cam.tobytes(), prob[0].tobytes())  # fmt: skip
+    return bits, n_blobs
+
+
+def _bits(pred) -> tuple:
+    """Every output of a `Prediction` but its timing, as bytes where it is an array."""
+    cam = pred.cam
+    return (pred.probabilities.tobytes(), pred.label, pred.confidence, cam.dtype, cam.shape,
+            cam.tobytes(), pred.rockness.tobytes())  # fmt: skip
+
+
+def _fast_path_images() -> np.ndarray:
+    """Captures that give the committed model no blob, one, two and many: smooth ochre ground
+    with 0-2 dark discs at three noise levels, the noisy toy discs, and uniform noise."""
+    rng = np.random.default_rng(11)
+    vv, uu = np.mgrid[0:128, 0:128]
+    out = []
+    for noise in (0.0, 2.0, 5.0):
+        for n_discs in range(3):
+            img = rng.normal([160, 110, 80], noise, (128, 128, 3))
+            for d in range(n_discs):
+                r = rng.uniform(7.0, 12.0)
+                disc = (uu - 40 - 50 * d) ** 2 + (vv - rng.uniform(40, 88)) ** 2 < r * r
+                img[disc] = (60, 55, 50)
+            out.append(np.clip(img, 0, 255).astype(np.uint8))
+    out += list(_toy_seg(8, seed=5)[0])
+    out += list(rng.integers(0, 256, (3, 128, 128, 3), dtype=np.uint8))
+    return np.stack(out)
+
+
+def test_scaling_is_to_tensor_bit_for_bit():
+    from services.perception.rockseg import _scaled
+
+    every_byte = np.resize(np.arange(256, dtype=np.uint8), (128, 128, 3))
+    ref = to_tensor(every_byte).contiguous(memory_format=torch.channels_last)
+    fast = _scaled(every_byte)
+    assert fast.dtype == ref.dtype and fast.stride()[1:] == ref.stride()[1:]  # batch of 1
+    assert torch.equal(fast, ref) and fast.view(torch.int32).equal(ref.view(torch.int32))
+
+
+def test_predict_is_the_module_path_bit_for_bit_on_the_committed_weights():
+    """Labels, probabilities, confidence, CAMs (what `localise` projects) and the rock map of
+    the flat forward pass and the leaner numpy steps are the module path's, byte for byte,
+    on captures with no blob, one blob and several (every branch of `blob_count`)."""
+    clf = load_classifier(WEIGHTS_DIR)
+    n_blobs, labels = set(), set()
+    for rgb in _fast_path_images():
+        ref, n = _reference_predict(clf, rgb)
+        pred = clf.predict(rgb)
+        assert _bits(pred) == ref
+        n_blobs.add(min(n, 2))
+        labels.add(pred.label)
+    assert n_blobs == {0, 1, 2}, n_blobs  # none, one (the shortcut), several (the soft counts)
+    assert "background" in labels and labels - {"background"}
+
+
+def test_predict_is_the_module_path_bit_for_bit_on_other_weights():
+    from services.perception.rockseg import SegClassifier, build_seg_model
+
+    for seed in (0, 1):
+        clf = SegClassifier(build_seg_model(seed), {"input_size": 128, "classes": list(CLASSES)})
+        for rgb in _fast_path_images()[::3]:
+            assert _bits(clf.predict(rgb)) == _reference_predict(clf, rgb)[0]
+
+
+def test_the_bit_comparison_tells_a_merely_close_network_apart():
+    """The control: the same network with its BatchNorm not folded (`clf.model`) agrees to
+    ~1e-6 but not bit for bit, and the comparison above says so."""
+    clf = load_classifier(WEIGHTS_DIR)
+    images = _fast_path_images()
+    differ = [_bits(clf.predict(im)) != _reference_predict(clf, im, clf.model)[0] for im in images]
+    assert any(differ)
