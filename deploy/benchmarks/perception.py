@@ -8,6 +8,11 @@ perception cache if not there yet, ~15 s per world):
 
 - ``torch_predict_ms_p50``: `SegClassifier.predict` (scaling, forward pass, blob count,
   decision): the service's batch-1 classification;
+- ``torch_forward_ms_p50``: its forward pass (`SegClassifier.outputs1`, the fused network as
+  flat ATen calls) and, beside it, ``torch_module_forward_ms_p50``: the same network through
+  its ``nn.Module`` calls (`SegClassifier._outputs`, what ``predict`` ran before issue 33),
+  with the number of images on which the two are not bit-identical (``forward_bits_differ``,
+  0 by construction);
 - ``onnxruntime_predict_ms_p50``: the same steps with the forward pass in onnxruntime
   (``ORT_ENABLE_ALL``, CPU provider);
 - the forward passes alone, and how far the outputs are apart: max |mask probability
@@ -22,6 +27,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import sys
 import tempfile
 import time
@@ -101,9 +107,9 @@ def compare(images: np.ndarray) -> dict[str, Any]:
     for im in images[:10]:  # warm-up
         clf.predict(im)
         ort_predict(im)
-    t_ms, o_ms, tf_ms, of_ms = [], [], [], []
+    t_ms, o_ms, tf_ms, of_ms, tm_ms = [], [], [], [], []
     mask_diff = prob_diff = 0.0
-    agree = 0
+    agree = bits_differ = 0
     for k, im in enumerate(images):
         # alternate which runtime goes first, so neither always finds the caches warm
         order = (0, 1) if k % 2 == 0 else (1, 0)
@@ -119,8 +125,15 @@ def compare(images: np.ndarray) -> dict[str, Any]:
         prob_diff = max(prob_diff, float(np.abs(pred.probabilities - probs).max()))
         agree += int(np.argmax(probs) == np.argmax(pred.probabilities))
         t0 = time.perf_counter()
-        clf._outputs(im)
+        fast = clf.outputs1(im)
         tf_ms.append((time.perf_counter() - t0) * 1e3)
+        t0 = time.perf_counter()
+        module = clf._outputs(im)
+        tm_ms.append((time.perf_counter() - t0) * 1e3)
+        bits_differ += int(
+            fast[0].tobytes() != module[0][0].tobytes()
+            or fast[1].tobytes() != module[1][0].tobytes()
+        )
         t0 = time.perf_counter()
         ort_forward(im)
         of_ms.append((time.perf_counter() - t0) * 1e3)
@@ -135,6 +148,8 @@ def compare(images: np.ndarray) -> dict[str, Any]:
         "onnxruntime_predict_ms_p50": float(np.median(o_ms)),
         "torch_forward_ms_p50": float(np.median(tf_ms)),
         "onnxruntime_forward_ms_p50": float(np.median(of_ms)),
+        "torch_module_forward_ms_p50": float(np.median(tm_ms)),
+        "forward_bits_differ": bits_differ,
         "max_abs_mask_probability_diff": mask_diff,
         "max_abs_class_probability_diff": prob_diff,
         "label_agreement": agree / len(images),
@@ -155,6 +170,8 @@ def run(argv: list[str] | None = None) -> dict:
     figures = {
         "torch_predict_ms_p50": cmp["torch_predict_ms_p50"],
         "torch_forward_ms_p50": cmp["torch_forward_ms_p50"],
+        "torch_module_forward_ms_p50": cmp["torch_module_forward_ms_p50"],
+        "forward_bits_differ": cmp["forward_bits_differ"],
         "label_agreement_with_onnxruntime": cmp["label_agreement"],
         "max_abs_class_probability_diff": cmp["max_abs_class_probability_diff"],
     }
@@ -169,8 +186,11 @@ def run(argv: list[str] | None = None) -> dict:
         "torch_forward_over_onnxruntime": ratio(
             cmp["torch_forward_ms_p50"], cmp["onnxruntime_forward_ms_p50"], "<= 1.2"
         ),
+        "torch_module_forward_over_onnxruntime": ratio(
+            cmp["torch_module_forward_ms_p50"], cmp["onnxruntime_forward_ms_p50"], "<= 1.2"
+        ),
     }
-    details: dict[str, Any] = {"seeds": seeds, "comparison": cmp}
+    details: dict[str, Any] = {"seeds": seeds, "comparison": cmp, "load_avg": os.getloadavg()}
     if not quick:
         from services.perception.training.evaluate import evaluate
 
