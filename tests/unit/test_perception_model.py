@@ -472,7 +472,7 @@ def test_predict_is_the_module_path_bit_for_bit_on_other_weights():
 
 def test_the_bit_comparison_tells_a_merely_close_network_apart():
     """The control: the same network with its BatchNorm not folded (`clf.model`) agrees to
-    ~1e-6 but not bit for bit, and the comparison above says so."""
+    ~1e-5 but not bit for bit, and the comparison above says so."""
     clf = load_classifier(WEIGHTS_DIR)
     images = _fast_path_images()
     differ = [_bits(clf.predict(im)) != _reference_predict(clf, im, clf.model)[0] for im in images]
