@@ -93,7 +93,11 @@ class PerceptionConfig(ServiceConfig):
         1.0, gt=0.0, description="DEM request timeout and first wait before a retry [s]"
     )
     dem_retry_max_s: float = Field(
-        5.0, gt=0.0, description="longest wait between DEM requests (the backoff's cap) [s]"
+        1.0,
+        gt=0.0,
+        description="longest wait between DEM requests (the backoff's cap) [s]; as "
+        "dem_retry_s by default: a DEM that comes later than the simulator widens the start "
+        "where requests that need it are answered unavailable",
     )
 
 
