@@ -20,7 +20,30 @@ from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
 from typing import Generic, TypeVar
 
+from pydantic import BaseModel, Field
+
 T = TypeVar("T")
+
+
+class DemRetryConfig(BaseModel):
+    """How a service that waits for the simulator's DEM (map server, perception) asks again:
+    one set of fields for both, mixed into their configs."""
+
+    dem_retry_s: float = Field(
+        1.0, gt=0.0, description="DEM request timeout and first wait before a retry [s]"
+    )
+    dem_retry_max_s: float = Field(
+        1.0,
+        gt=0.0,
+        description="longest wait between DEM requests (the backoff's cap) [s]; as "
+        "dem_retry_s by default: a DEM that comes later than the simulator widens the start "
+        "where requests that need it are answered unavailable",
+    )
+
+    @property
+    def dem_retry_cap_s(self) -> float:
+        """The backoff's cap as `fetch_retrying` takes it: never below the first wait [s]."""
+        return max(self.dem_retry_max_s, self.dem_retry_s)
 
 
 class FetchGaveUp(RuntimeError):

@@ -27,7 +27,7 @@ from pydantic import Field, model_validator
 from common.bus import Subscription
 from common.coverage import View, footprint_cells, ground_in_view
 from common.durable import Checkpoint, PublicationLog, check_mission
-from common.fetch import fetch_retrying
+from common.fetch import DemRetryConfig, fetch_retrying
 from common.geometry import DEM, PinholeIntrinsics
 from common.journal import Journal
 from common.mast import fine_cell_bearing
@@ -77,23 +77,13 @@ from services.map_server.maps import (
 log = logging.getLogger("map_server")
 
 
-class MapServerConfig(ServiceConfig):
+class MapServerConfig(ServiceConfig, DemRetryConfig):
     maps: MapConfig = Field(
         default_factory=MapConfig,
         description="map parameters; size_m, n_cells and miss_range_m are [common.workspace]'s "
         "size_m, cells and identification_range_m",
     )
     journal_name: str = Field("map.journal", description="journal file under state_dir")
-    dem_retry_s: float = Field(
-        1.0, gt=0.0, description="DEM request timeout and first wait before a retry [s]"
-    )
-    dem_retry_max_s: float = Field(
-        1.0,
-        gt=0.0,
-        description="longest wait between DEM requests (the backoff's cap) [s]; as "
-        "dem_retry_s by default: a DEM that comes later than the simulator widens the start "
-        "where requests that need it are answered unavailable",
-    )
     dem_wait_s: float = Field(
         30.0,
         ge=0.0,
@@ -352,7 +342,7 @@ class MapServer(Service):
                 retry_on=(BusError, ValueError),
                 fatal=(WorkspaceMismatch,),
                 first_delay_s=cfg.dem_retry_s,
-                max_delay_s=max(cfg.dem_retry_max_s, cfg.dem_retry_s),
+                max_delay_s=cfg.dem_retry_cap_s,
                 log_every=30,
             )
         except WorkspaceMismatch as exc:

@@ -30,7 +30,7 @@ from typing import TYPE_CHECKING, Literal, TypeVar
 from pydantic import Field
 
 from common.durable import PublicationLog
-from common.fetch import fetch_retrying
+from common.fetch import DemRetryConfig, fetch_retrying
 from common.geometry import DEM
 from common.messages import (
     Classification,
@@ -54,7 +54,7 @@ if TYPE_CHECKING:
 M = TypeVar("M", bound=Message)
 
 
-class PerceptionConfig(ServiceConfig):
+class PerceptionConfig(ServiceConfig, DemRetryConfig):
     """Parameters of the perception service."""
 
     weights_dir: str = Field(
@@ -88,16 +88,6 @@ class PerceptionConfig(ServiceConfig):
     )
     dem_wait_s: float = Field(
         60.0, ge=0.0, description="how long start waits for the DEM before going live [s]"
-    )
-    dem_retry_s: float = Field(
-        1.0, gt=0.0, description="DEM request timeout and first wait before a retry [s]"
-    )
-    dem_retry_max_s: float = Field(
-        1.0,
-        gt=0.0,
-        description="longest wait between DEM requests (the backoff's cap) [s]; as "
-        "dem_retry_s by default: a DEM that comes later than the simulator widens the start "
-        "where requests that need it are answered unavailable",
     )
 
 
@@ -183,7 +173,7 @@ class PerceptionService(Service):
             log=self.log,
             retry_on=(BusError, ValueError),
             first_delay_s=cfg.dem_retry_s,
-            max_delay_s=max(cfg.dem_retry_max_s, cfg.dem_retry_s),
+            max_delay_s=cfg.dem_retry_cap_s,
         )
         self.dem = dem = got.value
         self.log.info(

@@ -44,5 +44,5 @@ def test_each_process_runs_the_service_of_its_name(deployment: Deployment) -> No
 def test_the_start_order_names_only_processes_of_the_file(deployment: Deployment) -> None:
     names = [s.name for s in deployment.services]
     for k, spec in enumerate(deployment.services):
-        for other in getattr(spec, "start_after", []) or []:
+        for other in spec.start_after:
             assert other in names[:k], f"{spec.name} starts after {other}, not listed before it"
